@@ -80,3 +80,27 @@ def test_sorted_lists_match_brute_force_and_slabs_are_race_free(d):
             assert not touched[s] & touched[r], (s, r)
     # no rebuild (and no re-sort) while within half the skin
     assert nb.refresh(x) is None
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_sorted_build_redoes_a_sweep_that_ran_out_of_room(d):
+    """The one-sweep build writes each chunk into room guessed from the last build; a chunk
+    that does not fit must not corrupt its neighbours, and the redone sweep must be exact."""
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    rng = np.random.default_rng(7 + d)
+    x = rng.uniform(0.0, 2.0, size=(900, d))
+    nb = SortedNeighbourList(h=0.5, skin=0.1)
+    nb.chunk = 64
+    nb._cap = 1  # far too little room: every chunk overflows
+    nb.refresh(x)
+    assert nb.overflows == 1
+    oracle = brute_force_pairs(x, 0.6)
+    assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle
+    assert all(nb.indices[nb.upper[i]] > i
+               for i in range(len(x)) if nb.upper[i] < nb.offsets[i + 1])
+    x += rng.normal(0.0, 0.2, x.shape)  # move past the skin: the next build fits at once
+    nb.refresh(x)
+    assert nb.overflows == 1 and nb.builds == 2
+    oracle = brute_force_pairs(x, 0.6)
+    assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle

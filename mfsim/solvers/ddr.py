@@ -28,6 +28,10 @@ Two orders (``[simulation] order``):
   parity share no particle and no neighbour, so this is race-free, still Gauss-Seidel within a
   slab, and gives bit-identical results for any number of threads.
 
+3D scenes run the pair passes from :mod:`mfsim.solvers.ddr_kernels_3d` (the same arithmetic in
+the same order, written out for three components: bit-identical results, about 1.5-2x faster);
+2D scenes run the dimension-generic reference kernels of :mod:`mfsim.solvers.ddr_kernels`.
+
 Frames are always written in seeding order (:meth:`DDRSolver.frame_arrays`).
 """
 
@@ -37,6 +41,7 @@ import numpy as np
 
 from mfsim.scene.build import SceneArrays
 from mfsim.solvers import ddr_kernels as K
+from mfsim.solvers import ddr_kernels_3d as K3
 from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.neighbours import (
     NeighbourList,
@@ -110,6 +115,9 @@ class DDRSolver(PlanSolver):
         x, v, lab = self.x, self.v, self.labels
         h, dt = a.h, a.dt
         one = a.n_fluids == 1
+        # pair passes: the 3D forms (same results, x_i in registers, branch-free relaxation)
+        # or the dimension-generic reference kernels
+        P = K3 if a.d == 3 else K
         plan: list[Pass] = []
         refresh = Pass("neighbours", "refresh lists (skin)", self._refresh)
 
@@ -133,22 +141,22 @@ class DDRSolver(PlanSolver):
             if one:
                 k0 = float(kint[0, 0])
                 plan.append(self._pairs("interface", f"cohesion, eq. (5), k={k0:g}",
-                                        K.cohesion_impulses, K.cohesion_impulses_slabs,
+                                        P.cohesion_impulses, P.cohesion_impulses_slabs,
                                         (x, v, k0, h, dt), upper=True))
             else:
                 plan.append(self._pairs("interface", "attract like / repel unlike, eqs. (5)-(6)",
-                                        K.interface_impulses, K.interface_impulses_slabs,
+                                        P.interface_impulses, P.interface_impulses_slabs,
                                         (x, v, lab, kint, h, dt), upper=True))
         if use_viscosity:
             if one:
                 al, be = float(a.viscosity[0]), float(a.quadratic_viscosity[0])
                 plan.append(self._pairs("viscosity", f"eqs. (7)-(8), alpha={al:g} beta={be:g}",
-                                        K.viscosity_impulses_single,
-                                        K.viscosity_impulses_single_slabs,
+                                        P.viscosity_impulses_single,
+                                        P.viscosity_impulses_single_slabs,
                                         (x, v, al, be, h, dt), upper=True))
             else:
                 plan.append(self._pairs("viscosity", "per-fluid alpha, beta, eqs. (7)-(8)",
-                                        K.viscosity_impulses, K.viscosity_impulses_slabs,
+                                        P.viscosity_impulses, P.viscosity_impulses_slabs,
                                         (x, v, lab, a.viscosity, a.quadratic_viscosity, h, dt),
                                         upper=True))
 
@@ -162,12 +170,12 @@ class DDRSolver(PlanSolver):
         if one:
             kt = float(a.tension[0])
             plan.append(self._pairs("relax", "Clavet double density relaxation (one fluid)",
-                                    K.relax_single, K.relax_single_slabs,
+                                    P.relax_single, P.relax_single_slabs,
                                     (x, float(a.rest_density[0]), kt * k, kt * kn, h, dt),
                                     upper=False))
         else:
             plan.append(self._pairs("relax", f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} fluids",
-                                    K.relax_multi, K.relax_multi_slabs,
+                                    P.relax_multi, P.relax_multi_slabs,
                                     (x, lab, a.rest_density, a.tension, k, kn, h, dt),
                                     upper=False))
 
@@ -185,7 +193,8 @@ class DDRSolver(PlanSolver):
         return plan
 
     def _summary(self) -> str:
-        return f"{self.order} order"
+        kernels = "3D pair kernels" if self.arrays.d == 3 else "generic pair kernels"
+        return f"{self.order} order, {kernels}"
 
     def frame_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, v, labels) in seeding order, for output (copies when particles were re-sorted)."""

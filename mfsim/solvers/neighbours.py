@@ -147,71 +147,146 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 
 
 # The sorted-list kernels walk, for particle i, the rows of stencil cells along the fastest
-# axis: (2r+1) (2D) or (2r+1)^2 (3D) runs of 2r+1 consecutive cells, each one contiguous range
-# of cell-sorted particles (r = stencil half-width in cells: 2 with cells of half the cutoff,
-# which checks 1.7x fewer candidates than 3^3 cells of the full cutoff). Runs come in
-# increasing cell index, so rows come out sorted by j.
+# axis: (2r+1) (2D) or (2r+1)^2 (3D) rows, each a run of consecutive cells, i.e. one contiguous
+# range of cell-sorted particles (r = stencil half-width in cells: 2 with cells of half the
+# cutoff, 1.7x fewer candidates than 3^3 cells of the full cutoff). Runs come in increasing
+# cell index, so rows come out sorted by j. (Trimming each run to the cutoff sphere checks 30 %
+# fewer candidates but measured slower: runs are a few particles long, and the fixed-length
+# ones vectorise.)
+#
+# One sweep writes the lists: particles are taken in chunks of ``chunk`` consecutive indices,
+# and chunk c writes its rows into its own region of ``chunk*cap + 1`` slots starting at
+# ``c*(chunk*cap + 1)`` (cap = room per particle, from the previous build); the regions are
+# then packed into CSR (:func:`pack_chunks`). Every candidate is stored and the write position
+# advances only on a hit (no unpredictable branch: a third of candidates are hits); the
+# region's last slot takes the stores of a chunk that ran out of room, which keeps counting,
+# and the caller redoes the sweep with a cap that fits (rare: cap keeps a margin).
+
+
 @numba.njit(cache=True, parallel=True)
-def sorted_lists_3d(x, cutoff, key, start, d0, d1, d2, r, offsets, indices, upper, fill):
-    """Count (fill = False: row lengths into offsets[i + 1]) or fill the Verlet lists of
-    cell-sorted 3D particles. Cells (d0, d1, d2) per sorted axis, axis 2 fastest."""
+def sorted_lists_3d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts, upper_rel,
+                    need):
+    """Verlet lists of cell-sorted 3D particles, one sweep (see the comment above).
+
+    dims (3,): cells per sorted axis (axis 2 fastest). Fills counts (n,) row lengths, upper_rel (n,)
+    the position in the row of its first j > i, need (nchunks,) each chunk's total; rows of
+    chunk c start at c*(chunk*cap + 1) in indices. Returns the number of chunks that did not fit.
+    """
     n = x.shape[0]
     c2 = cutoff * cutoff
-    for i in numba.prange(n):
-        c = key[i]
-        k2 = c % d2
-        t = c // d2
-        k1 = t % d1
-        k0 = t // d1
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        p = offsets[i] if fill else 0
-        up = -1
-        for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
-            for a1 in range(max(k1 - r, 0), min(k1 + r + 1, d1)):
-                base = (a0 * d1 + a1) * d2
-                for j in range(start[base + max(k2 - r, 0)], start[base + min(k2 + r + 1, d2)]):
+    d0, d1, d2 = dims[0], dims[1], dims[2]
+    nch = (n + chunk - 1) // chunk
+    for c in numba.prange(nch):
+        base = c * (chunk * cap + 1)
+        limit = base + chunk * cap  # the region's last slot is a sink for rejected writes
+        p = base
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            cc = key[i]
+            k2 = cc % d2
+            t = cc // d2
+            k1 = t % d1
+            k0 = t // d1
+            xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+            row0 = p
+            below = 0
+            z0 = max(k2 - r, 0)
+            z1 = min(k2 + r, d2 - 1)
+            for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
+                for a1 in range(max(k1 - r, 0), min(k1 + r + 1, d1)):
+                    rb = (a0 * d1 + a1) * d2
+                    for j in range(start[rb + z0], start[rb + z1 + 1]):
+                        t0 = x[j, 0] - xi0
+                        t1 = x[j, 1] - xi1
+                        t2 = x[j, 2] - xi2
+                        hit = (t0 * t0 + t1 * t1 + t2 * t2 < c2) & (j != i)
+                        indices[min(p, limit)] = j  # branch-free: kept only if p advances
+                        p += hit
+                        below += hit & (j < i)
+            counts[i] = p - row0
+            upper_rel[i] = below
+        need[c] = p - base
+    bad = 0
+    for c in range(nch):
+        if need[c] > chunk * cap:
+            bad += 1
+    return bad
+
+
+@numba.njit(cache=True, parallel=True)
+def sorted_lists_2d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts, upper_rel,
+                    need):
+    """The 2D form of :func:`sorted_lists_3d` (sorted axis 1 fastest)."""
+    n = x.shape[0]
+    c2 = cutoff * cutoff
+    d0, d1 = dims[0], dims[1]
+    nch = (n + chunk - 1) // chunk
+    for c in numba.prange(nch):
+        base = c * (chunk * cap + 1)
+        limit = base + chunk * cap  # the region's last slot is a sink for rejected writes
+        p = base
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            cc = key[i]
+            k1 = cc % d1
+            k0 = cc // d1
+            xi0, xi1 = x[i, 0], x[i, 1]
+            row0 = p
+            below = 0
+            z0 = max(k1 - r, 0)
+            z1 = min(k1 + r, d1 - 1)
+            for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
+                rb = a0 * d1
+                for j in range(start[rb + z0], start[rb + z1 + 1]):
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
-                    t2 = x[j, 2] - xi2
-                    if t0 * t0 + t1 * t1 + t2 * t2 < c2 and j != i:
-                        if fill:
-                            if up < 0 and j > i:
-                                up = p
-                            indices[p] = j
-                        p += 1
-        if fill:
-            upper[i] = up if up >= 0 else p
-        else:
-            offsets[i + 1] = p
+                    hit = (t0 * t0 + t1 * t1 < c2) & (j != i)
+                    indices[min(p, limit)] = j  # branch-free: kept only if p advances
+                    p += hit
+                    below += hit & (j < i)
+            counts[i] = p - row0
+            upper_rel[i] = below
+        need[c] = p - base
+    bad = 0
+    for c in range(nch):
+        if need[c] > chunk * cap:
+            bad += 1
+    return bad
 
 
-@numba.njit(cache=True, parallel=True)
-def sorted_lists_2d(x, cutoff, key, start, d0, d1, r, offsets, indices, upper, fill):
-    """The 2D form of :func:`sorted_lists_3d` (axis 1 fastest)."""
-    n = x.shape[0]
-    c2 = cutoff * cutoff
-    for i in numba.prange(n):
-        c = key[i]
-        k1 = c % d1
-        k0 = c // d1
-        xi0, xi1 = x[i, 0], x[i, 1]
-        p = offsets[i] if fill else 0
-        up = -1
-        for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
-            base = a0 * d1
-            for j in range(start[base + max(k1 - r, 0)], start[base + min(k1 + r + 1, d1)]):
-                t0 = x[j, 0] - xi0
-                t1 = x[j, 1] - xi1
-                if t0 * t0 + t1 * t1 < c2 and j != i:
-                    if fill:
-                        if up < 0 and j > i:
-                            up = p
-                        indices[p] = j
-                    p += 1
-        if fill:
-            upper[i] = up if up >= 0 else p
-        else:
-            offsets[i + 1] = p
+@numba.njit(cache=True)
+def pack_chunks(indices, counts, upper_rel, chunk, cap, offsets, upper):
+    """Pack the chunk regions of a one-sweep build into CSR, in place.
+
+    offsets (n+1,) and upper (n,) are filled. Chunks move left in ascending order, and a chunk
+    never lands past where it was written, so the in-place copy is safe.
+    """
+    n = counts.shape[0]
+    offsets[0] = 0
+    for i in range(n):
+        offsets[i + 1] = offsets[i] + counts[i]
+        upper[i] = offsets[i] + upper_rel[i]
+    nch = (n + chunk - 1) // chunk
+    for c in range(1, nch):
+        src = c * (chunk * cap + 1)
+        dst = offsets[c * chunk]
+        m = offsets[min(n, (c + 1) * chunk)] - dst
+        for q in range(m):
+            indices[dst + q] = indices[src + q]
+
+
+@numba.njit(cache=True)
+def bounds(x):
+    """Per-axis min and max of x (n, d), n >= 1: two (d,) arrays (one pass, row order)."""
+    n, d = x.shape
+    lo = x[0].copy()
+    hi = x[0].copy()
+    for i in range(1, n):
+        for a in range(d):
+            t = x[i, a]
+            if t < lo[a]:
+                lo[a] = t
+            elif t > hi[a]:
+                hi[a] = t
+    return lo, hi
 
 
 @numba.njit(cache=True)
@@ -260,8 +335,8 @@ def grid_for(x: np.ndarray, cutoff: float) -> tuple[np.ndarray, float, np.ndarra
     n, d = x.shape
     if n == 0:
         return np.zeros(d), max(cutoff, 1.0), np.ones(d, dtype=np.int64)
-    lo = x.min(axis=0)
-    extent = x.max(axis=0) - lo
+    lo, hi = bounds(np.ascontiguousarray(x, dtype=np.float64))
+    extent = hi - lo
     cell = float(cutoff)
     limit = max(_MAX_CELLS_PER_PARTICLE * n, _MIN_MAX_CELLS)
     while True:
@@ -330,6 +405,9 @@ class SortedNeighbourList(NeighbourList):
         self._tmp: np.ndarray | None = None
         self._buffers: dict[str, np.ndarray] = {}
         self.cell = self.cutoff
+        self.chunk = 256  # particles per chunk of the one-sweep build (the unit of threads)
+        self._cap = 16  # room per particle in a chunk's region; adapts after each build
+        self.overflows = 0  # sweeps redone because a chunk did not fit (diagnostics)
 
     def _buffer(self, name: str, size: int, dtype) -> np.ndarray:
         """A reusable work array of at least ``size`` entries (grown by a quarter when short)."""
@@ -355,25 +433,32 @@ class SortedNeighbourList(NeighbourList):
         permute_rows(x, perm, self._tmp)
         if self.offsets.shape[0] != n + 1:
             self.offsets = np.zeros(n + 1, dtype=np.int64)
-        offsets = self.offsets
-        offsets[0] = 0
         if self.upper.shape[0] != n:
             self.upper = np.empty(n, dtype=np.int64)
-        sd = dims[axes]  # cells per axis in sorted-axis order (slowest first)
         if d == 3:
-            call = lambda fill: sorted_lists_3d(x, self.cutoff, key, start, sd[0], sd[1], sd[2],  # noqa: E731
-                                                r, offsets, self.indices, self.upper, fill)
+            kernel = sorted_lists_3d
         elif d == 2:
-            call = lambda fill: sorted_lists_2d(x, self.cutoff, key, start, sd[0], sd[1],  # noqa: E731
-                                                r, offsets, self.indices, self.upper, fill)
+            kernel = sorted_lists_2d
         else:
             raise ValueError(f"sorted neighbour lists support 2 or 3 dimensions, not {d}")
-        call(False)
-        np.cumsum(offsets, out=offsets)
-        total = int(offsets[-1])
-        if self.indices.shape[0] < total:
-            self.indices = np.empty(int(total * 1.25) + 16, dtype=np.int32)
-        call(True)
+        chunk = self.chunk
+        nch = max((n + chunk - 1) // chunk, 1)
+        counts = self._buffer("counts", n, np.int64)[:n]
+        upper_rel = self._buffer("upper_rel", n, np.int64)[:n]
+        need = self._buffer("need", nch, np.int64)[:nch]
+        sdims = np.ascontiguousarray(dims[axes])
+        while True:  # one sweep, unless the room per particle (cap) was too small
+            cap = self._cap
+            if self.indices.shape[0] < nch * (chunk * cap + 1):
+                self.indices = np.empty(nch * (chunk * cap + 1), dtype=np.int32)
+            bad = kernel(x, self.cutoff, key, start, sdims, r, chunk, cap, self.indices, counts,
+                         upper_rel, need)
+            # next time: room for the fullest chunk, with a margin
+            self._cap = int(np.ceil(1.1 * int(need.max(initial=0)) / chunk)) + 2
+            if bad == 0:
+                break
+            self.overflows += 1
+        pack_chunks(self.indices, counts, upper_rel, chunk, cap, self.offsets, self.upper)
         # slabs 2r cells of the slowest axis thick (two cutoffs): a slab's particles reach r
         # cells into each neighbour slab, so slabs of one parity never share a particle
         per_slab = int(np.prod(dims[axes[1:]])) * 2 * r

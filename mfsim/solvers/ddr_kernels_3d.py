@@ -1,0 +1,312 @@
+"""The pair passes of :mod:`mfsim.solvers.ddr_kernels`, written out for three dimensions.
+
+Same signatures, same visiting order and the same arithmetic in the same order as the
+dimension-generic kernels (which stay the reference, and what 2D scenes run), so results are
+identical: ``tests/test_kernels_3d.py`` checks them bit for bit on random 3D scenes. What
+differs is only how the work reaches the machine:
+
+* x_i (and v_i in the impulse passes) lives in registers for the whole row: the generic
+  kernels re-read it from memory after every write to x_j or v_j, because the compiler cannot
+  rule out j == i;
+* relaxation takes each row in two branch-free sweeps (density, then displacement): a
+  candidate beyond h gets weight max(1 - r/h, 0) = 0 and moves nothing, where the generic
+  kernel skips it with a branch that mispredicts for about half of the candidates; and the
+  per-fluid rest-density sum of eq. (3) is gathered in the density sweep.
+
+Measured on 89k cell-sorted particles of three_fluids (one thread, same call, same input):
+relaxation 2.1x faster than the generic kernel (``scripts/bench_run.py`` has the whole-step
+figures).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from mfsim.solvers.ddr_kernels import _COINCIDENT
+
+
+# ----------------------------------------------------------------- pair impulses
+@numba.njit(cache=True)
+def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i1):
+    """Sakamoto eqs. (5)-(6), 3D; see :func:`mfsim.solvers.ddr_kernels.interface_impulses`."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r2 = t0 * t0 + t1 * t1 + t2 * t2
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            lj = labels[j]
+            s = 1.0 if li == lj else -1.0
+            mag = 0.5 * kint[li, lj] * s * (1.0 - r / h) * dt / r
+            vi0 += mag * t0
+            vi1 += mag * t1
+            vi2 += mag * t2
+            v[j, 0] -= mag * t0
+            v[j, 1] -= mag * t1
+            v[j, 2] -= mag * t2
+        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@numba.njit(cache=True)
+def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
+    """Sakamoto eq. (5) with one fluid, 3D."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r2 = t0 * t0 + t1 * t1 + t2 * t2
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            mag = 0.5 * k * (1.0 - r / h) * dt / r
+            vi0 += mag * t0
+            vi1 += mag * t1
+            vi2 += mag * t2
+            v[j, 0] -= mag * t0
+            v[j, 1] -= mag * t1
+            v[j, 2] -= mag * t2
+        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@numba.njit(cache=True)
+def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
+    """Per-fluid viscosity, Sakamoto eqs. (7)-(8), 3D."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r2 = t0 * t0 + t1 * t1 + t2 * t2
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
+            u /= r
+            if u <= 0.0:
+                continue
+            lj = labels[j]
+            sa = 0.5 * (alpha[li] + alpha[lj])
+            sb = 0.5 * (beta[li] + beta[lj])
+            mag = 0.5 * dt * (1.0 - r / h) * (sa * u + sb * u * u) / r
+            vi0 -= mag * t0
+            vi1 -= mag * t1
+            vi2 -= mag * t2
+            v[j, 0] += mag * t0
+            v[j, 1] += mag * t1
+            v[j, 2] += mag * t2
+        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@numba.njit(cache=True)
+def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
+    """Clavet 2005 Algorithm 5 (applyViscosity), 3D."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r2 = t0 * t0 + t1 * t1 + t2 * t2
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
+            u /= r
+            if u <= 0.0:
+                continue
+            mag = 0.5 * dt * (1.0 - r / h) * (alpha * u + beta * u * u) / r
+            vi0 -= mag * t0
+            vi1 -= mag * t1
+            vi2 -= mag * t2
+            v[j, 0] += mag * t0
+            v[j, 1] += mag * t1
+            v[j, 2] += mag * t2
+        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+# ----------------------------------------------------------------- relaxation
+@numba.njit(cache=True)
+def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf):
+    """Clavet's displacements over row [o, e) of i, branch-free (candidates beyond h have
+    weight 0); x_j moves at once, x_i after the row (Clavet 2005 Algorithm 2)."""
+    rmin = _COINCIDENT * h
+    half_dt2 = 0.5 * dt * dt
+    d0 = 0.0
+    d1 = 0.0
+    d2 = 0.0
+    for p in range(o, e):
+        r = rbuf[p - o]
+        j = indices[p]
+        w = max(1.0 - r / h, 0.0)
+        mag = half_dt2 * (pressure * w + pressure_near * w * w)
+        if r < rmin:
+            # coincident: no direction; separate along axis 0 by index order (deterministic)
+            s = 1.0 if j > i else -1.0
+            x[j, 0] += s * mag
+            d0 -= s * mag
+            continue
+        m = mag / r
+        dd0 = m * (x[j, 0] - xi0)
+        dd1 = m * (x[j, 1] - xi1)
+        dd2 = m * (x[j, 2] - xi2)
+        x[j, 0] += dd0
+        x[j, 1] += dd1
+        x[j, 2] += dd2
+        d0 -= dd0
+        d1 -= dd1
+        d2 -= dd2
+    x[i, 0] = xi0 + d0
+    x[i, 1] = xi1 + d1
+    x[i, 2] = xi2 + d2
+
+
+@numba.njit(cache=True)
+def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i0, i1):
+    """Multi-fluid double density relaxation, Sakamoto eqs. (1)-(4), 3D; see
+    :func:`mfsim.solvers.ddr_kernels.relax_multi`."""
+    rbuf = np.empty(64)
+    for i in range(i0, i1):
+        o, e = offsets[i], offsets[i + 1]
+        if e - o > rbuf.shape[0]:
+            rbuf = np.empty(2 * (e - o))
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        rho = 0.0
+        rho_near = 0.0
+        mix = 0.0
+        for p in range(o, e):  # eqs. (1)-(2) and the rest-density sum of eq. (3)
+            j = indices[p]
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+            rbuf[p - o] = r
+            w = max(1.0 - r / h, 0.0)
+            rho += w * w
+            rho_near += w * w * w
+            mix += w * w * rho0[labels[j]]
+        if rho == 0.0:
+            continue
+        kt = ktension[labels[i]]
+        _displace_row(x, i, xi0, xi1, xi2, kt * k * (rho - mix / rho), kt * k_near * rho_near,
+                      h, dt, o, e, indices, rbuf)
+
+
+@numba.njit(cache=True)
+def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
+    """Clavet 2005 Algorithm 2 (doubleDensityRelaxation), one fluid, 3D."""
+    rbuf = np.empty(64)
+    for i in range(i0, i1):
+        o, e = offsets[i], offsets[i + 1]
+        if e - o > rbuf.shape[0]:
+            rbuf = np.empty(2 * (e - o))
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        rho = 0.0
+        rho_near = 0.0
+        for p in range(o, e):  # eqs. (1)-(2)
+            j = indices[p]
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+            rbuf[p - o] = r
+            w = max(1.0 - r / h, 0.0)
+            rho += w * w
+            rho_near += w * w * w
+        _displace_row(x, i, xi0, xi1, xi2, k * (rho - rho0), k_near * rho_near, h, dt, o, e,
+                      indices, rbuf)
+
+
+# ----------------------------------------------------------------- slab drivers (parallel)
+# As in ddr_kernels: even slabs in parallel, then odd ones.
+@numba.njit(cache=True, parallel=True)
+def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper, slabs):
+    m = slabs.shape[0] - 1
+    for parity in range(2):
+        for t in numba.prange((m - parity + 1) // 2):
+            s = 2 * t + parity
+            interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s],
+                               slabs[s + 1])
+
+
+@numba.njit(cache=True, parallel=True)
+def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs):
+    m = slabs.shape[0] - 1
+    for parity in range(2):
+        for t in numba.prange((m - parity + 1) // 2):
+            s = 2 * t + parity
+            cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1])
+
+
+@numba.njit(cache=True, parallel=True)
+def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs):
+    m = slabs.shape[0] - 1
+    for parity in range(2):
+        for t in numba.prange((m - parity + 1) // 2):
+            s = 2 * t + parity
+            viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper,
+                               slabs[s], slabs[s + 1])
+
+
+@numba.njit(cache=True, parallel=True)
+def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs):
+    m = slabs.shape[0] - 1
+    for parity in range(2):
+        for t in numba.prange((m - parity + 1) // 2):
+            s = 2 * t + parity
+            viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
+                                      slabs[s], slabs[s + 1])
+
+
+@numba.njit(cache=True, parallel=True)
+def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs):
+    m = slabs.shape[0] - 1
+    for parity in range(2):
+        for t in numba.prange((m - parity + 1) // 2):
+            s = 2 * t + parity
+            relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs[s],
+                        slabs[s + 1])
+
+
+@numba.njit(cache=True, parallel=True)
+def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs):
+    m = slabs.shape[0] - 1
+    for parity in range(2):
+        for t in numba.prange((m - parity + 1) // 2):
+            s = 2 * t + parity
+            relax_single(x, rho0, k, k_near, h, dt, offsets, indices, slabs[s], slabs[s + 1])

@@ -1,0 +1,89 @@
+"""The 3D pair kernels give exactly what the dimension-generic reference kernels give.
+
+:mod:`mfsim.solvers.ddr_kernels_3d` promises the same visiting order and the same arithmetic
+in the same order, so the comparison is bit for bit (``assert_array_equal``), on random
+clustered 3D particles with several fluids, coincident pairs, and candidates beyond h (the
+skin), both over plain index ranges and through the slab drivers.
+"""
+
+import numpy as np
+import pytest
+
+from mfsim.solvers import ddr_kernels as K
+from mfsim.solvers import ddr_kernels_3d as K3
+from mfsim.solvers.neighbours import NeighbourList, SortedNeighbourList
+
+
+def scene(seed, n=700, sorted_lists=False, extent=(4.0, 4.0, 4.0)):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0.0, extent, size=(n, 3))
+    x[:40] = x[40:80] + rng.normal(0.0, 0.05, (40, 3))  # a dense clump
+    x[5] = x[6]  # one coincident pair
+    v = rng.normal(0.0, 0.3, size=(n, 3))
+    labels = rng.integers(0, 3, n).astype(np.int32)
+    nb = (SortedNeighbourList if sorted_lists else NeighbourList)(1.0, 0.3)
+    if sorted_lists:
+        perm = nb.refresh(x)
+        v, labels = v[perm].copy(), labels[perm].copy()
+    else:
+        nb.build(x)
+    return x, v, labels, nb
+
+
+FLUIDS = dict(rho0=np.array([4.0, 2.5, 1.0]), kt=np.array([1.0, 0.7, 1.3]),
+              kint=np.array([[0.3, 0.2, 0.1], [0.2, 0.5, 0.4], [0.1, 0.4, 0.2]]),
+              alpha=np.array([0.2, 0.4, 0.1]), beta=np.array([0.1, 0.3, 0.0]))
+
+
+def impulse_calls(x, labels, nb, f=FLUIDS):
+    """(name, args before the lists) of every impulse kernel."""
+    return [
+        ("interface_impulses", (labels, f["kint"], 1.0, 0.05)),
+        ("cohesion_impulses", (0.4, 1.0, 0.05)),
+        ("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
+        ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05)),
+    ]
+
+
+def relax_calls(labels, f=FLUIDS):
+    return [
+        ("relax_multi", (labels, f["rho0"], f["kt"], 0.3, 0.6, 1.0, 0.2)),
+        ("relax_single", (4.0, 0.3, 0.6, 1.0, 0.2)),
+    ]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_impulses_equal_the_generic_kernels(seed):
+    x, v, labels, nb = scene(seed)
+    for name, args in impulse_calls(x, labels, nb):
+        a, b = v.copy(), v.copy()
+        getattr(K, name)(x, a, *args, nb.offsets, nb.indices, nb.upper, 0, len(x))
+        getattr(K3, name)(x, b, *args, nb.offsets, nb.indices, nb.upper, 0, len(x))
+        assert np.abs(a - v).max() > 1e-3, name  # the pass did something
+        np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_relaxation_equals_the_generic_kernels(seed):
+    x, _, labels, nb = scene(seed)
+    for name, args in relax_calls(labels):
+        a, b = x.copy(), x.copy()
+        getattr(K, name)(a, *args, nb.offsets, nb.indices, 0, len(x))
+        getattr(K3, name)(b, *args, nb.offsets, nb.indices, 0, len(x))
+        assert np.abs(a - x).max() > 1e-3, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_slab_drivers_equal_the_generic_ones():
+    x, v, labels, nb = scene(3, n=1500, sorted_lists=True, extent=(14.0, 3.0, 3.0))
+    assert len(nb.slabs) - 1 >= 3
+    for name, args in impulse_calls(x, labels, nb):
+        a, b = v.copy(), v.copy()
+        getattr(K, name + "_slabs")(x, a, *args, nb.offsets, nb.indices, nb.upper, nb.slabs)
+        getattr(K3, name + "_slabs")(x, b, *args, nb.offsets, nb.indices, nb.upper, nb.slabs)
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    for name, args in relax_calls(labels):
+        a, b = x.copy(), x.copy()
+        getattr(K, name + "_slabs")(a, *args, nb.offsets, nb.indices, nb.slabs)
+        getattr(K3, name + "_slabs")(b, *args, nb.offsets, nb.indices, nb.slabs)
+        np.testing.assert_array_equal(a, b, err_msg=name)
