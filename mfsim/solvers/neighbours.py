@@ -168,40 +168,55 @@ def sorted_lists_3d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts,
                     need):
     """Verlet lists of cell-sorted 3D particles, one sweep (see the comment above).
 
-    dims (3,): cells per sorted axis (axis 2 fastest). Fills counts (n,) row lengths, upper_rel (n,)
-    the position in the row of its first j > i, need (nchunks,) each chunk's total; rows of
-    chunk c start at c*(chunk*cap + 1) in indices. Returns the number of chunks that did not fit.
+    dims (3,): cells per sorted axis (axis 2 fastest). Fills counts (n,) row lengths,
+    upper_rel (n,) the position in the row of its first j > i, need (nchunks,) each chunk's
+    total; rows of chunk c start at c*(chunk*cap + 1) in indices. Returns the number of chunks
+    that did not fit. Consecutive particles of one cell share its runs (worked out once per
+    cell; empty runs dropped).
     """
     n = x.shape[0]
     c2 = cutoff * cutoff
     d0, d1, d2 = dims[0], dims[1], dims[2]
     nch = (n + chunk - 1) // chunk
+    w = 2 * r + 1
     for c in numba.prange(nch):
+        run_lo = np.empty(w * w, dtype=np.int64)
+        run_hi = np.empty(w * w, dtype=np.int64)
+        nrun = 0
+        last = -1
         base = c * (chunk * cap + 1)
         limit = base + chunk * cap  # the region's last slot is a sink for rejected writes
         p = base
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             cc = key[i]
-            k2 = cc % d2
-            t = cc // d2
-            k1 = t % d1
-            k0 = t // d1
+            if cc != last:  # a new cell: its (2r+1)^2 runs along the fastest axis
+                last = cc
+                k2 = cc % d2
+                t = cc // d2
+                k1 = t % d1
+                k0 = t // d1
+                z0 = max(k2 - r, 0)
+                z1 = min(k2 + r, d2 - 1)
+                nrun = 0
+                for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
+                    for a1 in range(max(k1 - r, 0), min(k1 + r + 1, d1)):
+                        rb = (a0 * d1 + a1) * d2
+                        if start[rb + z1 + 1] > start[rb + z0]:
+                            run_lo[nrun] = start[rb + z0]
+                            run_hi[nrun] = start[rb + z1 + 1]
+                            nrun += 1
             xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
             row0 = p
             below = 0
-            z0 = max(k2 - r, 0)
-            z1 = min(k2 + r, d2 - 1)
-            for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
-                for a1 in range(max(k1 - r, 0), min(k1 + r + 1, d1)):
-                    rb = (a0 * d1 + a1) * d2
-                    for j in range(start[rb + z0], start[rb + z1 + 1]):
-                        t0 = x[j, 0] - xi0
-                        t1 = x[j, 1] - xi1
-                        t2 = x[j, 2] - xi2
-                        hit = (t0 * t0 + t1 * t1 + t2 * t2 < c2) & (j != i)
-                        indices[min(p, limit)] = j  # branch-free: kept only if p advances
-                        p += hit
-                        below += hit & (j < i)
+            for q in range(nrun):
+                for j in range(run_lo[q], run_hi[q]):
+                    t0 = x[j, 0] - xi0
+                    t1 = x[j, 1] - xi1
+                    t2 = x[j, 2] - xi2
+                    hit = (t0 * t0 + t1 * t1 + t2 * t2 < c2) & (j != i)
+                    indices[min(p, limit)] = j  # branch-free: kept only if p advances
+                    p += hit
+                    below += hit & (j < i)
             counts[i] = p - row0
             upper_rel[i] = below
         need[c] = p - base
@@ -220,22 +235,35 @@ def sorted_lists_2d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts,
     c2 = cutoff * cutoff
     d0, d1 = dims[0], dims[1]
     nch = (n + chunk - 1) // chunk
+    w = 2 * r + 1
     for c in numba.prange(nch):
+        run_lo = np.empty(w, dtype=np.int64)
+        run_hi = np.empty(w, dtype=np.int64)
+        nrun = 0
+        last = -1
         base = c * (chunk * cap + 1)
-        limit = base + chunk * cap  # the region's last slot is a sink for rejected writes
+        limit = base + chunk * cap
         p = base
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             cc = key[i]
-            k1 = cc % d1
-            k0 = cc // d1
+            if cc != last:
+                last = cc
+                k1 = cc % d1
+                k0 = cc // d1
+                z0 = max(k1 - r, 0)
+                z1 = min(k1 + r, d1 - 1)
+                nrun = 0
+                for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
+                    rb = a0 * d1
+                    if start[rb + z1 + 1] > start[rb + z0]:
+                        run_lo[nrun] = start[rb + z0]
+                        run_hi[nrun] = start[rb + z1 + 1]
+                        nrun += 1
             xi0, xi1 = x[i, 0], x[i, 1]
             row0 = p
             below = 0
-            z0 = max(k1 - r, 0)
-            z1 = min(k1 + r, d1 - 1)
-            for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
-                rb = a0 * d1
-                for j in range(start[rb + z0], start[rb + z1 + 1]):
+            for q in range(nrun):
+                for j in range(run_lo[q], run_hi[q]):
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
                     hit = (t0 * t0 + t1 * t1 < c2) & (j != i)
