@@ -45,7 +45,7 @@ class Simulation:
         """Advance n steps (checking the guards after each); returns self."""
         for _ in range(n):
             self.solver.step()
-            self._guard.check(self.solver.x, self.solver.v, self.solver.step_index)
+            self._guard.check(*self.solver.active_state(), self.solver.step_index)
         return self
 
     @property
@@ -70,6 +70,17 @@ class Simulation:
     def labels(self) -> np.ndarray:
         """(n,) fluid index of each particle, seeding order (a copy)."""
         return np.array(self.solver.frame_arrays()[2])
+
+    @property
+    def active(self) -> np.ndarray:
+        """(n,) bool, seeding order: False for particles that left through an open side
+        (``[domain] open``; their positions and velocities stay where they left)."""
+        return self.solver.active_mask()
+
+    @property
+    def n_active(self) -> int:
+        """Particles still in the simulation."""
+        return int(self.solver.n_active)
 
     @property
     def fluid_names(self) -> list[str]:

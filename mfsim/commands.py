@@ -74,11 +74,20 @@ def info_command(path: str) -> None:
                    f"status: {run.status}")
         click.echo(f"  plan: {at.get('plan', '')}")
         last = run.frame(run.n_frames - 1) if run.n_frames else None
-        counts = np.bincount(last.labels, minlength=len(run.fluid_names)) if last else None
+        # particles per fluid still in the simulation in the last frame
+        counts = (np.bincount(last.labels[last.active], minlength=len(run.fluid_names))
+                  if last else None)
         for k, name in enumerate(run.fluid_names):
             row = run.fluids[k]
             extra = f", {int(counts[k])} particles" if counts is not None else ""
             click.echo(f"  fluid {k} {name}: rest_density {float(row['rest_density']):g}{extra}")
+        if run.has_active:
+            sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
+            if last is not None:
+                click.echo(f"  outflow: open at {sides}; {last.n_active} of {n} particles remain "
+                           f"in the last frame (step {last.step}), {n - last.n_active} left")
+            else:
+                click.echo(f"  outflow: open at {sides}")
         if run.n_frames:
             first = run.frame(0)
             click.echo(f"  frames: {run.n_frames}, steps {first.step}..{last.step}, "
@@ -121,7 +130,10 @@ def schema_command(output: str | None) -> None:
 @click.option("--axes", default="xy", show_default=True,
               help="3D: the two axes to project onto (xy, xz, zy...).")
 def preview_command(path: str, frame_index: int, output: str, axes: str) -> None:
-    """Draw one frame of an mfsim run file as a PNG (2D scatter, or a 3D projection)."""
+    """Draw one frame of an mfsim run file as a PNG (2D scatter, or a 3D projection).
+
+    Particles that left the simulation through an open side are not drawn.
+    """
     try:
         import matplotlib
 
@@ -144,14 +156,14 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         ia, ib = names.index(axes[0]), names.index(axes[1])
         if max(ia, ib) >= run.dimensions:
             raise InputError(f"--axes: {axes!r} needs 3D frames; this file is 2D")
-        x = fr.positions
+        x, labels = fr.positions[fr.active], fr.labels[fr.active]  # not those that left
         lo, hi = run.domain_min, run.domain_max
         fig, ax = plt.subplots(figsize=(6, 6 * (hi[ib] - lo[ib]) / max(hi[ia] - lo[ia], 1e-9)),
                                dpi=120)
         # draw the deepest particles first so the nearest show (3D projection)
         depth = x[:, 3 - ia - ib] if run.dimensions == 3 else np.zeros(len(x))
         order = np.argsort(depth, kind="stable")
-        colors = run.fluid_colors[fr.labels[order]]
+        colors = run.fluid_colors[labels[order]]
         ax.scatter(x[order, ia], x[order, ib], c=colors, s=6, linewidths=0)
         for f, name in enumerate(run.fluid_names):
             ax.scatter([], [], c=[run.fluid_colors[f]], s=20, label=name)
@@ -161,7 +173,9 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         ax.set_xlabel(axes[0])
         ax.set_ylabel(axes[1])
         ax.legend(loc="upper right", fontsize=8)
-        ax.set_title(f"{Path(path).name}: step {fr.step}, t = {fr.time:g}")
+        gone = fr.labels.shape[0] - fr.n_active
+        ax.set_title(f"{Path(path).name}: step {fr.step}, t = {fr.time:g}"
+                     + (f" ({gone} particles left)" if gone else ""))
         fig.tight_layout()
         fig.savefig(output)
         plt.close(fig)

@@ -329,6 +329,13 @@ def _frame_arrays(solver):
     return solver.x, solver.v, solver.labels
 
 
+def _active_state(solver):
+    """(x, v) of the particles still in the simulation, for the guards."""
+    if hasattr(solver, "active_state"):
+        return solver.active_state()
+    return solver.x, solver.v
+
+
 def _can_checkpoint(solver) -> bool:
     return callable(getattr(solver, "state", None)) and callable(getattr(solver, "set_state", None))
 
@@ -381,9 +388,11 @@ def run_scene(
         raise InputError(f"{out}: cannot resume: solver {scene.simulation.solver!r} has no "
                          "state()/set_state() (checkpoints unsupported)")
     n_frames_planned = frames_planned(steps, every)
+    store_active = arrays.has_open_sides  # frames/active: only when particles can leave
     if not resuming:
         item = np.dtype(scene.output.precision).itemsize
-        per_frame = n * (arrays.d * item * (2 if scene.output.velocities else 1) + 1) + 16
+        per_frame = n * (arrays.d * item * (2 if scene.output.velocities else 1) + 1
+                         + (1 if store_active else 0)) + 16
         check_disk(out, n_frames_planned * per_frame + 2 * n * (arrays.d * 32 + 32))
     counts = ", ".join(
         f"{name} {int((arrays.labels == k).sum())}" for k, name in enumerate(arrays.fluid_names)
@@ -439,7 +448,7 @@ def run_scene(
             writer = FrameWriter.create(
                 out, meta, _fluid_columns(arrays), n_particles=n, dimensions=arrays.d,
                 frames=n_frames_planned, precision=scene.output.precision,
-                store_velocities=scene.output.velocities,
+                store_velocities=scene.output.velocities, store_active=store_active,
                 state_template=solver.state() if checkpoints else None,
             )
             start = 0
@@ -454,7 +463,8 @@ def run_scene(
 
             if not resuming:
                 x, v, lab = _frame_arrays(solver)
-                writer.write_frame(0, 0.0, x, v, lab)
+                writer.write_frame(0, 0.0, x, v, lab,
+                                   active=solver.active_mask() if store_active else None)
                 checkpoint(0)
                 writer.publish()
                 write_xdmf(out, h5file=writer.file)
@@ -470,6 +480,10 @@ def run_scene(
         f"wrote {frames} frames to {out} in {seconds:.1f} s "
         f"({result.particle_steps_per_second:.3g} particle-steps/s)"
     )
+    if store_active:
+        left = n - int(getattr(solver, "n_active", n))
+        say(f"outflow: {left} of {n} particles left through {', '.join(arrays.open_side_names())}"
+            f"; {n - left} remain")
     if verbose and getattr(solver, "pass_seconds", None) and steps > start:
         total = sum(solver.pass_seconds.values()) or 1.0
         split = ", ".join(f"{k} {v / (steps - start) * 1e3:.3g} ms ({100 * v / total:.0f} %)"
@@ -485,6 +499,7 @@ def run_scene(
 def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every, checkpoint,
           progress, after_step, last_ck, timed=False) -> float:
     n = solver.x.shape[0]
+    store_active = writer.active is not None
     bar = tqdm(total=steps, initial=start, unit="step", disable=not progress,
                dynamic_ncols=True, mininterval=0.5, leave=False)
     t_loop = time.perf_counter()
@@ -493,10 +508,11 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
     try:
         for s in range(start + 1, steps + 1):
             solver.step(timed=timed)
-            guard.check(solver.x, solver.v, s)
+            guard.check(*_active_state(solver), s)
             if frame_index(s, steps, every) is not None:
                 x, v, lab = _frame_arrays(solver)
-                writer.write_frame(s, solver.time, x, v, lab)
+                writer.write_frame(s, solver.time, x, v, lab,
+                                   active=solver.active_mask() if store_active else None)
                 now = time.perf_counter()
                 if s == steps or now - t_index > 1.0:  # the XDMF index, at most once a second
                     write_xdmf(out, h5file=writer.file)
@@ -524,8 +540,12 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
         text, ids = str(exc), exc.particles
         if hasattr(solver, "frame_arrays"):  # name particles by seeding index, as frames do
             x, v, _ = solver.frame_arrays()
+            names = None
+            if getattr(solver, "n_active", n) < n:  # only those still in the simulation
+                names = np.flatnonzero(solver.active_mask())
+                x, v = x[names], v[names]
             try:
-                guard.check(x, v, exc.step)
+                guard.check(x, v, exc.step, names)
             except BlowUpError as again:
                 text, ids = str(again), again.particles
         writer.set_status(f"failed: {text}")

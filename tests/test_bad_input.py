@@ -24,6 +24,7 @@ from hypothesis import strategies as st
 
 from mfsim.cli import main
 from mfsim.config import scene_from_dict
+from mfsim.config.schema import SIDES
 from mfsim.errors import BlowUpError, InputError
 
 CORPUS = sorted((Path(__file__).parent / "bad_scenes").glob("*.toml"))
@@ -110,8 +111,9 @@ _BAD_VALUES = [0.0, -1.0, float("nan"), float("inf"), "1.0", True, [1.0], None, 
 
 @st.composite
 def scenes(draw):
-    """A valid small scene, then (half the time) one corruption: a bad value for a random
-    key, an unknown key, a block leaving the domain, an unknown fluid, a wrong-length vector."""
+    """A valid small scene (some with open sides, so particles may leave), then (half the time)
+    one corruption: a bad value for a random key, an unknown key, a block leaving the domain,
+    an unknown fluid, a wrong-length vector, a side that is not one of the domain's."""
     d = draw(st.sampled_from([2, 3]))
     size = [draw(st.floats(1.0, 3.0)) for _ in range(d)]
     h = draw(st.floats(0.5, 1.5))
@@ -125,7 +127,9 @@ def scenes(draw):
         "ddr": {"stiffness": draw(st.floats(0.0, 2.0)),
                 "near_stiffness": draw(st.floats(0.0, 3.0)),
                 "interface_strength": draw(st.sampled_from([0.0, 0.3, 1.0]))},
-        "domain": {"min": [0.0] * d, "max": size},
+        "domain": {"min": [0.0] * d, "max": size,
+                   "open": draw(st.lists(st.sampled_from(SIDES[:2 * d]), unique=True,
+                                         max_size=2 * d))},
         "fluids": [{"name": n, "rest_density": draw(st.floats(0.5, 5.0)),
                     "viscosity": draw(st.sampled_from([0.0, 0.1, 1.0])),
                     "tension": draw(st.floats(0.0, 2.0))} for n in names],
@@ -142,7 +146,7 @@ def scenes(draw):
             blk["velocity"] = [draw(st.floats(-1.0, 1.0)) for _ in range(d)]
         sc["blocks"].append(blk)
     kind = draw(st.sampled_from(["none"] * 6 + ["value", "unknown", "outside", "fluid",
-                                                 "length"]))
+                                                 "length", "side"]))
     if kind == "value":
         table = draw(st.sampled_from(["simulation", "ddr", "output"]))
         key = draw(st.sampled_from(sorted(sc[table])))
@@ -155,6 +159,8 @@ def scenes(draw):
         sc["blocks"][-1]["fluid"] = "nope"
     elif kind == "length":
         sc["domain"]["max"] = size + [1.0]
+    elif kind == "side":
+        sc["domain"]["open"].append(draw(st.sampled_from(["top", "x_max", "z_min", "w_max"])))
     return sc
 
 

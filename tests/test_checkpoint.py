@@ -45,6 +45,15 @@ def _scene(base2d, order="sequential", steps=30):
     return d
 
 
+def _open_scene(base2d, order="sequential", steps=30):
+    """_scene with open sides (issue 7) that particles cross from step ~10 on."""
+    d = _scene(base2d, order, steps)
+    d["domain"]["open"] = ["x_max", "y_min"]
+    for blk in d["blocks"]:
+        blk["velocity"] = [0.2, -0.5]
+    return d
+
+
 def _frames(path):
     with open_run(path) as run:
         return [run.frame(k) for k in range(run.n_frames)], run.status
@@ -60,6 +69,7 @@ def _assert_same_frames(a, b):
         assert np.array_equal(x.positions, y.positions), f"frame {x.index} positions"
         assert np.array_equal(x.velocities, y.velocities), f"frame {x.index} velocities"
         assert np.array_equal(x.labels, y.labels)
+        assert np.array_equal(x.active, y.active), f"frame {x.index} active"
 
 
 class _Die(Exception):
@@ -73,9 +83,10 @@ def _die_at(step):
     return hook
 
 
+@pytest.mark.parametrize("open_sides", [False, True], ids=["closed", "open"])
 @pytest.mark.parametrize("order", ["parallel", "sequential"])
-def test_resume_is_bit_identical(tmp_path, base2d, order):
-    sc = scene_from_dict(_scene(base2d, order))
+def test_resume_is_bit_identical(tmp_path, base2d, order, open_sides):
+    sc = scene_from_dict((_open_scene if open_sides else _scene)(base2d, order))
     ref, cut = tmp_path / "ref.h5", tmp_path / "cut.h5"
     run_scene(sc, ref, progress=False)
     with pytest.raises(_Die):
@@ -83,6 +94,8 @@ def test_resume_is_bit_identical(tmp_path, base2d, order):
     with open_run(cut) as run:
         assert run.status == "running" and run.checkpoint_steps() == [21, 14]
         assert run.n_frames == 9  # steps 0, 3, ..., 24
+        if open_sides:  # particles left before the checkpoint the run resumes from
+            assert run.frame(7).n_active < run.attrs["n_particles"]
     res = resume_run(cut, progress=False)
     assert res.resumed_from == 21 and res.steps == 9
     _assert_same_frames(ref, cut)
@@ -172,12 +185,15 @@ run_scene(scene, sys.argv[2], progress=False, after_step=hook)
 """
 
 
-@pytest.mark.parametrize("mode,when,ck_step", [("step", 19, 14), ("ckpt", 5, 7)],
-                         ids=["sigkill-after-step-19", "sigkill-inside-checkpoint-of-step-14"])
-def test_sigkill_subprocess_then_resume(tmp_path, base2d, mode, when, ck_step):
+@pytest.mark.parametrize("mode,when,ck_step,open_sides",
+                         [("step", 19, 14, False), ("ckpt", 5, 7, False), ("step", 19, 14, True)],
+                         ids=["sigkill-after-step-19", "sigkill-inside-checkpoint-of-step-14",
+                              "sigkill-after-step-19-open-sides"])
+def test_sigkill_subprocess_then_resume(tmp_path, base2d, mode, when, ck_step, open_sides):
     """A real SIGKILL; in the second case between the arrays and the record of the checkpoint
-    of step 14 (fsync calls: 1-2 step 0, 3-4 step 7, 5 = step 14's arrays)."""
-    d = _scene(base2d)
+    of step 14 (fsync calls: 1-2 step 0, 3-4 step 7, 5 = step 14's arrays); in the third with
+    open sides that particles have left through."""
+    d = (_open_scene if open_sides else _scene)(base2d)
     sc = scene_from_dict(d)
     ref, out = tmp_path / "ref.h5", tmp_path / "k.h5"
     run_scene(sc, ref, progress=False)
@@ -318,12 +334,16 @@ def test_interrupt_exception_carries_exit_code():
     assert e.exit_code == 143 and RunInterrupted("x", signal.SIGINT, 3).exit_code == 130
 
 
-def test_sph_resume_is_bit_identical(tmp_path, base2d):
+@pytest.mark.parametrize("open_sides", [False, True], ids=["closed", "open"])
+def test_sph_resume_is_bit_identical(tmp_path, base2d, open_sides):
     """The SPH baseline checkpoints through the same state() / set_state() interface."""
-    d = _scene(base2d, "sequential")
+    d = (_open_scene if open_sides else _scene)(base2d, "sequential")
     d["simulation"]["solver"] = "sph"
     d["simulation"]["dt"] = 0.01
     d["sph"] = {"stiffness": 20.0, "viscosity": 0.5}
+    if open_sides:  # as fast per step as in _open_scene at dt = 0.2
+        for blk in d["blocks"]:
+            blk["velocity"] = [4.0, -10.0]
     sc = scene_from_dict(d)
     ref, cut = tmp_path / "ref.h5", tmp_path / "cut.h5"
     run_scene(sc, ref, progress=False)
@@ -331,4 +351,7 @@ def test_sph_resume_is_bit_identical(tmp_path, base2d):
         run_scene(sc, cut, progress=False, after_step=_die_at(25))
     res = resume_run(cut, progress=False)
     assert res.resumed_from == 21
+    if open_sides:
+        with open_run(cut) as run:
+            assert run.frame(7).n_active < run.attrs["n_particles"]
     _assert_same_frames(ref, cut)

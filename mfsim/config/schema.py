@@ -159,11 +159,25 @@ class SPH(_Strict):
     )
 
 
+#: names of the box sides ``[domain] open`` may list (z_* only in 3D)
+SIDES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
+
+
 class Domain(_Strict):
-    """``[domain]``: the closed box container."""
+    """``[domain]``: the box container; closed on every side unless ``open`` lists some."""
 
     min: Vector
     max: Vector
+    open: list[str] = Field(
+        default_factory=list,
+        description="Sides of the box that are open (outflow): any of x_min, x_max, y_min, "
+        "y_max, and z_min, z_max in 3D. A particle that crosses an open side leaves the "
+        "simulation for good: from that step on it no longer interacts, is not projected or "
+        "checked by the guards, and its last position is kept (frozen) in later frames. "
+        "Default: none (a closed box).",
+        json_schema_extra={"items": {"type": "string", "enum": list(SIDES)},
+                           "uniqueItems": True},
+    )
 
 
 class Obstacle(_Strict):
@@ -266,6 +280,17 @@ class Scene(_Strict):
                     f"domain.max[{a}]: must be greater than domain.min[{a}] "
                     f"({self.domain.max[a]} <= {self.domain.min[a]})"
                 )
+
+        allowed = ", ".join(SIDES[:2 * d])
+        for k, side in enumerate(self.domain.open):
+            if side not in SIDES:
+                raise ValueError(f"domain.open: unknown side {side!r} (allowed: {allowed})")
+            if SIDES.index(side) >= 2 * d:
+                raise ValueError(f"domain.open: {side!r} is not a side of a {d}D domain "
+                                 f"(allowed: {allowed})")
+            if side in self.domain.open[:k]:
+                raise ValueError(f"domain.open: side {side!r} is listed twice "
+                                 f"(allowed: {allowed})")
 
         names = [f.name for f in self.fluids]
         for i, n in enumerate(names):

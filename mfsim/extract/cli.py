@@ -129,8 +129,9 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
 
     One mesh per interface pair and frame, e.g. 0040_water-oil.obj, 0040_water-air.vtu, all
     sharing their junction vertices exactly; normals point from the first-named side to the
-    second (fluids in file order, empty space last). OBJ files use materials.mtl (one material
-    per fluid in its colour, one for empty space) and their first side's material.
+    second (fluids in file order, empty space last). Particles that left the simulation
+    through an open side (/frames/active) are left out. OBJ files use materials.mtl (one
+    material per fluid in its colour, one for empty space) and their first side's material.
     """
     from mfsim.extract import writers
     from mfsim.extract.mesh import check_interfaces, quality_histogram
@@ -183,7 +184,10 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
         for k in indices:
             fr = run.frame(k)
             t0 = time.perf_counter()
-            res = extract_frame(fr.positions, fr.labels, nf, run.kernel_radius, grid,
+            # particles that left through an open side contribute nothing
+            pos, lab = ((fr.positions, fr.labels) if fr.n_active == fr.labels.shape[0]
+                        else (fr.positions[fr.active], fr.labels[fr.active]))
+            res = extract_frame(pos, lab, nf, run.kernel_radius, grid,
                                 threshold=thr, midpoint=(vertices == "midpoint"),
                                 relax=relax, smooth_iterations=smooth)
             thr = res.threshold  # auto threshold: fixed from the first frame on

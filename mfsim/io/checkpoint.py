@@ -93,10 +93,15 @@ def state_capacity(template: dict, n: int) -> int:
     return max(total, 1)
 
 
+def _raw(a: np.ndarray):
+    """The bytes of a C-contiguous array (memoryview cannot cast an empty one)."""
+    return memoryview(a).cast("B") if a.size else b""
+
+
 def _crc(body_json: bytes, arrays: list[np.ndarray]) -> int:
     c = zlib.crc32(body_json)
     for a in arrays:
-        c = zlib.crc32(memoryview(a).cast("B"), c)
+        c = zlib.crc32(_raw(a), c)
     return c
 
 
@@ -145,7 +150,7 @@ class CheckpointSlots:
         # 2. the arrays (whole slot in one write, padding zeroed)
         buf = np.zeros(offset, dtype=np.uint8)
         for (key, a), (_, _, _, off) in zip(arrays, layout):
-            buf[off:off + a.nbytes] = np.frombuffer(memoryview(a).cast("B"), dtype=np.uint8)
+            buf[off:off + a.nbytes] = np.frombuffer(_raw(a), dtype=np.uint8)
         if offset:
             self.data[slot, :offset] = buf
         fsync_file(self.file)

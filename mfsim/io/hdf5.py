@@ -15,6 +15,9 @@ Layout (all readable with plain h5py)::
     /frames/positions     (F, n, d) float32 (or float64, [output] precision); F = frames_planned
     /frames/velocities    (F, n, d) same type (absent when [output] velocities = false)
     /frames/labels        (F, n) uint8, index into /fluids
+    /frames/active        (F, n) uint8: 1 = still in the simulation, 0 = left through an open
+                          side (frozen where it left); only when the scene has open sides
+                          ([domain] open); absent: every particle is active
     /frames/time          (F,) float64
     /frames/step          (F,) int64: -1 until frame k is complete (written last)
     /checkpoint/data      (2, capacity) uint8 and /checkpoint/meta (2,): two checkpoint slots
@@ -150,6 +153,7 @@ class FrameWriter:
         self.positions = self.frames["positions"]
         self.velocities = self.frames.get("velocities")
         self.labels = self.frames["labels"]
+        self.active = self.frames.get("active")
         self.time = self.frames["time"]
         self.step = self.frames["step"]
         self.dtype = self.positions.dtype
@@ -163,9 +167,12 @@ class FrameWriter:
     @classmethod
     def create(cls, path: str | Path, meta: dict, fluids: dict, *, n_particles: int,
                dimensions: int, frames: int, precision: str = "float32",
-               store_velocities: bool = True, state_template: dict | None = None
-               ) -> "FrameWriter":
-        """A new file for ``frames`` frames of ``n_particles`` (written to a temporary name)."""
+               store_velocities: bool = True, store_active: bool = False,
+               state_template: dict | None = None) -> "FrameWriter":
+        """A new file for ``frames`` frames of ``n_particles`` (written to a temporary name).
+
+        ``store_active``: add ``/frames/active`` (for scenes whose particles can leave).
+        """
         path = Path(path)
         _remove_stale_parts(path)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
@@ -191,6 +198,8 @@ class FrameWriter:
             if store_velocities:
                 contiguous_dataset(g, "velocities", (frames, n, d), dt)
             contiguous_dataset(g, "labels", (frames, n), np.uint8)
+            if store_active:
+                contiguous_dataset(g, "active", (frames, n), np.uint8)
             contiguous_dataset(g, "time", (frames,), np.float64, fill=np.nan)
             contiguous_dataset(g, "step", (frames,), np.int64, fill=-1)
             if state_template is not None:
@@ -239,8 +248,9 @@ class FrameWriter:
 
     # -- writing --------------------------------------------------------------------------
     def write_frame(self, step: int, time: float, x: np.ndarray, v: np.ndarray | None,
-                    labels: np.ndarray) -> None:
-        """Store frame ``self.n_frames``: positions x (n, d), velocities v, labels (n,)."""
+                    labels: np.ndarray, active: np.ndarray | None = None) -> None:
+        """Store frame ``self.n_frames``: positions x (n, d), velocities v, labels (n,), and
+        (files with ``/frames/active``) ``active`` (n,) bool, None meaning all active."""
         k = self.n_frames
         if k >= self.frames_planned:
             raise ValueError(f"frame {k} beyond the {self.frames_planned} planned")
@@ -248,6 +258,9 @@ class FrameWriter:
         if self.store_velocities and v is not None:
             self.velocities[k] = v.astype(self.dtype, copy=False)
         self.labels[k] = labels.astype(np.uint8, copy=False)
+        if self.active is not None:
+            self.active[k] = (np.ones(labels.shape[0], np.uint8) if active is None
+                              else np.asarray(active).astype(np.uint8, copy=False))
         self.file.flush()
         self.time[k] = float(time)
         self.file.flush()
@@ -288,7 +301,9 @@ class FrameWriter:
 
 @dataclass
 class Frame:
-    """One stored frame: positions (n, d), velocities (n, d) or None, labels (n,) int."""
+    """One stored frame: positions (n, d), velocities (n, d) or None, labels (n,) int, and
+    active (n,) bool: False for particles that left through an open side (their positions are
+    where they left); all True in files without ``/frames/active``."""
 
     index: int
     step: int
@@ -296,6 +311,16 @@ class Frame:
     positions: np.ndarray
     velocities: np.ndarray | None
     labels: np.ndarray
+    active: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.active is None:
+            self.active = np.ones(self.labels.shape[0], dtype=np.bool_)
+
+    @property
+    def n_active(self) -> int:
+        """Particles still in the simulation in this frame."""
+        return int(np.count_nonzero(self.active))
 
 
 class RunFile:
@@ -356,6 +381,12 @@ class RunFile:
         """Number of complete frames."""
         return self._n
 
+    @property
+    def has_active(self) -> bool:
+        """Whether the file records which particles are active (``/frames/active``: a scene
+        with open sides)."""
+        return self.format_version >= 2 and "active" in self.file["frames"]
+
     def checkpoint_steps(self) -> list[int]:
         """Steps of the valid checkpoints in the file, newest first (empty for version 1)."""
         if self.format_version < 2 or "checkpoint" not in self.file:
@@ -375,6 +406,7 @@ class RunFile:
                 positions=g["positions"][k],
                 velocities=g["velocities"][k] if "velocities" in g else None,
                 labels=g["labels"][k].astype(np.int32),
+                active=g["active"][k].astype(np.bool_) if "active" in g else None,
             )
         g = self.file["frames"][self._names[k]]
         return Frame(

@@ -6,6 +6,8 @@ frame (``/frames/step >= 0``), each a Polyvertex of the n particles with
 * Geometry ``XYZ`` (3D) or ``XY`` (2D; the reader adds z = 0),
 * Attribute ``velocity`` (Vector, per particle; absent when the run stores no velocities),
 * Attribute ``label`` (Scalar, uint8: the row of ``/fluids``),
+* Attribute ``active`` (Scalar, uint8: 1 in the simulation, 0 left through an open side; only
+  in files with ``/frames/active``, i.e. scenes with ``[domain] open``: threshold on it),
 * ``<Time Value=...>`` from ``/frames/time``.
 
 Nothing is copied: every array is a HyperSlab of the (F, n, d) / (F, n) datasets of the HDF5
@@ -86,7 +88,8 @@ def _slab(ref: str, ds: h5py.Dataset):
     return lambda k: f"{head}{k}{tail}"
 
 
-def _grid(name: str, time: float, n: int, d: int, pos: str, vel: str | None, lab: str) -> str:
+def _grid(name: str, time: float, n: int, d: int, pos: str, vel: str | None, lab: str,
+          act: str | None = None) -> str:
     geo = "XYZ" if d == 3 else "XY"
     out = [f'<Grid Name="{name}" GridType="Uniform">',
            f'<Time Value="{float(time)!r}"/>',
@@ -96,6 +99,9 @@ def _grid(name: str, time: float, n: int, d: int, pos: str, vel: str | None, lab
         out.append(f'<Attribute Name="velocity" AttributeType="Vector" Center="Node">{vel}'
                    f'</Attribute>')
     out.append(f'<Attribute Name="label" AttributeType="Scalar" Center="Node">{lab}</Attribute>')
+    if act is not None:
+        out.append(f'<Attribute Name="active" AttributeType="Scalar" Center="Node">{act}'
+                   f'</Attribute>')
     out.append("</Grid>")
     return "".join(out)
 
@@ -123,9 +129,12 @@ def xdmf_text(f: h5py.File, h5_name: str) -> str:
         pos_k = _slab(f"{h5_name}:/frames/positions", pos)
         vel_k = None if vel is None else _slab(f"{h5_name}:/frames/velocities", vel)
         lab_k = _slab(f"{h5_name}:/frames/labels", lab)
+        act = g.get("active")
+        act_k = None if act is None else _slab(f"{h5_name}:/frames/active", act)
         for k in np.flatnonzero(steps >= 0).tolist():
             grids.append(_grid(f"frame_{k:06d}", times[k], n, d, pos_k(k),
-                               None if vel_k is None else vel_k(k), lab_k(k)))
+                               None if vel_k is None else vel_k(k), lab_k(k),
+                               None if act_k is None else act_k(k)))
     else:
         names = sorted(k for k, grp in f["frames"].items()
                        if "step" in grp.attrs and "positions" in grp)

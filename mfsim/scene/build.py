@@ -51,6 +51,10 @@ class SceneArrays:
     obstacle_friction: np.ndarray = field(default_factory=lambda: np.zeros(0))
     obstacle_restitution: np.ndarray = field(default_factory=lambda: np.zeros(0))
     colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: (f, 3) RGB
+    #: open sides of the box ([domain] open): open_lo[a] / open_hi[a] (d,) bool say whether the
+    #: side at domain_min[a] / domain_max[a] lets particles out; all False: a closed box
+    open_lo: np.ndarray | None = None
+    open_hi: np.ndarray | None = None
     sph: SPHArrays | None = None  #: MSKG05 parameters ([sph]); set when simulation.solver = "sph"
 
     @property
@@ -64,6 +68,21 @@ class SceneArrays:
     @property
     def n_fluids(self) -> int:
         return len(self.fluid_names)
+
+    @property
+    def has_open_sides(self) -> bool:
+        """Whether some side of the box is open (outflow)."""
+        return bool((self.open_lo is not None and self.open_lo.any())
+                    or (self.open_hi is not None and self.open_hi.any()))
+
+    def open_side_names(self) -> list[str]:
+        """The open sides as named in the scene (``x_max``, ...), axis by axis."""
+        out = []
+        for a in range(self.d):
+            for side, flags in (("min", self.open_lo), ("max", self.open_hi)):
+                if flags is not None and flags[a]:
+                    out.append(f"{'xyz'[a]}_{side}")
+        return out
 
 
 # Tableau-like colours for fluids without a colour of their own.
@@ -112,6 +131,10 @@ def build_arrays(scene: Scene) -> SceneArrays:
         else:
             nrm = np.asarray(obs.normal, dtype=np.float64)
             oa[k], ob[k] = obs.point, nrm / np.linalg.norm(nrm)
+    open_lo, open_hi = np.zeros(d, dtype=np.bool_), np.zeros(d, dtype=np.bool_)
+    for side in scene.domain.open:
+        axis, end = "xyz".index(side[0]), side[2:]
+        (open_lo if end == "min" else open_hi)[axis] = True
     return SceneArrays(
         positions=pos,
         velocities=vel,
@@ -143,5 +166,7 @@ def build_arrays(scene: Scene) -> SceneArrays:
         obstacle_restitution=np.array([o.restitution for o in scene.obstacles],
                                       dtype=np.float64),
         colors=colors,
+        open_lo=open_lo,
+        open_hi=open_hi,
         sph=build_sph_arrays(scene) if sim.solver == "sph" else None,
     )

@@ -12,8 +12,9 @@ runs the plan in order, which is METHOD.md section 1:
     3 predict      x_prev = x, x += dt v
     4 relax        double density relaxation, eqs. (1)-(4)
     5 obstacles    project out of [[obstacles]] (friction, restitution), if there are any
-      walls        project into the box
+      walls        project into the box (onto its closed sides, when some are open)
     6 velocity     v = (x - x_prev) / dt
+      outflow      particles beyond an open side leave, if the scene opens one
 
 Neighbour lists (with a skin) are refreshed before the first pair pass and before relaxation,
 and rebuilt only when a particle has moved more than half the skin.
@@ -32,6 +33,11 @@ Two orders (``[simulation] order``):
 the same order, written out for three components: bit-identical results, about 1.5-2x faster);
 2D scenes run the dimension-generic reference kernels of :mod:`mfsim.solvers.ddr_kernels`.
 
+Open sides (``[domain] open``, :mod:`mfsim.solvers.outflow`): the arrays keep all n
+particles, and the active ones are the prefix ``[0, n_active)`` of the current order; the plan
+runs over prefix views. The outflow pass moves the particles that left to the tail (a stable
+partition), shrinks ``n_active``, forces a list rebuild and re-makes the plan.
+
 Frames are always written in seeding order (:meth:`DDRSolver.frame_arrays`).
 """
 
@@ -42,6 +48,7 @@ import numpy as np
 from mfsim.scene.build import SceneArrays
 from mfsim.solvers import ddr_kernels as K
 from mfsim.solvers import ddr_kernels_3d as K3
+from mfsim.solvers import outflow as O
 from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.neighbours import (
     NeighbourList,
@@ -56,7 +63,8 @@ class DDRSolver(PlanSolver):
 
     Attributes ``x``, ``v`` (n, d) float64 and ``labels`` (n,) int32 are the particle state in
     the solver's current order; ``ids`` (n,) int64 maps it to seeding order (particle ``i`` is
-    seeded particle ``ids[i]``). ``time`` and ``step_index`` count progress.
+    seeded particle ``ids[i]``). ``time`` and ``step_index`` count progress. ``n_active``: the
+    particles still in the simulation are ``[0, n_active)`` (all n unless a side is open).
     """
 
     name = "ddr"
@@ -74,6 +82,8 @@ class DDRSolver(PlanSolver):
         self._tmp_labels = np.empty(a.n, dtype=np.int32)
         self.step_index = 0
         self.time = 0.0
+        self.n_active = a.n
+        self._perm = np.empty(a.n if a.has_open_sides else 0, dtype=np.int64)
         if self.order == "parallel":
             self.neighbours: NeighbourList = SortedNeighbourList(a.h, a.skin)
         else:
@@ -84,20 +94,20 @@ class DDRSolver(PlanSolver):
     # -- neighbours and particle order --------------------------------------------------
     def _refresh(self) -> None:
         """Rebuild the lists if needed; in parallel order also re-sort the particles."""
-        nb = self.neighbours
+        nb, na = self.neighbours, self.n_active
         if isinstance(nb, SortedNeighbourList):
-            perm = nb.refresh(self.x)  # permutes x itself
+            perm = nb.refresh(self.x[:na])  # permutes x itself
             if perm is not None:
-                permute_rows(self.v, perm, self._tmp_rows)
-                permute_rows(self.x_prev, perm, self._tmp_rows)
-                permute_ints(self.labels, perm, self._tmp_labels)
-                permute_ints(self.ids, perm, self._tmp_ints)
+                permute_rows(self.v[:na], perm, self._tmp_rows[:na])
+                permute_rows(self.x_prev[:na], perm, self._tmp_rows[:na])
+                permute_ints(self.labels[:na], perm, self._tmp_labels[:na])
+                permute_ints(self.ids[:na], perm, self._tmp_ints[:na])
         else:
-            nb.refresh(self.x)
+            nb.refresh(self.x[:na])
 
     def _pairs(self, name: str, detail: str, kernel, slab_kernel, args: tuple, upper: bool):
         """A pair pass: the sequential kernel over [0, n) or its slab driver."""
-        nb, n = self.neighbours, self.arrays.n
+        nb, n = self.neighbours, self.n_active
         if self.order == "parallel":
             if upper:
                 run = lambda: slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs)  # noqa: E731
@@ -112,7 +122,8 @@ class DDRSolver(PlanSolver):
     # -- the plan -------------------------------------------------------------------------
     def _make_plan(self) -> list[Pass]:
         a = self.arrays
-        x, v, lab = self.x, self.v, self.labels
+        na = self.n_active  # the active prefix (all particles unless some left)
+        x, v, lab = self.x[:na], self.v[:na], self.labels[:na]
         h, dt = a.h, a.dt
         one = a.n_fluids == 1
         # pair passes: the 3D forms (same results, x_i in registers, branch-free relaxation)
@@ -161,7 +172,7 @@ class DDRSolver(PlanSolver):
                                         upper=True))
 
         # 3. prediction
-        xp = self.x_prev
+        xp = self.x_prev[:na]
         plan.append(Pass("predict", "x_prev = x; x += dt v", lambda: K.predict(x, xp, v, dt)))
 
         # 4. double density relaxation
@@ -186,11 +197,34 @@ class DDRSolver(PlanSolver):
                   a.obstacle_friction, a.obstacle_restitution)
             plan.append(Pass("obstacles", f"{ob[0].shape[0]} solid(s), friction, restitution",
                              lambda: K.obstacle_collisions(x, xp, dt, *ob)))
-        plan.append(Pass("walls", "closed box", lambda: K.box_walls(x, lo, hi)))
+        if a.has_open_sides:
+            olo, ohi, sides = a.open_lo, a.open_hi, ", ".join(a.open_side_names())
+            plan.append(Pass("walls", f"box open at {sides}",
+                             lambda: O.box_walls_open(x, lo, hi, olo, ohi)))
+        else:
+            plan.append(Pass("walls", "closed box", lambda: K.box_walls(x, lo, hi)))
         plan.append(
             Pass("velocity", "v = (x - x_prev) / dt", lambda: K.update_velocity(x, xp, v, dt))
         )
+        if a.has_open_sides:
+            plan.append(Pass("outflow", f"particles beyond {sides} leave", self._outflow))
         return plan
+
+    def _outflow(self) -> None:
+        """Move the active particles beyond an open side to the tail; re-make the plan."""
+        a, na = self.arrays, self.n_active
+        keep = O.remove_outflow(
+            na, a.domain_min, a.domain_max, a.open_lo, a.open_hi, self._perm,
+            ((self.x, self._tmp_rows), (self.v, self._tmp_rows), (self.x_prev, self._tmp_rows)),
+            ((self.labels, self._tmp_labels), (self.ids, self._tmp_ints)))
+        if keep != na:
+            self._set_active(keep)
+
+    def _set_active(self, n_active: int) -> None:
+        """A new active count: the lists are rebuilt at the next refresh, the plan re-made."""
+        self.n_active = n_active
+        self.neighbours._x_ref = None
+        self.plan = self._make_plan() if n_active > 0 else []
 
     def _summary(self) -> str:
         kernels = "3D pair kernels" if self.arrays.d == 3 else "generic pair kernels"
@@ -198,7 +232,7 @@ class DDRSolver(PlanSolver):
 
     def frame_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, v, labels) in seeding order, for output (copies when particles were re-sorted)."""
-        if self.order == "sequential":
+        if self.order == "sequential" and self.n_active == self.arrays.n:
             return self.x, self.v, self.labels
         inv = np.empty_like(self.ids)
         inv[self.ids] = np.arange(self.ids.shape[0])
@@ -208,17 +242,21 @@ class DDRSolver(PlanSolver):
         """Everything needed to continue this run bit for bit (copies), in the current order:
         x, v (n, d), labels (n,), ids (n,) (current index -> seeding index), x_ref (n, d) (the
         positions the neighbour lists were built from, as rebuild times depend on it),
-        lists_built (0 before the first build, when x_ref is just a copy of x), step, time.
+        lists_built (0 before the first build, when x_ref is just a copy of x), n_active, step,
+        time.
         """
         nb = self.neighbours
         built = nb._x_ref is not None
         x_ref = nb._x_ref.copy() if built else self.x.copy()
         return {"x": self.x.copy(), "v": self.v.copy(), "labels": self.labels.copy(),
                 "ids": self.ids.copy(), "x_ref": x_ref, "lists_built": int(built),
-                "step": self.step_index, "time": self.time}
+                "n_active": self.n_active, "step": self.step_index, "time": self.time}
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`: the same order, lists rebuilt from the same positions."""
+        n_active = int(state.get("n_active", self.arrays.n))  # absent: written before outflow
+        if n_active != self.n_active:
+            self._set_active(n_active)
         self.ids[...] = state["ids"]
         self.labels[...] = state["labels"]
         x_ref = np.ascontiguousarray(state["x_ref"], dtype=np.float64).copy()
@@ -240,6 +278,8 @@ class DDRSolver(PlanSolver):
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel of the plan without changing the state."""
         saved = self.state()
+        if self.arrays.has_open_sides:
+            O.warm_up_kernels(self.arrays.d)
         self.step()
         K.state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
         self.frame_arrays()

@@ -11,6 +11,10 @@ Checked after every step, in one O(n) pass (:func:`mfsim.solvers.ddr_kernels.sta
   potential energy gravity could release (every particle falling to the lowest wall) and the
   last term is what every particle moving one kernel radius per step would carry (unit
   particle mass, the scene's units).
+
+Only particles still in the simulation are checked: with open sides (``[domain] open``) the
+callers pass the active particles alone (those that left sit beyond the domain, frozen), and
+the kinetic energy is theirs. The bound stays the one of the seeded state.
 """
 
 from __future__ import annotations
@@ -52,17 +56,28 @@ class Guard:
         self.limit += 0.5 * n * (h / dt) ** 2
         self.last_kinetic_energy = kinetic_energy(v)
 
-    def check(self, x: np.ndarray, v: np.ndarray, step: int) -> None:
-        """Raise :class:`BlowUpError` if the state after ``step`` is not sane."""
+    def check(self, x: np.ndarray, v: np.ndarray, step: int,
+              names: np.ndarray | None = None) -> None:
+        """Raise :class:`BlowUpError` if the state after ``step`` is not sane.
+
+        x, v (m, d): the particles to check (the active ones); ``names`` (m,) the index each
+        is reported by (default: its row).
+        """
         ke, bad, out, vmax2, fastest = state_check(x, v, self.lo, self.hi)
         self.last_kinetic_energy = ke
+        if names is not None and fastest >= 0:
+            fastest = int(names[fastest])
+
+        def name(rows: list[int]) -> list[int]:
+            return rows if names is None else [int(names[r]) for r in rows]
+
         if bad >= 0:
-            ids = _first(~np.all(np.isfinite(x) & np.isfinite(v), axis=1))
+            ids = name(_first(~np.all(np.isfinite(x) & np.isfinite(v), axis=1)))
             raise BlowUpError(
                 f"step {step}: non-finite position or velocity in {_names(ids)}", step, ids
             )
         if out >= 0:
-            ids = _first(np.any((x < self.lo) | (x > self.hi), axis=1))
+            ids = name(_first(np.any((x < self.lo) | (x > self.hi), axis=1)))
             raise BlowUpError(f"step {step}: {_names(ids)} outside the domain", step, ids)
         motion = np.sqrt(vmax2) * self.dt / self.h
         if motion > MAX_STEP_MOTION:
@@ -75,7 +90,7 @@ class Guard:
             )
         if ke > self.limit:
             speed2 = np.einsum("ij,ij->i", v, v)
-            ids = [int(i) for i in np.argsort(-speed2, kind="stable")[:5]]
+            ids = name([int(i) for i in np.argsort(-speed2, kind="stable")[:5]])
             raise BlowUpError(
                 f"step {step}: runaway kinetic energy {ke:.4g} > bound {self.limit:.4g}; "
                 f"fastest {_names(ids)} (try a smaller simulation.dt)",

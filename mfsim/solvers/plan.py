@@ -11,6 +11,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
+
 
 @dataclass
 class Pass:
@@ -23,9 +25,24 @@ class Pass:
 
 class PlanSolver:
     """Base of the solvers: subclasses set ``plan``, ``arrays``, ``step_index``, ``time``,
-    ``pass_seconds`` and a ``_summary()`` for :meth:`describe`."""
+    ``pass_seconds`` and a ``_summary()`` for :meth:`describe`; ``ids`` (current index ->
+    seeding index) and ``n_active`` (the particles still in the simulation are the first
+    ``n_active`` of the current order; fewer than n only when the box has open sides)."""
 
     plan: list[Pass]
+    n_active: int
+    ids: np.ndarray
+
+    def active_mask(self) -> np.ndarray:
+        """(n,) bool in seeding order: True for the particles still in the simulation."""
+        mask = np.zeros(self.ids.shape[0], dtype=np.bool_)
+        mask[self.ids[:self.n_active]] = True
+        return mask
+
+    def active_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Views (x, v) of the active particles, in the solver's order (for the guards)."""
+        na = self.n_active
+        return self.x[:na], self.v[:na]  # type: ignore[attr-defined]
 
     @property
     def active_terms(self) -> list[str]:

@@ -13,10 +13,15 @@ of the passes a scene needs, like :class:`mfsim.solvers.ddr.DDRSolver`:
     gravity      v += dt g (the body force rho g over rho)                  [if g != 0]
     integrate    symplectic Euler: v += dt f / rho (eq. (8)); x += dt v
     walls        project into the box, outward normal velocity -> -restitution * it
+                 (onto its closed sides, when some are open)
+    outflow      particles beyond an open side leave           [if the scene opens one]
 
-Particles stay in seeding order (``ids`` is the identity). Every force is a gather over a
-particle's own neighbour row (sorted by j), so a step's result does not depend on when the
-Verlet lists were rebuilt.
+Particles stay in seeding order (``ids`` is the identity) unless some leave through an open side
+(``[domain] open``, :mod:`mfsim.solvers.outflow`): then, as in the DDR solver, the active ones
+are the prefix ``[0, n_active)``, the ones that left are moved behind it (a stable partition, so
+the active ones stay in seeding order) and the plan is re-made over the shorter prefix. Every
+force is a gather over a particle's own neighbour row (sorted by j), so a step's result does
+not depend on when the Verlet lists were rebuilt.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 from mfsim.errors import InputError
 from mfsim.scene.build import SceneArrays
 from mfsim.scene.sph_params import SPHArrays
+from mfsim.solvers import outflow as O
 from mfsim.solvers import sph_kernels as K
 from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.ddr_kernels import apply_gravity_uniform, state_check
@@ -38,7 +44,8 @@ class SPHSolver(PlanSolver):
     Attributes: ``x``, ``v`` (n, d) float64 and ``labels`` (n,) int32, the particle state in
     seeding order; ``rho``, ``p``, ``vol`` (n,) the density, pressure and volume m/rho of the
     last density pass; ``f`` (n, d) the force densities of the last step; ``mass`` (n,)
-    per-particle mass; ``step_index``, ``time``.
+    per-particle mass; ``step_index``, ``time``; ``n_active``: the particles still in the
+    simulation are ``[0, n_active)`` (all n unless a side is open).
     """
 
     name = "sph"
@@ -69,6 +76,13 @@ class SPHSolver(PlanSolver):
         self._lap_l = np.zeros(nf)
         self.step_index = 0
         self.time = 0.0
+        self.n_active = n
+        if a.has_open_sides:  # work arrays of the outflow pass
+            self._perm = np.empty(n, dtype=np.int64)
+            self._tmp_rows = np.empty((n, d))
+            self._tmp_vals = np.empty(n)
+            self._tmp_labels = np.empty(n, dtype=np.int32)
+            self._tmp_ints = np.empty(n, dtype=np.int64)
         self.neighbours = NeighbourList(a.h, a.skin)
         self.pass_seconds: dict[str, float] = {}
         self.plan: list[Pass] = self._make_plan()
@@ -76,11 +90,12 @@ class SPHSolver(PlanSolver):
     # -- the plan -------------------------------------------------------------------------
     def _make_plan(self) -> list[Pass]:
         a, s = self.arrays, self.params
-        x, v, lab, nb = self.x, self.v, self.labels, self.neighbours
+        na = self.n_active  # the active prefix (all particles unless some left)
+        x, v, lab, nb = self.x[:na], self.v[:na], self.labels[:na], self.neighbours
         h, dt, d = a.h, a.dt, a.d
         c_poly, c_pgrad, c_plap, lap_a, lap_b, c_spiky, c_visc = K.kernel_constants(d, h)
-        m, rest, mu = self.mass, self.rest, self.mu
-        rho, p, vol, f = self.rho, self.p, self.vol, self.f
+        m, rest, mu = self.mass[:na], self.rest[:na], self.mu[:na]
+        rho, p, vol, f = self.rho[:na], self.p[:na], self.vol[:na], self.f[:na]
         k = s.stiffness
         plan: list[Pass] = [Pass("neighbours", "refresh lists (skin)", lambda: nb.refresh(x))]
 
@@ -128,31 +143,61 @@ class SPHSolver(PlanSolver):
         plan.append(Pass("integrate", "symplectic Euler, a = f / rho (eq. (8))",
                          lambda: K.integrate(x, v, f, rho, dt)))
         lo, hi, e = a.domain_min, a.domain_max, s.wall_restitution
-        plan.append(Pass("walls", f"closed box, restitution {e:g}",
-                         lambda: K.box_walls(x, v, lo, hi, e)))
+        if a.has_open_sides:
+            olo, ohi, sides = a.open_lo, a.open_hi, ", ".join(a.open_side_names())
+            plan.append(Pass("walls", f"box open at {sides}, restitution {e:g}",
+                             lambda: O.sph_box_walls_open(x, v, lo, hi, olo, ohi, e)))
+            plan.append(Pass("outflow", f"particles beyond {sides} leave", self._outflow))
+        else:
+            plan.append(Pass("walls", f"closed box, restitution {e:g}",
+                             lambda: K.box_walls(x, v, lo, hi, e)))
         return plan
+
+    def _outflow(self) -> None:
+        """Move the active particles beyond an open side to the tail; re-make the plan."""
+        a, na = self.arrays, self.n_active
+        rows, vals = self._tmp_rows, self._tmp_vals
+        keep = O.remove_outflow(
+            na, a.domain_min, a.domain_max, a.open_lo, a.open_hi, self._perm,
+            ((self.x, rows), (self.v, rows), (self.f, rows)),
+            ((self.labels, self._tmp_labels), (self.ids, self._tmp_ints), (self.mass, vals),
+             (self.rest, vals), (self.mu, vals), (self.rho, vals), (self.p, vals),
+             (self.vol, vals)))
+        if keep != na:
+            self._set_active(keep)
+
+    def _set_active(self, n_active: int) -> None:
+        """A new active count: the lists are rebuilt at the next refresh, the plan re-made."""
+        self.n_active = n_active
+        self.neighbours._x_ref = None
+        self.plan = self._make_plan() if n_active > 0 else []
 
     def _summary(self) -> str:
         return f"MSKG05 SPH, {self.arrays.n_fluids} fluid(s)"
 
     def frame_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, v, labels) in seeding order (the solver never re-orders particles)."""
-        return self.x, self.v, self.labels
+        """(x, v, labels) in seeding order (copies once particles have left; else the arrays)."""
+        if self.n_active == self.arrays.n:  # nobody left: still in seeding order
+            return self.x, self.v, self.labels
+        inv = np.empty_like(self.ids)
+        inv[self.ids] = np.arange(self.ids.shape[0])
+        return self.x[inv], self.v[inv], self.labels[inv]
 
     def momentum(self) -> np.ndarray:
-        """Total momentum sum_i m_i v_i, (d,)."""
-        return self.mass @ self.v
+        """Total momentum sum_i m_i v_i over the active particles, (d,)."""
+        na = self.n_active
+        return self.mass[:na] @ self.v[:na]
 
     def state(self) -> dict:
         """Everything needed to continue this run bit for bit (copies): x, v (n, d), labels
-        (n,), ids (n,), x_ref (n, d) the positions the neighbour lists were built from ((0, d)
-        before the first build; a step does not depend on it, as every pass tests r < h and
-        rows are sorted), step, time."""
+        (n,), ids (n,), x_ref (n_active, d) the positions the neighbour lists were built from
+        ((0, d) before the first build; a step does not depend on it, as every pass tests
+        r < h and rows are sorted), n_active, step, time."""
         nb = self.neighbours
         x_ref = nb._x_ref.copy() if nb._x_ref is not None else np.empty((0, self.arrays.d))
         return {"x": self.x.copy(), "v": self.v.copy(), "labels": self.labels.copy(),
-                "ids": self.ids.copy(), "x_ref": x_ref, "step": self.step_index,
-                "time": self.time}
+                "ids": self.ids.copy(), "x_ref": x_ref, "n_active": self.n_active,
+                "step": self.step_index, "time": self.time}
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`."""
@@ -162,12 +207,23 @@ class SPHSolver(PlanSolver):
         self.ids[...] = state["ids"]
         self.step_index = int(state["step"])
         self.time = float(state["time"])
+        n_active = int(state.get("n_active", self.arrays.n))  # absent: written before outflow
+        if n_active != self.n_active:
+            self._set_active(n_active)
+        s = self.params  # per-particle parameters follow the particle order
+        self.mass[...] = s.mass[self.labels]
+        self.rest[...] = s.rest_density[self.labels]
+        self.mu[...] = s.viscosity[self.labels]
         x_ref = np.asarray(state["x_ref"], dtype=np.float64)
-        self.neighbours.build(np.ascontiguousarray(x_ref) if x_ref.shape[0] else self.x)
+        if n_active > 0:
+            self.neighbours.build(np.ascontiguousarray(x_ref) if x_ref.shape[0]
+                                  else self.x[:n_active])
 
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel of the plan without changing the state."""
         saved = self.state()
+        if self.arrays.has_open_sides:
+            O.warm_up_kernels(self.arrays.d)
         self.step()
         state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
         self.set_state(saved)

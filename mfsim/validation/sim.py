@@ -59,7 +59,7 @@ def simulate(data: dict, every: int = 10, steps: int | None = None) -> Run:
     for s in range(1, n_steps + 1):
         solver.step()
         try:
-            guard.check(solver.x, solver.v, s)
+            guard.check(*solver.active_state(), s)  # the particles still in (open sides)
         except BlowUpError as exc:
             run.failed = str(exc)
             break
