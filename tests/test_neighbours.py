@@ -104,3 +104,27 @@ def test_sorted_build_redoes_a_sweep_that_ran_out_of_room(d):
     assert nb.overflows == 1 and nb.builds == 2
     oracle = brute_force_pairs(x, 0.6)
     assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d):
+    """Runs reach only as far as the cutoff sphere can touch from the cell; points on a lattice
+    of the cell size (every point on a cell boundary, many pairs a hair inside the cutoff along
+    diagonals) are where a wrong trim would drop a pair."""
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    cutoff = 1.2
+    g = np.arange(0, 7) * (cutoff / 3.0)
+    x = np.stack(np.meshgrid(*([g] * d), indexing="ij"), -1).reshape(-1, d)
+    rng = np.random.default_rng(3)
+    x = x + rng.choice([-1e-13, 0.0, 1e-13], size=x.shape)
+    nb = SortedNeighbourList(h=1.0, skin=0.2)
+    nb.refresh(x)
+    assert nb.cell == pytest.approx(cutoff / 3.0)
+    # many lattice distances are the cutoff itself (up to rounding): those may go either way
+    must = brute_force_pairs(x, cutoff - 1e-9)
+    may = brute_force_pairs(x, cutoff + 1e-9)
+    for i in range(len(x)):
+        row = list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]])
+        assert row == sorted(row) and set(must[i]) <= set(row) <= set(may[i]), f"row {i}"
+    assert sum(len(m) for m in may) > sum(len(m) for m in must)  # the ambiguous pairs exist

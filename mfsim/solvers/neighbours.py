@@ -147,12 +147,14 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 
 
 # The sorted-list kernels walk, for particle i, the rows of stencil cells along the fastest
-# axis: (2r+1) (2D) or (2r+1)^2 (3D) rows, each a run of consecutive cells, i.e. one contiguous
-# range of cell-sorted particles (r = stencil half-width in cells: 2 with cells of half the
-# cutoff, 1.7x fewer candidates than 3^3 cells of the full cutoff). Runs come in increasing
-# cell index, so rows come out sorted by j. (Trimming each run to the cutoff sphere checks 30 %
-# fewer candidates but measured slower: runs are a few particles long, and the fixed-length
-# ones vectorise.)
+# axis: up to (2r+1) (2D) or (2r+1)^2 (3D) rows, each a run of consecutive cells, i.e. one
+# contiguous range of cell-sorted particles. Cells are a third of the cutoff (r = 3), and each
+# run reaches only as far along the fastest axis as the cutoff sphere can touch from anywhere
+# in the cell (:func:`run_reach`, worked out per cell, not per particle): 2.3x fewer candidates
+# than 3^3 cells of the full cutoff, and measured 1.2x faster than cells of half the cutoff.
+# Consecutive particles of one cell share its runs. Runs come in increasing cell index, so rows
+# come out sorted by j. (Trimming runs per particle, to the sphere around x_i, checks fewer
+# candidates still but measured slower: runs are a few particles long.)
 #
 # One sweep writes the lists: particles are taken in chunks of ``chunk`` consecutive indices,
 # and chunk c writes its rows into its own region of ``chunk*cap + 1`` slots starting at
@@ -164,11 +166,13 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 
 
 @numba.njit(cache=True, parallel=True)
-def sorted_lists_3d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts, upper_rel,
-                    need):
+def sorted_lists_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, counts,
+                    upper_rel, need):
     """Verlet lists of cell-sorted 3D particles, one sweep (see the comment above).
 
-    dims (3,): cells per sorted axis (axis 2 fastest). Fills counts (n,) row lengths,
+    dims (3,): cells per sorted axis (axis 2 fastest); reach (2r+1, 2r+1): how many cells
+    along the fastest axis the run at offset (a0, a1) spans each way (-1: none; see
+    :func:`run_reach`). Fills counts (n,) row lengths,
     upper_rel (n,) the position in the row of its first j > i, need (nchunks,) each chunk's
     total; rows of chunk c start at c*(chunk*cap + 1) in indices. Returns the number of chunks
     that did not fit. Consecutive particles of one cell share its runs (worked out once per
@@ -195,11 +199,14 @@ def sorted_lists_3d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts,
                 t = cc // d2
                 k1 = t % d1
                 k0 = t // d1
-                z0 = max(k2 - r, 0)
-                z1 = min(k2 + r, d2 - 1)
                 nrun = 0
                 for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
                     for a1 in range(max(k1 - r, 0), min(k1 + r + 1, d1)):
+                        rz = reach[a0 - k0 + r, a1 - k1 + r]
+                        if rz < 0:
+                            continue
+                        z0 = max(k2 - rz, 0)
+                        z1 = min(k2 + rz, d2 - 1)
                         rb = (a0 * d1 + a1) * d2
                         if start[rb + z1 + 1] > start[rb + z0]:
                             run_lo[nrun] = start[rb + z0]
@@ -228,9 +235,9 @@ def sorted_lists_3d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts,
 
 
 @numba.njit(cache=True, parallel=True)
-def sorted_lists_2d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts, upper_rel,
-                    need):
-    """The 2D form of :func:`sorted_lists_3d` (sorted axis 1 fastest)."""
+def sorted_lists_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, counts,
+                    upper_rel, need):
+    """The 2D form of :func:`sorted_lists_3d` (sorted axis 1 fastest; reach (2r+1,))."""
     n = x.shape[0]
     c2 = cutoff * cutoff
     d0, d1 = dims[0], dims[1]
@@ -250,10 +257,13 @@ def sorted_lists_2d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts,
                 last = cc
                 k1 = cc % d1
                 k0 = cc // d1
-                z0 = max(k1 - r, 0)
-                z1 = min(k1 + r, d1 - 1)
                 nrun = 0
                 for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
+                    rz = reach[a0 - k0 + r]
+                    if rz < 0:
+                        continue
+                    z0 = max(k1 - rz, 0)
+                    z1 = min(k1 + rz, d1 - 1)
                     rb = a0 * d1
                     if start[rb + z1 + 1] > start[rb + z0]:
                         run_lo[nrun] = start[rb + z0]
@@ -278,6 +288,27 @@ def sorted_lists_2d(x, cutoff, key, start, dims, r, chunk, cap, indices, counts,
         if need[c] > chunk * cap:
             bad += 1
     return bad
+
+
+def run_reach(d: int, r: int, cell: float, cutoff: float) -> np.ndarray:
+    """For each stencil offset of the slower axes, how far (in cells) its run along the fastest
+    axis must reach: the largest m <= r with (m - 1) cell < sqrt(cutoff^2 - gap^2), gap the
+    smallest distance between a cell and the offset cell column (-1 when gap >= cutoff).
+    (2r+1,)*(d-1) int64. Trims the stencil to the cells the cutoff sphere can touch; the pad
+    of 1e-9 covers the rounding of cell assignment.
+    """
+    c = cutoff * (1.0 + 1e-9)
+    off = np.arange(-r, r + 1)
+    gap = np.maximum(np.abs(off) - 1, 0) * cell
+    g2 = gap[:, None] ** 2 + gap[None, :] ** 2 if d == 3 else gap**2
+    rem = c * c - g2
+    out = np.full(rem.shape, -1, dtype=np.int64)
+    ok = rem > 0.0
+    root = np.sqrt(np.where(ok, rem, 0.0))
+    for m in range(r + 1):  # the run reaches m cells when a cell m away may hold a neighbour
+        gap_m = max(m - 1, 0) * cell
+        out[ok & (gap_m < root)] = m
+    return out
 
 
 @numba.njit(cache=True)
@@ -448,8 +479,9 @@ class SortedNeighbourList(NeighbourList):
     def build_sorted(self, x: np.ndarray) -> np.ndarray:
         """Sort x (n, d) by cell in place, build lists and slabs; return the permutation."""
         n, d = x.shape
-        lo, cell, dims = grid_for(x, 0.5 * self.cutoff)
-        r = int(np.ceil(self.cutoff / cell - 1e-12))  # stencil half-width in cells (2, or 1)
+        lo, cell, dims = grid_for(x, self.cutoff / 3.0)
+        r = int(np.ceil(self.cutoff / cell - 1e-12))  # stencil half-width in cells (3, or less)
+        reach = run_reach(d, r, cell, self.cutoff)
         axes = np.argsort(-dims, kind="stable").astype(np.int64)
         ncells = int(np.prod(dims))
         perm = self._buffer("perm", n, np.int64)[:n]
@@ -479,8 +511,8 @@ class SortedNeighbourList(NeighbourList):
             cap = self._cap
             if self.indices.shape[0] < nch * (chunk * cap + 1):
                 self.indices = np.empty(nch * (chunk * cap + 1), dtype=np.int32)
-            bad = kernel(x, self.cutoff, key, start, sdims, r, chunk, cap, self.indices, counts,
-                         upper_rel, need)
+            bad = kernel(x, self.cutoff, key, start, sdims, r, reach, chunk, cap, self.indices,
+                         counts, upper_rel, need)
             # next time: room for the fullest chunk, with a margin
             self._cap = int(np.ceil(1.1 * int(need.max(initial=0)) / chunk)) + 2
             if bad == 0:
