@@ -49,7 +49,10 @@ def viscosity_in_order(x, v, labels, alpha, beta, h, dt, order):
 def scene(make_scene, d, order="parallel"):
     return make_scene({
         "simulation": {"dimensions": d, "dt": 0.2, "gravity": [0.0, -0.05] + [0.0] * (d - 2),
-                       "order": order, "seed": 2},
+                       "order": order, "seed": 2,
+                       # the slab test moves particles up to 0.09 h off the positions the
+                       # lists were built on: within half of this skin
+                       "neighbour_skin": 0.25},
         "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.3},
         "domain": {"min": [0.0] * d, "max": [8.0, 6.0, 3.0][:d]},
         "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.1},

@@ -51,9 +51,11 @@ class Simulation(_Strict):
     )
     seed: Annotated[int, Field(ge=0)] = Field(0, description="Seed for block jitter.")
     neighbour_skin: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
-        0.25,
+        0.1,
         description="Verlet skin of the neighbour lists, as a fraction of h; lists are rebuilt "
-        "once a particle has moved more than half of it.",
+        "once a particle has moved more than half of it. Only speed depends on it (0.1 was "
+        "fastest of 0.05-0.25 on scripts/bench_run.py: builds are cheap, candidates beyond h "
+        "are not).",
     )
     order: Literal["parallel", "sequential"] = Field(
         "parallel",
