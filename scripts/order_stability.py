@@ -39,6 +39,8 @@ def outcome(name: str, solver) -> str:
         return f"gas - water height {float(x[g, 1].mean() - x[~g, 1].mean()):+.2f}"
     if name == "dam_break":
         return f"front x = {float(np.percentile(x[:, 0], 99)):.2f}"
+    if name == "outflow":
+        return f"{solver.n_active} of {solver.arrays.n} particles still in"
     return ""
 
 
@@ -63,7 +65,7 @@ def run_one(name: str, order: str, factor: int) -> dict:
     for s in range(1, steps + 1):
         solver.step()
         try:
-            guard.check(solver.x, solver.v, s)
+            guard.check(*solver.active_state(), s)  # the particles still in (open sides)
         except BlowUpError as exc:
             status = f"blew up at step {s}: {str(exc).split(':')[1].split(';')[0].strip()}"
             break
@@ -75,7 +77,8 @@ def run_one(name: str, order: str, factor: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+", default=["three_fluids", "bubbles", "dam_break"])
+    ap.add_argument("--scenes", nargs="+",
+                    default=["three_fluids", "bubbles", "dam_break", "outflow"])
     ap.add_argument("--factors", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()

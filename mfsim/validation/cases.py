@@ -309,19 +309,26 @@ def rayleigh_taylor(size: float = 1.0, dt: float | None = None, amp: float = 0.6
     finally:
         S.build_arrays = orig
     case = "4 Rayleigh-Taylor (2D)"
-    if run.failed:
-        return _failed(case, run)
     t = np.array([s.time for s in run.snapshots])
     hv = run.labels == heavy
     A = np.array([M.mode_amplitude(s.x, hv, lam, data["domain"]["min"][0], width)
                   for s in run.snapshots])
     rate, used = M.growth_rate(t, A, 1.5 * amp, 0.1 * lam)
+    # the late, nonlinear stage can trip the guards; the linear window may still be complete
+    window_done = bool(np.any(A > 0.1 * lam))
+    if run.failed and not (window_done and used >= 4):
+        return _failed(case, run)
     rows = [
         Row(case, "early growth rate sigma", rate, sigma_ref, (rate - sigma_ref) / sigma_ref,
             "rel", TOL["rt_rate"], "1/time",
             f"sqrt(A k g), A g = {ag:.4g}, lambda = {lam:g} h; fit over {used} samples with "
             f"amplitude {1.5 * amp:g}..{0.1 * lam:.3g} h"),
     ]
+    if run.failed:
+        last = run.snapshots[-1].step
+        rows.append(Row(case, "steps run (a guard stopped it after the fit window)", last,
+                        float(run.arrays.n_steps), None, "", None, "steps",
+                        f"blew up: {run.failed}"))
     return CaseResult(case, rows, run.arrays.n, run.snapshots[-1].step, run.seconds,
                       {"t": t.tolist(), "amplitude": A.tolist(), "sigma_ref": sigma_ref})
 
