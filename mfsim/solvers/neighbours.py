@@ -362,7 +362,7 @@ def permute_rows(a, perm, tmp):
 
 @numba.njit(cache=True)
 def permute_ints(a, perm, tmp):
-    """a[:] = a[perm] for an (n,) integer array, through tmp (n,)."""
+    """a[:] = a[perm] for an (n,) array (integers, or any 1-D type), through tmp (n,)."""
     n = a.shape[0]
     for i in range(n):
         tmp[i] = a[perm[i]]

@@ -20,6 +20,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from mfsim.solvers.neighbours import permute_ints, permute_rows
+
 
 @numba.njit(cache=True)
 def box_walls_open(x, lo, hi, open_lo, open_hi):
@@ -94,28 +96,6 @@ def outflow_order(x, lo, hi, open_lo, open_hi, perm):
     return keep
 
 
-@numba.njit(cache=True)
-def permute_values(a, perm, tmp):
-    """a[:] = a[perm] for a 1-D array of any type, through tmp (same length and type)."""
-    n = a.shape[0]
-    for i in range(n):
-        tmp[i] = a[perm[i]]
-    for i in range(n):
-        a[i] = tmp[i]
-
-
-@numba.njit(cache=True)
-def permute_table(a, perm, tmp):
-    """a[:] = a[perm] for an (n, d) float array, through tmp (n, d)."""
-    n, d = a.shape
-    for i in range(n):
-        for b in range(d):
-            tmp[i, b] = a[perm[i], b]
-    for i in range(n):
-        for b in range(d):
-            a[i, b] = tmp[i, b]
-
-
 def remove_outflow(n_active: int, lo, hi, open_lo, open_hi, perm: np.ndarray, rows: tuple,
                    values: tuple) -> int:
     """The outflow step of a solver: returns the new active count.
@@ -131,9 +111,9 @@ def remove_outflow(n_active: int, lo, hi, open_lo, open_hi, perm: np.ndarray, ro
     if keep == n_active:
         return n_active
     for arr, tmp in rows:
-        permute_table(arr[:n_active], p, tmp[:n_active])
+        permute_rows(arr[:n_active], p, tmp[:n_active])
     for arr, tmp in values:
-        permute_values(arr[:n_active], p, tmp[:n_active])
+        permute_ints(arr[:n_active], p, tmp[:n_active])
     return keep
 
 
@@ -143,7 +123,7 @@ def warm_up_kernels(d: int) -> None:
     x = np.zeros((0, d))
     perm = np.zeros(0, dtype=np.int64)
     outflow_order(x, lo, lo, flags, flags, perm)
-    permute_table(x, perm, x.copy())
+    permute_rows(x, perm, x.copy())
     for dtype in (np.int32, np.int64, np.float64):
         a = np.zeros(0, dtype=dtype)
-        permute_values(a, perm, a.copy())
+        permute_ints(a, perm, a.copy())
