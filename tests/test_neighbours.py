@@ -128,3 +128,23 @@ def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d):
         row = list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]])
         assert row == sorted(row) and set(must[i]) <= set(row) <= set(may[i]), f"row {i}"
     assert sum(len(m) for m in may) > sum(len(m) for m in must)  # the ambiguous pairs exist
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_sorted_lists_on_a_coarsened_grid_are_exact(d):
+    """Two clusters far apart: the grid coarsens its cells (r drops below 3, runs reach all
+    of the stencil) and the sorted lists stay exact; single-particle and all-in-one-cell too."""
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    rng = np.random.default_rng(11 + d)
+    x = np.concatenate([rng.uniform(0, 1, (60, d)), rng.uniform(0, 1, (60, d)) + 1e4])
+    nb = SortedNeighbourList(h=0.25, skin=0.05)
+    nb.refresh(x)
+    assert nb.cell > 0.3 / 3.0  # coarsened
+    assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == \
+        brute_force_pairs(x, 0.3)
+    for y in (np.zeros((1, d)), np.full((5, d), 0.5) + 1e-3 * np.arange(5)[:, None]):
+        nb = SortedNeighbourList(h=0.25, skin=0.05)
+        nb.refresh(y)
+        assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(y))] == \
+            brute_force_pairs(y, 0.3)
