@@ -156,27 +156,27 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 # come out sorted by j. (Trimming runs per particle, to the sphere around x_i, checks fewer
 # candidates still but measured slower: runs are a few particles long.)
 #
-# One sweep writes the lists: particles are taken in chunks of ``chunk`` consecutive indices,
-# and chunk c writes its rows into its own region of ``chunk*cap + 1`` slots starting at
-# ``c*(chunk*cap + 1)`` (cap = room per particle, from the previous build); the regions are
-# then packed into CSR (:func:`pack_chunks`). Every candidate is stored and the write position
-# advances only on a hit (no unpredictable branch: a third of candidates are hits); the
-# region's last slot takes the stores of a chunk that ran out of room, which keeps counting,
-# and the caller redoes the sweep with a cap that fits (rare: cap keeps a margin).
+# One sweep finds each pair once, as (i, j > i): particles are taken in chunks of ``chunk``
+# consecutive indices, and chunk c writes the upper halves of its rows into its own region of
+# ``chunk*cap + 1`` slots starting at ``c*(chunk*cap + 1)`` (cap = room per particle, from the
+# previous build). Every candidate is stored and the write position advances only on a hit
+# (no unpredictable branch); the region's last slot takes the stores of a chunk that ran out
+# of room, which keeps counting, and the caller redoes the sweep with a cap that fits (rare:
+# cap keeps a margin). :func:`assemble_lists` then builds the full rows (lower half = the
+# transpose of the upper halves) in parallel by slab. Half the candidates of a full sweep.
 
 
 @numba.njit(cache=True, parallel=True)
-def sorted_lists_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, counts,
-                    upper_rel, need):
-    """Verlet lists of cell-sorted 3D particles, one sweep (see the comment above).
+def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart,
+                    need):
+    """The upper halves (j > i) of the Verlet lists of cell-sorted 3D particles, one sweep.
 
     dims (3,): cells per sorted axis (axis 2 fastest); reach (2r+1, 2r+1): how many cells
     along the fastest axis the run at offset (a0, a1) spans each way (-1: none; see
-    :func:`run_reach`). Fills counts (n,) row lengths,
-    upper_rel (n,) the position in the row of its first j > i, need (nchunks,) each chunk's
-    total; rows of chunk c start at c*(chunk*cap + 1) in indices. Returns the number of chunks
-    that did not fit. Consecutive particles of one cell share its runs (worked out once per
-    cell; empty runs dropped).
+    :func:`run_reach`). Fills counts (n,) row lengths, rstart (n,) where each row starts in
+    buf, need (nchunks,) each chunk's total; rows of chunk c start at c*(chunk*cap + 1) in buf.
+    Returns the number of chunks that did not fit. Consecutive particles of one cell share its
+    runs (worked out once per cell; empty runs dropped); a run is clipped to j > i.
     """
     n = x.shape[0]
     c2 = cutoff * cutoff
@@ -214,18 +214,15 @@ def sorted_lists_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, 
                             nrun += 1
             xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
             row0 = p
-            below = 0
             for q in range(nrun):
-                for j in range(run_lo[q], run_hi[q]):
+                for j in range(max(run_lo[q], i + 1), run_hi[q]):
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
                     t2 = x[j, 2] - xi2
-                    hit = (t0 * t0 + t1 * t1 + t2 * t2 < c2) & (j != i)
-                    indices[min(p, limit)] = j  # branch-free: kept only if p advances
-                    p += hit
-                    below += hit & (j < i)
+                    buf[min(p, limit)] = j  # branch-free: kept only if p advances
+                    p += t0 * t0 + t1 * t1 + t2 * t2 < c2
             counts[i] = p - row0
-            upper_rel[i] = below
+            rstart[i] = row0
         need[c] = p - base
     bad = 0
     for c in range(nch):
@@ -235,9 +232,9 @@ def sorted_lists_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, 
 
 
 @numba.njit(cache=True, parallel=True)
-def sorted_lists_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, counts,
-                    upper_rel, need):
-    """The 2D form of :func:`sorted_lists_3d` (sorted axis 1 fastest; reach (2r+1,))."""
+def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart,
+                    need):
+    """The 2D form of :func:`sorted_upper_3d` (sorted axis 1 fastest; reach (2r+1,))."""
     n = x.shape[0]
     c2 = cutoff * cutoff
     d0, d1 = dims[0], dims[1]
@@ -271,17 +268,14 @@ def sorted_lists_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, indices, 
                         nrun += 1
             xi0, xi1 = x[i, 0], x[i, 1]
             row0 = p
-            below = 0
             for q in range(nrun):
-                for j in range(run_lo[q], run_hi[q]):
+                for j in range(max(run_lo[q], i + 1), run_hi[q]):
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
-                    hit = (t0 * t0 + t1 * t1 < c2) & (j != i)
-                    indices[min(p, limit)] = j  # branch-free: kept only if p advances
-                    p += hit
-                    below += hit & (j < i)
+                    buf[min(p, limit)] = j  # branch-free: kept only if p advances
+                    p += t0 * t0 + t1 * t1 < c2
             counts[i] = p - row0
-            upper_rel[i] = below
+            rstart[i] = row0
         need[c] = p - base
     bad = 0
     for c in range(nch):
@@ -311,25 +305,45 @@ def run_reach(d: int, r: int, cell: float, cutoff: float) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
-def pack_chunks(indices, counts, upper_rel, chunk, cap, offsets, upper):
-    """Pack the chunk regions of a one-sweep build into CSR, in place.
+@numba.njit(cache=True, parallel=True)
+def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
+    """Full CSR rows from the upper halves of :func:`sorted_upper_3d`, in parallel by slab.
 
-    offsets (n+1,) and upper (n,) are filled. Chunks move left in ascending order, and a chunk
-    never lands past where it was written, so the in-place copy is safe.
+    Row i is its lower half (every i' < i with i in upper(i'), ascending) then its upper half.
+    A pair j > i lies in i's slab or the next one (slabs are at least a cutoff thick), so the
+    lower halves of a slab's rows come from rows of that slab and the one before: each slab
+    gathers its own, race-free. offsets (n+1,), upper (n,) (where the j > i part of each row
+    starts) and indices are filled; fill (n,) is scratch. Two passes: count, then place.
     """
     n = counts.shape[0]
+    m = slabs.shape[0] - 1
+    for k in numba.prange(m):  # lower-half lengths, into fill
+        j0, j1 = slabs[k], slabs[k + 1]
+        for j in range(j0, j1):
+            fill[j] = 0
+        for i in range(slabs[k - 1] if k > 0 else 0, j1):
+            for p in range(rstart[i], rstart[i] + counts[i]):
+                j = buf[p]
+                if j >= j0 and j < j1:
+                    fill[j] += 1
     offsets[0] = 0
     for i in range(n):
-        offsets[i + 1] = offsets[i] + counts[i]
-        upper[i] = offsets[i] + upper_rel[i]
-    nch = (n + chunk - 1) // chunk
-    for c in range(1, nch):
-        src = c * (chunk * cap + 1)
-        dst = offsets[c * chunk]
-        m = offsets[min(n, (c + 1) * chunk)] - dst
-        for q in range(m):
-            indices[dst + q] = indices[src + q]
+        offsets[i + 1] = offsets[i] + fill[i] + counts[i]
+    for k in numba.prange(m):  # place: upper halves copied, lower halves gathered in order
+        j0, j1 = slabs[k], slabs[k + 1]
+        for j in range(j0, j1):
+            u = offsets[j] + fill[j]
+            upper[j] = u
+            o = rstart[j]
+            for q in range(counts[j]):
+                indices[u + q] = buf[o + q]
+            fill[j] = offsets[j]
+        for i in range(slabs[k - 1] if k > 0 else 0, j1):
+            for p in range(rstart[i], rstart[i] + counts[i]):
+                j = buf[p]
+                if j >= j0 and j < j1:
+                    indices[fill[j]] = i
+                    fill[j] += 1
 
 
 @numba.njit(cache=True)
@@ -496,29 +510,11 @@ class SortedNeighbourList(NeighbourList):
         if self.upper.shape[0] != n:
             self.upper = np.empty(n, dtype=np.int64)
         if d == 3:
-            kernel = sorted_lists_3d
+            kernel = sorted_upper_3d
         elif d == 2:
-            kernel = sorted_lists_2d
+            kernel = sorted_upper_2d
         else:
             raise ValueError(f"sorted neighbour lists support 2 or 3 dimensions, not {d}")
-        chunk = self.chunk
-        nch = max((n + chunk - 1) // chunk, 1)
-        counts = self._buffer("counts", n, np.int64)[:n]
-        upper_rel = self._buffer("upper_rel", n, np.int64)[:n]
-        need = self._buffer("need", nch, np.int64)[:nch]
-        sdims = np.ascontiguousarray(dims[axes])
-        while True:  # one sweep, unless the room per particle (cap) was too small
-            cap = self._cap
-            if self.indices.shape[0] < nch * (chunk * cap + 1):
-                self.indices = np.empty(nch * (chunk * cap + 1), dtype=np.int32)
-            bad = kernel(x, self.cutoff, key, start, sdims, r, reach, chunk, cap, self.indices,
-                         counts, upper_rel, need)
-            # next time: room for the fullest chunk, with a margin
-            self._cap = int(np.ceil(1.1 * int(need.max(initial=0)) / chunk)) + 2
-            if bad == 0:
-                break
-            self.overflows += 1
-        pack_chunks(self.indices, counts, upper_rel, chunk, cap, self.offsets, self.upper)
         # slabs 2r cells of the slowest axis thick (two cutoffs): a slab's particles reach r
         # cells into each neighbour slab, so slabs of one parity never share a particle
         per_slab = int(np.prod(dims[axes[1:]])) * 2 * r
@@ -526,6 +522,27 @@ class SortedNeighbourList(NeighbourList):
         edges[-1] = min(edges[-1], ncells)
         edges = np.unique(np.minimum(edges, ncells))
         self.slabs = start[edges].astype(np.int64)
+        chunk = self.chunk
+        nch = max((n + chunk - 1) // chunk, 1)
+        counts = self._buffer("counts", n, np.int64)[:n]
+        rstart = self._buffer("rstart", n, np.int64)[:n]
+        need = self._buffer("need", nch, np.int64)[:nch]
+        sdims = np.ascontiguousarray(dims[axes])
+        while True:  # one sweep, unless the room per particle (cap) was too small
+            cap = self._cap
+            buf = self._buffer("upper_halves", nch * (chunk * cap + 1), np.int32)
+            bad = kernel(x, self.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts,
+                         rstart, need)
+            # next time: room for the fullest chunk, with a margin
+            self._cap = int(np.ceil(1.1 * int(need.max(initial=0)) / chunk)) + 2
+            if bad == 0:
+                break
+            self.overflows += 1
+        total = 2 * int(counts.sum())
+        if self.indices.shape[0] < total:
+            self.indices = np.empty(int(total * 1.25) + 16, dtype=np.int32)
+        assemble_lists(buf, counts, rstart, self.slabs, self.offsets, self.upper, self.indices,
+                       self._buffer("fill", n, np.int64)[:n])
         if self._x_ref is None or self._x_ref.shape != x.shape:
             self._x_ref = np.empty_like(x)
         self._x_ref[...] = x
