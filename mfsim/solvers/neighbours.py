@@ -317,15 +317,23 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
     """
     n = counts.shape[0]
     m = slabs.shape[0] - 1
+    # Rows are sorted, so the entries of row i that fall in slab k are a tail (i in the slab
+    # before) or a head (i in slab k): walked without testing the others.
     for k in numba.prange(m):  # lower-half lengths, into fill
         j0, j1 = slabs[k], slabs[k + 1]
         for j in range(j0, j1):
             fill[j] = 0
-        for i in range(slabs[k - 1] if k > 0 else 0, j1):
-            for p in range(rstart[i], rstart[i] + counts[i]):
-                j = buf[p]
-                if j >= j0 and j < j1:
-                    fill[j] += 1
+        for i in range(slabs[k - 1] if k > 0 else 0, j0):
+            p = rstart[i] + counts[i] - 1
+            while p >= rstart[i] and buf[p] >= j0:
+                fill[buf[p]] += 1
+                p -= 1
+        for i in range(j0, j1):
+            e = rstart[i] + counts[i]
+            p = rstart[i]
+            while p < e and buf[p] < j1:
+                fill[buf[p]] += 1
+                p += 1
     offsets[0] = 0
     for i in range(n):
         offsets[i + 1] = offsets[i] + fill[i] + counts[i]
@@ -338,12 +346,23 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
             for q in range(counts[j]):
                 indices[u + q] = buf[o + q]
             fill[j] = offsets[j]
-        for i in range(slabs[k - 1] if k > 0 else 0, j1):
-            for p in range(rstart[i], rstart[i] + counts[i]):
+        for i in range(slabs[k - 1] if k > 0 else 0, j0):
+            b = rstart[i]
+            p = b + counts[i]
+            while p > b and buf[p - 1] >= j0:  # the tail in slab k, then in ascending order
+                p -= 1
+            for q in range(p, b + counts[i]):
+                j = buf[q]
+                indices[fill[j]] = i
+                fill[j] += 1
+        for i in range(j0, j1):
+            e = rstart[i] + counts[i]
+            p = rstart[i]
+            while p < e and buf[p] < j1:
                 j = buf[p]
-                if j >= j0 and j < j1:
-                    indices[fill[j]] = i
-                    fill[j] += 1
+                indices[fill[j]] = i
+                fill[j] += 1
+                p += 1
 
 
 @numba.njit(cache=True)
