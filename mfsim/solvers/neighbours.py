@@ -188,6 +188,7 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
         run_hi = np.empty(w * w, dtype=np.int64)
         nrun = 0
         last = -1
+        first = 0
         base = c * (chunk * cap + 1)
         limit = base + chunk * cap  # the region's last slot is a sink for rejected writes
         p = base
@@ -195,6 +196,7 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
             cc = key[i]
             if cc != last:  # a new cell: its (2r+1)^2 runs along the fastest axis
                 last = cc
+                first = start[cc]  # the cell's first particle: every i of the cell is >= it
                 k2 = cc % d2
                 t = cc // d2
                 k1 = t % d1
@@ -208,8 +210,9 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
                         z0 = max(k2 - rz, 0)
                         z1 = min(k2 + rz, d2 - 1)
                         rb = (a0 * d1 + a1) * d2
-                        if start[rb + z1 + 1] > start[rb + z0]:
-                            run_lo[nrun] = start[rb + z0]
+                        lo_ = max(start[rb + z0], first)  # runs wholly before the cell: no j > i
+                        if start[rb + z1 + 1] > lo_:
+                            run_lo[nrun] = lo_
                             run_hi[nrun] = start[rb + z1 + 1]
                             nrun += 1
             xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
@@ -245,6 +248,7 @@ def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
         run_hi = np.empty(w, dtype=np.int64)
         nrun = 0
         last = -1
+        first = 0
         base = c * (chunk * cap + 1)
         limit = base + chunk * cap
         p = base
@@ -252,6 +256,7 @@ def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
             cc = key[i]
             if cc != last:
                 last = cc
+                first = start[cc]
                 k1 = cc % d1
                 k0 = cc // d1
                 nrun = 0
@@ -262,8 +267,9 @@ def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
                     z0 = max(k1 - rz, 0)
                     z1 = min(k1 + rz, d1 - 1)
                     rb = a0 * d1
-                    if start[rb + z1 + 1] > start[rb + z0]:
-                        run_lo[nrun] = start[rb + z0]
+                    lo_ = max(start[rb + z0], first)  # runs wholly before the cell: no j > i
+                    if start[rb + z1 + 1] > lo_:
+                        run_lo[nrun] = lo_
                         run_hi[nrun] = start[rb + z1 + 1]
                         nrun += 1
             xi0, xi1 = x[i, 0], x[i, 1]
