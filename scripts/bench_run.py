@@ -200,12 +200,9 @@ def print_peer(rows: list[dict], peer_rows: list[dict]) -> None:
         best = max((r["particle_steps_per_second"] for r in mine), default=float("nan"))
         cw = p.get("cpu_over_wall")
         print(f"| {p['code']} ({p['method']}) | {p['particles']} | {p['threads']} | "
-              f"{cw:.2f} | {p['steps']} | {p['particle_steps_per_second']:.3g} | "
-              f"{p['seconds_per_step']:.3g} | {best / p['particle_steps_per_second']:.2f}x |"
-              if cw is not None else
-              f"| {p['code']} ({p['method']}) | {p['particles']} | {p['threads']} | - | "
-              f"{p['steps']} | {p['particle_steps_per_second']:.3g} | {p['seconds_per_step']:.3g}"
-              f" | {best / p['particle_steps_per_second']:.2f}x |")
+              f"{'-' if cw is None else f'{cw:.2f}'} | {p['steps']} | "
+              f"{p['particle_steps_per_second']:.3g} | {p['seconds_per_step']:.3g} | "
+              f"{best / p['particle_steps_per_second']:.2f}x |")
     print("\n(SPlisHSPlasH: its own 3D dam break at the same fluid particle count, DFSPH with "
           "adaptive dt; mfsim: three_fluids scaled. Same run, same machine.)")
 

@@ -220,12 +220,6 @@ class DDRSolver(PlanSolver):
         if keep != na:
             self._set_active(keep)
 
-    def _set_active(self, n_active: int) -> None:
-        """A new active count: the lists are rebuilt at the next refresh, the plan re-made."""
-        self.n_active = n_active
-        self.neighbours._x_ref = None
-        self.plan = self._make_plan() if n_active > 0 else []
-
     def _summary(self) -> str:
         kernels = "3D pair kernels" if self.arrays.d == 3 else "generic pair kernels"
         return f"{self.order} order, {kernels}"
@@ -262,7 +256,7 @@ class DDRSolver(PlanSolver):
         x_ref = np.ascontiguousarray(state["x_ref"], dtype=np.float64).copy()
         nb = self.neighbours
         if not int(state.get("lists_built", 1)):
-            nb._x_ref = None  # no list yet: the next refresh builds (and sorts) one
+            nb.invalidate()  # no list yet: the next refresh builds (and sorts) one
         elif isinstance(nb, SortedNeighbourList):
             perm = nb.build_sorted(x_ref)  # x_ref is cell-sorted already: perm is the identity
             if not np.array_equal(perm, np.arange(perm.shape[0])):

@@ -461,6 +461,10 @@ class NeighbourList:
         self._x_ref: np.ndarray | None = None
         self.builds = 0
 
+    def invalidate(self) -> None:
+        """Forget the current lists: the next :meth:`refresh` rebuilds (and, sorted, re-sorts)."""
+        self._x_ref = None
+
     def build(self, x: np.ndarray) -> None:
         lo, cell, dims = grid_for(x, self.cutoff)
         self.offsets, self.indices, self.upper = build_verlet_lists(x, self.cutoff, lo, cell, dims)

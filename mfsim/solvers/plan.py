@@ -39,6 +39,14 @@ class PlanSolver:
         mask[self.ids[:self.n_active]] = True
         return mask
 
+    def _set_active(self, n_active: int) -> None:
+        """A new active count (after particles left): the neighbour lists are rebuilt at the
+        next refresh and the plan is re-made over the shorter prefix (empty when none is left).
+        """
+        self.n_active = n_active
+        self.neighbours.invalidate()  # type: ignore[attr-defined]
+        self.plan = self._make_plan() if n_active > 0 else []  # type: ignore[attr-defined]
+
     def active_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Views (x, v) of the active particles, in the solver's order (for the guards)."""
         na = self.n_active

@@ -166,12 +166,6 @@ class SPHSolver(PlanSolver):
         if keep != na:
             self._set_active(keep)
 
-    def _set_active(self, n_active: int) -> None:
-        """A new active count: the lists are rebuilt at the next refresh, the plan re-made."""
-        self.n_active = n_active
-        self.neighbours._x_ref = None
-        self.plan = self._make_plan() if n_active > 0 else []
-
     def _summary(self) -> str:
         return f"MSKG05 SPH, {self.arrays.n_fluids} fluid(s)"
 
