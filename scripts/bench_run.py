@@ -75,6 +75,7 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     solver.step()
     solver.pass_seconds.clear()
     builds0 = solver.neighbours.builds
+    patches0 = getattr(solver.neighbours, "patches", 0)
     t0 = time.perf_counter()
     c0 = time.process_time()
     for _ in range(steps):
@@ -99,6 +100,7 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
         "pass_seconds_per_step": {k: v / steps for k, v in solver.pass_seconds.items()},
         "neighbour_builds": nb.builds - builds0,
         "builds_per_step": (nb.builds - builds0) / steps,
+        "patches_per_step": (getattr(nb, "patches", 0) - patches0) / steps,
         "candidates_per_particle": int(nb.offsets[-1]) / max(n, 1),
         "compile_or_cache_seconds": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -153,7 +155,7 @@ def main() -> None:
                                    "relax", "walls", "velocity"].index(k))
     head = ["particles", "order", "threads", "skin", "cpu/wall", "steps", "particle-steps/s",
             "s/step"] + [f"{p} s" for p in passes] + [
-        "builds/step", "cand/particle", "compile s", "peak MB"]
+        "builds/step", "patches/step", "cand/particle", "compile s", "peak MB"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
@@ -162,7 +164,8 @@ def main() -> None:
                  f"{r['steps']}",
                  f"{r['particle_steps_per_second']:.3g}", f"{r['seconds_per_step']:.3g}"]
         cells += [f"{r['pass_seconds_per_step'].get(p, 0.0):.3g}" for p in passes]
-        cells += [f"{r['builds_per_step']:.2f}", f"{r['candidates_per_particle']:.0f}",
+        cells += [f"{r['builds_per_step']:.2f}", f"{r.get('patches_per_step', 0.0):.2f}",
+                  f"{r['candidates_per_particle']:.0f}",
                   f"{r['compile_or_cache_seconds']:.1f}", f"{r['peak_rss_mb']:.0f}"]
         print("| " + " | ".join(cells) + " |")
     print(f"\n(3D; cpu/wall near the thread count means the cores were ours; "

@@ -106,21 +106,24 @@ def test_sorted_build_redoes_a_sweep_that_ran_out_of_room(d):
     assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle
 
 
+@pytest.mark.parametrize("r", [2, 3])
 @pytest.mark.parametrize("d", [2, 3])
-def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d):
+def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d, r):
     """Runs reach only as far as the cutoff sphere can touch from the cell; points on a lattice
     of the cell size (every point on a cell boundary, many pairs a hair inside the cutoff along
-    diagonals) are where a wrong trim would drop a pair."""
+    diagonals) are where a wrong trim would drop a pair. Cells of a half (the default) and a
+    third of the cutoff."""
     from mfsim.solvers.neighbours import SortedNeighbourList
 
     cutoff = 1.2
-    g = np.arange(0, 7) * (cutoff / 3.0)
+    g = np.arange(0, 3 * r + 1) * (cutoff / r)
     x = np.stack(np.meshgrid(*([g] * d), indexing="ij"), -1).reshape(-1, d)
     rng = np.random.default_rng(3)
     x = x + rng.choice([-1e-13, 0.0, 1e-13], size=x.shape)
     nb = SortedNeighbourList(h=1.0, skin=0.2)
+    nb.cells_per_cutoff = r
     nb.refresh(x)
-    assert nb.cell == pytest.approx(cutoff / 3.0)
+    assert nb.cell == pytest.approx(cutoff / r)
     # many lattice distances are the cutoff itself (up to rounding): those may go either way
     must = brute_force_pairs(x, cutoff - 1e-9)
     may = brute_force_pairs(x, cutoff + 1e-9)
@@ -148,3 +151,90 @@ def test_sorted_lists_on_a_coarsened_grid_are_exact(d):
         nb.refresh(y)
         assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(y))] == \
             brute_force_pairs(y, 0.3)
+
+
+def _pairs_within(x, h, nb, with_extra):
+    """The (i, j > i) pairs a patched impulse pass visits with r < h: listed ones, then extras."""
+    listed = [(i, int(nb.indices[p])) for i in range(len(x))
+              for p in range(nb.upper[i], nb.offsets[i + 1])
+              if np.sum((x[nb.indices[p]] - x[i]) ** 2) < h * h]
+    extra = [(i, int(nb.extra_indices[p])) for i in range(len(x))
+             for p in range(nb.extra_offsets[i], nb.extra_offsets[i + 1])] if with_extra else []
+    return listed, extra
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_patched_lists_give_every_pair_once(d):
+    """A few particles move past half the skin (the rest a little): refresh(patch=True) keeps
+    the lists and adds exactly the pairs now within h that they lack, each once, j > i, rows
+    sorted; the listed pairs plus the extras are the brute-force pairs. Without the patch
+    those pairs would be missed (they exist), and a plain refresh rebuilds instead."""
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    rng = np.random.default_rng(20 + d)
+    n = 2500 if d == 3 else 1200
+    x = rng.uniform(0.0, 7.0 if d == 3 else 18.0, (n, d))
+    nb = SortedNeighbourList(h=1.0, skin=0.2)
+    nb.refresh(x)
+    y = x + rng.normal(0.0, 0.01, x.shape)
+    movers = rng.choice(n, 30, replace=False)
+    y[movers] += rng.uniform(-0.3, 0.3, (30, d))
+    # pairs just beyond the cutoff whose ends both move 0.17 towards each other (a pair of
+    # movers: found from both sides, kept once)
+    r = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
+    far = [(i, j) for i, j in zip(*np.nonzero((r > 1.2) & (r < 1.3))) if i < j][:15]
+    assert len(far) == 15
+    for i, j in far:
+        u = (x[j] - x[i]) / r[i, j]
+        y[i], y[j] = x[i] + 0.17 * u, x[j] - 0.17 * u
+    assert nb.refresh(y, patch=True) is None and nb.patches == 1 and nb.builds == 1
+    listed, extra = _pairs_within(y, 1.0, nb, True)
+    want = brute_force_pairs(y, 1.0)
+    want = sorted((i, j) for i in range(n) for j in want[i] if j > i)
+    assert nb.n_extra == len(extra) and len({(int(i), int(j)) for i, j in far} & set(extra)) >= 10
+    assert all(j > i for i, j in extra) and extra == sorted(extra)
+    assert sorted(listed + extra) == want  # no pair missed, none twice
+    assert not set(listed) & set(extra)
+    z = y.copy()
+    assert nb.refresh(z) is not None and nb.builds == 2 and nb.n_extra == 0  # plain: rebuild
+
+
+def test_patch_gives_way_to_a_build():
+    """Too many movers, or one that moved too far, or a still-valid list: no patch."""
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0.0, 7.0, (2000, 3))
+    nb = SortedNeighbourList(h=1.0, skin=0.2)
+    nb.refresh(x)
+    assert nb.refresh(x + 0.05, patch=True) is None and nb.builds == 1 and nb.patches == 0
+    y = x.copy()
+    y[:400] += 0.15  # a fifth of the particles are movers
+    assert nb.refresh(y, patch=True) is not None and nb.builds == 2
+    y = nb._x_ref.copy()
+    y[7] += 0.6  # beyond patch_max_move h
+    assert nb.refresh(y, patch=True) is not None and nb.builds == 3 and nb.patches == 0
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_patch_scans_as_far_as_the_movers_reach(d):
+    """Two movers 1.85 apart at the build (cells 0 and 3 of 0.6) each move 0.43 towards the
+    other: now 0.99 apart. The scan must reach h + d_i + d_max, three cells, not the two
+    that h alone needs."""
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    filler = np.stack([np.linspace(0.0, 9.0, 40)] + [np.full(40, 6.0)] * (d - 1), -1)
+    pair = np.zeros((2, d))
+    pair[1, 0] = 1.85
+    x = np.concatenate([pair, filler])
+    nb = SortedNeighbourList(h=1.0, skin=0.2)
+    nb.refresh(x)
+    assert nb.cell == pytest.approx(0.6)
+    y = nb._x_ref.copy()
+    a, b = (int(np.nonzero((np.abs(y[:, 0] - c) < 1e-12) & (y[:, -1] < 1.0))[0][0])
+            for c in (0.0, 1.85))
+    y[a, 0] += 0.43
+    y[b, 0] -= 0.43
+    assert nb.refresh(y, patch=True) is None and nb.patches == 1
+    listed, extra = _pairs_within(y, 1.0, nb, True)
+    assert extra == [(min(a, b), max(a, b))]

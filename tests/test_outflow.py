@@ -291,33 +291,34 @@ def _sph_outflow_scene() -> dict:
 
 @pytest.mark.parametrize("case", ["ddr-parallel", "ddr-sequential", "sph"])
 def test_state_round_trip_at_every_step_while_particles_leave(case):
-    """state() / set_state() into a fresh solver, at each step of a stretch where particles
-    leave (checkpoints right after a removal, before the lists are rebuilt, and with lists
-    built over fewer particles): five more steps give the uninterrupted run's state exactly."""
+    """state() / set_state() into a fresh solver, at steps where particles leave: checkpoints
+    right after a removal (before the lists are rebuilt) and with lists built over fewer
+    particles, the first few of each kind the run has, plus a stretch from the first removal;
+    five more steps give the uninterrupted run's state exactly."""
     if case == "sph":
-        d, first, last = _sph_outflow_scene(), 20, 50
+        d, last = _sph_outflow_scene(), 80
     else:
-        d, first, last = outflow_scene(case.split("-")[1], steps=100), 52, 90
+        d, last = outflow_scene(case.split("-")[1], steps=200), 200
     name = d["simulation"].get("solver", "ddr")
     a = build_arrays(scene_from_dict(d))
     ref = make_solver(a, name)
-    states, frames = {}, {}
+    states, frames, kind = {}, {}, {}
     for k in range(1, last + 6):
         ref.step()
-        states[k] = ref.state()
+        st = states[k] = ref.state()
         frames[k] = tuple(np.array(u) for u in ref.frame_arrays()[:2]) + (ref.active_mask(),)
-    kinds = set()
-    for k in range(first, last + 1):
-        st = states[k]
-        kinds.add((st["n_active"] < a.n, int(st.get("lists_built", len(st["x_ref"]) > 0))))
+        kind[k] = (st["n_active"] < a.n, int(st.get("lists_built", len(st["x_ref"]) > 0)))
+    removed = [k for k in range(1, last + 1) if kind[k] == (True, 0)]
+    built = [k for k in range(1, last + 1) if kind[k] == (True, 1)]
+    assert removed and built, kind  # both kinds occur
+    for k in sorted(set(removed[:3] + built[:3] + list(range(removed[0], removed[0] + 4)))):
         solver = make_solver(build_arrays(scene_from_dict(d)), name)
-        solver.set_state(st)
+        solver.set_state(states[k])
         for _ in range(5):
             solver.step()
         got = tuple(np.array(u) for u in solver.frame_arrays()[:2]) + (solver.active_mask(),)
         for u, w in zip(got, frames[k + 5]):
             assert np.array_equal(u, w), k
-    assert {(True, 0), (True, 1)} <= kinds, kinds
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads")

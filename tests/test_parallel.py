@@ -106,6 +106,49 @@ def test_one_and_two_threads_give_bit_identical_frames(make_scene):
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     for k, (a, b) in enumerate(zip(frames[1], frames[2])):
         assert np.array_equal(a, b), f"step {k + 1}"
+    assert solver.neighbours.patches > 0  # the patched impulse passes were part of it
+
+
+def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene):
+    """Before the impulse passes, a few particles past half the skin get their missing pairs
+    (a patch) instead of a rebuild. The interface impulses do not depend on the order of the
+    pairs, so the patched pass and the pass over freshly rebuilt lists agree to rounding; the
+    pass without the extra pairs does not (they matter)."""
+    d = scene(make_scene, 3).model_dump(mode="json")
+    d["simulation"]["neighbour_skin"] = 0.05  # thin: pairs the lists lack are common
+    sc = make_scene(d)
+    ref = DDRSolver(build_arrays(sc))
+    for _ in range(60):
+        st = ref.state()
+        patched = DDRSolver(build_arrays(sc))
+        patched.set_state(st)
+        patched.neighbours.patch_max_fraction = 1.0  # patch however many moved
+        gravity, refresh, interface = patched.plan[:3]
+        assert (refresh.name, interface.name) == ("neighbours", "interface")
+        gravity.run()
+        refresh.run()
+        if patched.neighbours.n_extra > 0:
+            break
+        ref.step()
+    else:
+        pytest.fail("no step needed a patch")
+    nb = patched.neighbours
+    assert nb.builds == 1 and nb.patches == 1  # the lists of the checkpoint, kept
+    v_lists = patched.v.copy()
+    a = patched.arrays
+    K.interface_impulses_slabs(patched.x, v_lists, patched.labels, a.interface, a.h, a.dt,
+                               nb.offsets, nb.indices, nb.upper, nb.slabs)  # listed pairs only
+    interface.run()
+    rebuilt = DDRSolver(build_arrays(sc))
+    rebuilt.set_state(st)
+    rebuilt.neighbours.patch_max_fraction = 0.0  # any mover: rebuild
+    for p in rebuilt.plan[:3]:
+        p.run()
+    assert rebuilt.neighbours.builds == 2 and rebuilt.neighbours.n_extra == 0
+    got, want = patched.frame_arrays()[1], rebuilt.frame_arrays()[1]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-14)
+    inv = np.argsort(patched.ids)
+    assert np.abs(v_lists[inv] - want).max() > 1e-6
 
 
 def test_frames_are_in_seeding_order(make_scene):

@@ -17,7 +17,11 @@ runs the plan in order, which is METHOD.md section 1:
       outflow      particles beyond an open side leave, if the scene opens one
 
 Neighbour lists (with a skin) are refreshed before the first pair pass and before relaxation,
-and rebuilt only when a particle has moved more than half the skin.
+and rebuilt only when a particle has moved more than half the skin. Before the impulse passes
+(parallel order) a few such movers are patched instead: the lists are kept and the pairs they
+lack are found around the movers and taken after the listed ones
+(:meth:`SortedNeighbourList.refresh`). Relaxation and the walls move a few particles past half
+the skin every step, so this saves one of the two builds a step would need.
 
 Two orders (``[simulation] order``):
 
@@ -92,14 +96,18 @@ class DDRSolver(PlanSolver):
         self.plan: list[Pass] = self._make_plan()
 
     # -- neighbours and particle order --------------------------------------------------
-    def _refresh(self) -> None:
-        """Rebuild the lists if needed; in parallel order also re-sort the particles."""
+    def _refresh(self, patch: bool = False) -> None:
+        """Rebuild the lists if needed; in parallel order also re-sort the particles. With
+        ``patch`` (before the impulse passes) a few movers get their missing pairs instead of
+        a rebuild (:meth:`SortedNeighbourList.refresh`); x_prev is then about to be
+        overwritten by the prediction, so it is not permuted."""
         nb, na = self.neighbours, self.n_active
         if isinstance(nb, SortedNeighbourList):
-            perm = nb.refresh(self.x[:na])  # permutes x itself
+            perm = nb.refresh(self.x[:na], patch=patch)  # permutes x itself
             if perm is not None:
                 permute_rows(self.v[:na], perm, self._tmp_rows[:na])
-                permute_rows(self.x_prev[:na], perm, self._tmp_rows[:na])
+                if not patch:
+                    permute_rows(self.x_prev[:na], perm, self._tmp_rows[:na])
                 permute_ints(self.labels[:na], perm, self._tmp_labels[:na])
                 permute_ints(self.ids[:na], perm, self._tmp_ints[:na])
         else:
@@ -109,8 +117,11 @@ class DDRSolver(PlanSolver):
         """A pair pass: the sequential kernel over [0, n) or its slab driver."""
         nb, n = self.neighbours, self.n_active
         if self.order == "parallel":
-            if upper:
-                run = lambda: slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs)  # noqa: E731
+            if upper:  # the listed pairs by slabs, then (in order, one thread) the patched ones
+                def run():
+                    slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs)
+                    if nb.n_extra:
+                        kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, n)
             else:
                 run = lambda: slab_kernel(*args, nb.offsets, nb.indices, nb.slabs)  # noqa: E731
         elif upper:
@@ -147,7 +158,8 @@ class DDRSolver(PlanSolver):
         use_interface = bool(np.any(kint > 0.0))
         use_viscosity = bool(np.any(a.viscosity > 0.0) or np.any(a.quadratic_viscosity > 0.0))
         if use_interface or use_viscosity:
-            plan.append(refresh)
+            plan.append(Pass("neighbours", "refresh lists (skin, patched for movers)",
+                             lambda: self._refresh(patch=True)))
         if use_interface:
             if one:
                 k0 = float(kint[0, 0])

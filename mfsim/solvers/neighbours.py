@@ -148,13 +148,14 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 
 # The sorted-list kernels walk, for particle i, the rows of stencil cells along the fastest
 # axis: up to (2r+1) (2D) or (2r+1)^2 (3D) rows, each a run of consecutive cells, i.e. one
-# contiguous range of cell-sorted particles. Cells are a third of the cutoff (r = 3), and each
-# run reaches only as far along the fastest axis as the cutoff sphere can touch from anywhere
-# in the cell (:func:`run_reach`, worked out per cell, not per particle): 2.3x fewer candidates
-# than 3^3 cells of the full cutoff, and measured 1.2x faster than cells of half the cutoff.
-# Consecutive particles of one cell share its runs. Runs come in increasing cell index, so rows
-# come out sorted by j. (Trimming runs per particle, to the sphere around x_i, checks fewer
-# candidates still but measured slower: runs are a few particles long.)
+# contiguous range of cell-sorted particles. Cells are 1/r of the cutoff (``cells_per_cutoff``,
+# default r = 2), and each run reaches only as far along the fastest axis as the cutoff sphere
+# can touch from anywhere in the cell (:func:`run_reach`, worked out per cell, not per
+# particle). Finer cells give fewer candidates but more, shorter runs, each with its own
+# set-up and loop exit: on three_fluids at 89k (about 1 particle per cell at r = 2) r = 2
+# measured 1.26x faster a step than r = 3 and 1.07x faster than r = 1, and 1.2x at 1.5x the
+# density. Consecutive particles of one cell share its runs. Runs come in increasing cell
+# index, so rows come out sorted by j.
 #
 # One sweep finds each pair once, as (i, j > i): particles are taken in chunks of ``chunk``
 # consecutive indices, and chunk c writes the upper halves of its rows into its own region of
@@ -371,6 +372,80 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
                 p += 1
 
 
+# Repairing a list for the impulse passes instead of rebuilding it. Relaxation and the walls
+# move a few particles more than half the skin (on three_fluids at 89k: 0.3-1.7 % of them,
+# up to 0.13 h), which would force a second full build in every step. A pair now closer than
+# h that the list lacks has |x_ref_i - x_ref_j| >= cutoff, so d_i + d_j > skin with
+# d = |x - x_ref|: at least one of the two is a *mover* (d > skin / 2). :func:`patch_pairs`
+# scans the cells around each mover (in the grid of the last build, whose cell of x_ref every
+# particle still is in) out to h + d_i + d_max and returns exactly those missing pairs; the
+# impulse passes take them after the listed pairs.
+
+
+@numba.njit(cache=True)
+def displacements_sq(x, x_ref, out):
+    """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest."""
+    n, d = x.shape
+    m = 0.0
+    for i in range(n):
+        s = 0.0
+        for a in range(d):
+            t = x[i, a] - x_ref[i, a]
+            s += t * t
+        out[i] = s
+        if s > m:
+            m = s
+    return m
+
+
+@numba.njit(cache=True)
+def patch_pairs(x, x_ref, disp2, move2, dmax, h, cutoff, cell, key, start, dims, out):
+    """The pairs closer than h at x that lists built from x_ref (cutoff) lack.
+
+    x, x_ref (n, d) in the sorted order of the last build; disp2 (n,) squared displacements
+    since it; movers have disp2 > move2. key (n,), start (ncells+1,), dims (d,): the build's
+    grid (sorted axes, the last fastest; see :func:`cell_sort`), cells of size ``cell``;
+    dmax the largest displacement. Writes pairs (i < j) as rows of out (cap, 2) and returns
+    how many there are (all are counted; only the first cap are written).
+    """
+    n, d = x.shape
+    h2 = h * h
+    c2 = cutoff * cutoff
+    cap = out.shape[0]
+    m = 0
+    for i in range(n):
+        if disp2[i] <= move2:
+            continue
+        # a neighbour now within h was within h + d_i + d_j <= h + d_i + dmax at x_ref
+        rr = int(np.ceil((h + np.sqrt(disp2[i]) + dmax) / cell))
+        cc = key[i]
+        kz = cc % dims[d - 1]
+        t = cc // dims[d - 1]
+        ky = t % dims[d - 2] if d == 3 else t
+        kx = t // dims[d - 2] if d == 3 else 0
+        for ax in range(max(kx - rr, 0), min(kx + rr + 1, dims[0]) if d == 3 else 1):
+            for ay in range(max(ky - rr, 0), min(ky + rr + 1, dims[d - 2])):
+                rb = ((ax * dims[1] + ay) if d == 3 else ay) * dims[d - 1]
+                lo_ = start[rb + max(kz - rr, 0)]
+                hi_ = start[rb + min(kz + rr, dims[d - 1] - 1) + 1]
+                for j in range(lo_, hi_):
+                    if j == i or (disp2[j] > move2 and j < i):  # each mover pair once
+                        continue
+                    r2 = 0.0
+                    q2 = 0.0
+                    for a in range(d):
+                        t0 = x[j, a] - x[i, a]
+                        t1 = x_ref[j, a] - x_ref[i, a]
+                        r2 += t0 * t0
+                        q2 += t1 * t1
+                    if r2 < h2 and q2 >= c2:
+                        if m < cap:
+                            out[m, 0] = min(i, j)
+                            out[m, 1] = max(i, j)
+                        m += 1
+    return m
+
+
 @numba.njit(cache=True)
 def bounds(x):
     """Per-axis min and max of x (n, d), n >= 1: two (d,) arrays (one pass, row order)."""
@@ -507,9 +582,17 @@ class SortedNeighbourList(NeighbourList):
         self._tmp: np.ndarray | None = None
         self._buffers: dict[str, np.ndarray] = {}
         self.cell = self.cutoff
+        self.cells_per_cutoff = 2  # r: grid cells are cutoff / r (see the note above the sweep)
         self.chunk = 256  # particles per chunk of the one-sweep build (the unit of threads)
         self._cap = 16  # room per particle in a chunk's region; adapts after each build
         self.overflows = 0  # sweeps redone because a chunk did not fit (diagnostics)
+        # pairs the lists lack, found by refresh(x, patch=True) (see patch_pairs): CSR over all
+        # n rows, every entry j > i; empty (n_extra == 0) after a build or a plain refresh
+        self.extra_offsets = np.zeros(1, dtype=np.int64)
+        self.extra_indices = np.zeros(0, dtype=np.int32)
+        self.n_extra = 0
+        self.patches = 0  # refreshes answered by a patch instead of a build (diagnostics)
+        self._grid: tuple | None = None  # (cell, key, start, sorted dims) of the last build
 
     def _buffer(self, name: str, size: int, dtype) -> np.ndarray:
         """A reusable work array of at least ``size`` entries (grown by a quarter when short)."""
@@ -522,8 +605,8 @@ class SortedNeighbourList(NeighbourList):
     def build_sorted(self, x: np.ndarray) -> np.ndarray:
         """Sort x (n, d) by cell in place, build lists and slabs; return the permutation."""
         n, d = x.shape
-        lo, cell, dims = grid_for(x, self.cutoff / 3.0)
-        r = int(np.ceil(self.cutoff / cell - 1e-12))  # stencil half-width in cells (3, or less)
+        lo, cell, dims = grid_for(x, self.cutoff / self.cells_per_cutoff)
+        r = int(np.ceil(self.cutoff / cell - 1e-12))  # stencil half-width in cells (or less)
         reach = run_reach(d, r, cell, self.cutoff)
         axes = np.argsort(-dims, kind="stable").astype(np.int64)
         ncells = int(np.prod(dims))
@@ -576,14 +659,59 @@ class SortedNeighbourList(NeighbourList):
             self._x_ref = np.empty_like(x)
         self._x_ref[...] = x
         self.cell = cell
+        self._grid = (cell, key, start, sdims)
+        self.n_extra = 0
         self.builds += 1
         return perm
 
     def build(self, x: np.ndarray) -> None:  # a plain build would break the sorted invariant
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
 
-    def refresh(self, x: np.ndarray):  # type: ignore[override]
-        if (self._x_ref is None or self.skin == 0.0 or self._x_ref.shape != x.shape
-                or max_displacement_sq(x, self._x_ref) > (0.5 * self.skin) ** 2):
+    # a patch is tried while movers are at most this fraction of the particles and have moved
+    # at most this many h; beyond that a build is cheaper (or the scan too wide)
+    patch_max_fraction = 1.0 / 16.0
+    patch_max_move = 0.5
+
+    def refresh(self, x: np.ndarray, patch: bool = False):  # type: ignore[override]
+        """Rebuild (and re-sort) when some particle moved more than half the skin; returns the
+        permutation, or None when the lists were kept.
+
+        With ``patch`` (for passes over upper halves that test r < h themselves: the impulse
+        passes), a few movers are answered by :func:`patch_pairs` instead: the lists are kept
+        and the pairs they lack are put in ``extra_offsets`` / ``extra_indices`` (j > i), which
+        the pass must take as well. Deterministic: the choice and the pairs depend on x and the
+        last build only.
+        """
+        self.n_extra = 0
+        if self._x_ref is None or self.skin == 0.0 or self._x_ref.shape != x.shape:
             return self.build_sorted(x)
+        n = x.shape[0]
+        disp2 = self._buffer("disp2", n, np.float64)[:n]
+        m2 = displacements_sq(x, self._x_ref, disp2)
+        move2 = (0.5 * self.skin) ** 2
+        if m2 <= move2:
+            return None
+        if not patch or m2 > (self.patch_max_move * self.h) ** 2:
+            return self.build_sorted(x)
+        movers = int(np.count_nonzero(disp2 > move2))
+        if movers > self.patch_max_fraction * n:
+            return self.build_sorted(x)
+        cell, key, start, sdims = self._grid  # type: ignore[misc]
+        while True:
+            out = self._buffer("extra_pairs", 2 * (64 * movers + 64), np.int32)
+            cap = out.shape[0] // 2
+            pairs = out[:2 * cap].reshape(cap, 2)
+            m = patch_pairs(x, self._x_ref, disp2, move2, float(np.sqrt(m2)), self.h,
+                            self.cutoff, cell * (1.0 - 1e-9), key, start, sdims, pairs)
+            if m <= cap:
+                break
+            self._buffers["extra_pairs"] = np.empty(2 * m + 64, dtype=np.int32)
+        pairs = pairs[:m]
+        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+        if self.extra_offsets.shape[0] != n + 1:
+            self.extra_offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(pairs[:, 0], minlength=n), out=self.extra_offsets[1:])
+        self.extra_indices = np.ascontiguousarray(pairs[order, 1])
+        self.n_extra = m
+        self.patches += 1
         return None
