@@ -79,11 +79,12 @@ def test_slab_drivers_equal_the_generic_ones():
     assert len(nb.slabs) - 1 >= 3
     for name, args in impulse_calls(x, labels, nb):
         a, b = v.copy(), v.copy()
-        getattr(K, name + "_slabs")(x, a, *args, nb.offsets, nb.indices, nb.upper, nb.slabs)
-        getattr(K3, name + "_slabs")(x, b, *args, nb.offsets, nb.indices, nb.upper, nb.slabs)
+        lists = (nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
+        getattr(K, name + "_slabs")(x, a, *args, *lists)
+        getattr(K3, name + "_slabs")(x, b, *args, *lists)
         np.testing.assert_array_equal(a, b, err_msg=name)
     for name, args in relax_calls(labels):
         a, b = x.copy(), x.copy()
-        getattr(K, name + "_slabs")(a, *args, nb.offsets, nb.indices, nb.slabs)
-        getattr(K3, name + "_slabs")(b, *args, nb.offsets, nb.indices, nb.slabs)
+        getattr(K, name + "_slabs")(a, *args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
+        getattr(K3, name + "_slabs")(b, *args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         np.testing.assert_array_equal(a, b, err_msg=name)

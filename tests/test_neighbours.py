@@ -238,3 +238,24 @@ def test_patch_scans_as_far_as_the_movers_reach(d):
     assert nb.refresh(y, patch=True) is None and nb.patches == 1
     listed, extra = _pairs_within(y, 1.0, nb, True)
     assert extra == [(min(a, b), max(a, b))]
+
+
+def test_slab_schedule_runs_every_slab_once_balanced_by_work():
+    """LPT by work: each parity's slabs exactly once, spread over the tasks so the fullest
+    task carries at most the ideal share plus one slab; one task runs them all in order."""
+    from mfsim.solvers.neighbours import slab_schedule
+
+    work = np.array([163, 179, 229, 177, 181, 178, 224, 184, 178, 180, 179, 226, 183, 178, 29])
+    for tasks in (1, 2, 3, 8, 20):
+        sch = slab_schedule(work, tasks)
+        assert sch.shape[:2] == (2, tasks)
+        for parity in range(2):
+            lanes = [[int(s) for s in row if s >= 0] for row in sch[parity]]
+            assert sorted(s for lane in lanes for s in lane) == list(range(parity, 15, 2))
+            assert all(lane == sorted(lane) for lane in lanes)
+            load = [int(work[lane].sum()) for lane in lanes]
+            mine = work[parity::2]
+            assert max(load) <= mine.sum() / tasks + mine.max()
+    even = slab_schedule(work, 2)[0]
+    assert max(int(work[[s for s in row if s >= 0]].sum()) for row in even) <= 760  # by count: 797
+    np.testing.assert_array_equal(slab_schedule(work, 1)[1, 0, :7], np.arange(1, 15, 2))

@@ -75,7 +75,7 @@ def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, make_scene):
 
     x0, v0, lab = solver.x.copy(), solver.v.copy(), solver.labels.copy()
     K.viscosity_impulses_slabs(solver.x, solver.v, lab, a.viscosity, a.quadratic_viscosity, a.h,
-                               a.dt, nb.offsets, nb.indices, nb.upper, nb.slabs)
+                               a.dt, nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
     ref_v = viscosity_in_order(x0, v0.copy(), lab, a.viscosity, a.quadratic_viscosity, a.h, a.dt,
                                order)
     np.testing.assert_allclose(solver.v, ref_v, rtol=0, atol=1e-14)
@@ -83,7 +83,7 @@ def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, make_scene):
     x = x0 + 0.05 * np.sin(np.arange(x0.size)).reshape(x0.shape)  # off the lattice
     got = x.copy()
     K.relax_multi_slabs(got, lab, a.rest_density, a.tension, a.stiffness, a.near_stiffness, a.h,
-                        a.dt, nb.offsets, nb.indices, nb.slabs)
+                        a.dt, nb.offsets, nb.indices, nb.slabs, nb.tasks)
     ref = relax_in_order(x.copy(), lab, a.rest_density, a.tension, a.stiffness,
                          a.near_stiffness, a.h, a.dt, order)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
@@ -136,8 +136,8 @@ def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene):
     assert nb.builds == 1 and nb.patches == 1  # the lists of the checkpoint, kept
     v_lists = patched.v.copy()
     a = patched.arrays
-    K.interface_impulses_slabs(patched.x, v_lists, patched.labels, a.interface, a.h, a.dt,
-                               nb.offsets, nb.indices, nb.upper, nb.slabs)  # listed pairs only
+    K.interface_impulses_slabs(patched.x, v_lists, patched.labels, a.interface, a.h, a.dt,  # listed
+                               nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)  # pairs only
     interface.run()
     rebuilt = DDRSolver(build_arrays(sc))
     rebuilt.set_state(st)

@@ -119,11 +119,12 @@ class DDRSolver(PlanSolver):
         if self.order == "parallel":
             if upper:  # the listed pairs by slabs, then (in order, one thread) the patched ones
                 def run():
-                    slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs)
+                    slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
                     if nb.n_extra:
                         kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, n)
             else:
-                run = lambda: slab_kernel(*args, nb.offsets, nb.indices, nb.slabs)  # noqa: E731
+                def run():
+                    slab_kernel(*args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         elif upper:
             run = lambda: kernel(*args, nb.offsets, nb.indices, nb.upper, 0, n)  # noqa: E731
         else:

@@ -253,60 +253,74 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
 
 
 # ----------------------------------------------------------------- slab drivers (parallel)
-# As in ddr_kernels: even slabs in parallel, then odd ones.
+# As in ddr_kernels: even slabs in parallel, then odd ones, by the tasks of tasks.
 @numba.njit(cache=True, parallel=True)
-def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper, slabs):
-    m = slabs.shape[0] - 1
+def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper, slabs, tasks):
     for parity in range(2):
-        for t in numba.prange((m - parity + 1) // 2):
-            s = 2 * t + parity
-            interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s],
-                               slabs[s + 1])
-
-
-@numba.njit(cache=True, parallel=True)
-def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs):
-    m = slabs.shape[0] - 1
-    for parity in range(2):
-        for t in numba.prange((m - parity + 1) // 2):
-            s = 2 * t + parity
-            cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1])
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s],
+                                   slabs[s + 1])
 
 
 @numba.njit(cache=True, parallel=True)
-def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs):
-    m = slabs.shape[0] - 1
+def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, tasks):
     for parity in range(2):
-        for t in numba.prange((m - parity + 1) // 2):
-            s = 2 * t + parity
-            viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper,
-                               slabs[s], slabs[s + 1])
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1])
 
 
 @numba.njit(cache=True, parallel=True)
-def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs):
-    m = slabs.shape[0] - 1
+def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs,
+                             tasks):
     for parity in range(2):
-        for t in numba.prange((m - parity + 1) // 2):
-            s = 2 * t + parity
-            viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
-                                      slabs[s], slabs[s + 1])
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper,
+                                   slabs[s], slabs[s + 1])
 
 
 @numba.njit(cache=True, parallel=True)
-def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs):
-    m = slabs.shape[0] - 1
+def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs,
+                                    tasks):
     for parity in range(2):
-        for t in numba.prange((m - parity + 1) // 2):
-            s = 2 * t + parity
-            relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs[s],
-                        slabs[s + 1])
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
+                                          slabs[s], slabs[s + 1])
 
 
 @numba.njit(cache=True, parallel=True)
-def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs):
-    m = slabs.shape[0] - 1
+def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs, tasks):
     for parity in range(2):
-        for t in numba.prange((m - parity + 1) // 2):
-            s = 2 * t + parity
-            relax_single(x, rho0, k, k_near, h, dt, offsets, indices, slabs[s], slabs[s + 1])
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs[s],
+                            slabs[s + 1])
+
+
+@numba.njit(cache=True, parallel=True)
+def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                relax_single(x, rho0, k, k_near, h, dt, offsets, indices, slabs[s], slabs[s + 1])

@@ -446,6 +446,31 @@ def patch_pairs(x, x_ref, disp2, move2, dmax, h, cutoff, cell, key, start, dims,
     return m
 
 
+def slab_schedule(work: np.ndarray, tasks: int) -> np.ndarray:
+    """Which slabs each of ``tasks`` parallel tasks runs, per parity: (2, tasks, L) int64,
+    rows padded with -1. work (m,): each slab's cost (its list entries). Longest slab first
+    to the least loaded task (LPT), so a parity's slabs are spread by work, not by count
+    (slabs differ by 25 % where a lattice of particles aliases with the cells). Ties go to
+    the lower task and slab: the schedule depends on the inputs only.
+    """
+    m = work.shape[0]
+    tasks = max(1, int(tasks))
+    lanes: list[list[list[int]]] = [[[] for _ in range(tasks)] for _ in range(2)]
+    for parity in range(2):
+        load = [0] * tasks
+        slabs = sorted(range(parity, m, 2), key=lambda s: (-int(work[s]), s))
+        for s in slabs:
+            g = min(range(tasks), key=lambda t: (load[t], t))
+            lanes[parity][g].append(s)
+            load[g] += int(work[s])
+    width = max(1, max(len(lane) for par in lanes for lane in par))
+    out = np.full((2, tasks, width), -1, dtype=np.int64)
+    for parity in range(2):
+        for g, lane in enumerate(lanes[parity]):
+            out[parity, g, :len(lane)] = sorted(lane)
+    return out
+
+
 @numba.njit(cache=True)
 def bounds(x):
     """Per-axis min and max of x (n, d), n >= 1: two (d,) arrays (one pass, row order)."""
@@ -579,6 +604,7 @@ class SortedNeighbourList(NeighbourList):
     def __init__(self, h: float, skin: float):
         super().__init__(h, skin)
         self.slabs = np.zeros(2, dtype=np.int64)
+        self.tasks = np.full((2, 1, 1), -1, dtype=np.int64)  # see slab_schedule
         self._tmp: np.ndarray | None = None
         self._buffers: dict[str, np.ndarray] = {}
         self.cell = self.cutoff
@@ -655,6 +681,7 @@ class SortedNeighbourList(NeighbourList):
             self.indices = np.empty(int(total * 1.25) + 16, dtype=np.int32)
         assemble_lists(buf, counts, rstart, self.slabs, self.offsets, self.upper, self.indices,
                        self._buffer("fill", n, np.int64)[:n])
+        self.tasks = slab_schedule(np.diff(self.offsets[self.slabs]), numba.get_num_threads())
         if self._x_ref is None or self._x_ref.shape != x.shape:
             self._x_ref = np.empty_like(x)
         self._x_ref[...] = x
