@@ -259,3 +259,17 @@ def test_slab_schedule_runs_every_slab_once_balanced_by_work():
     even = slab_schedule(work, 2)[0]
     assert max(int(work[[s for s in row if s >= 0]].sum()) for row in even) <= 760  # by count: 797
     np.testing.assert_array_equal(slab_schedule(work, 1)[1, 0, :7], np.arange(1, 15, 2))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_warm_up_takes_the_patch_path(d, monkeypatch):
+    """warm_up compiles the patch kernels (a run may need its first patch late, in its timed
+    part) by taking that path once on a throwaway list; the list itself is untouched."""
+    from mfsim.solvers import neighbours as N
+
+    called = []
+    real = N.patch_pairs
+    monkeypatch.setattr(N, "patch_pairs", lambda *a: called.append(1) or real(*a))
+    nb = N.SortedNeighbourList(h=1.0, skin=0.1)
+    nb.warm_up(d)
+    assert called and nb.builds == 0 and nb.patches == 0

@@ -287,6 +287,8 @@ class DDRSolver(PlanSolver):
         saved = self.state()
         if self.arrays.has_open_sides:
             O.warm_up_kernels(self.arrays.d)
+        if isinstance(self.neighbours, SortedNeighbourList):
+            self.neighbours.warm_up(self.arrays.d)
         self.step()
         K.state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
         self.frame_arrays()

@@ -20,6 +20,9 @@ import numpy as np
 # a huge box gets coarser cells (more candidates per cell, still exact) instead of a huge grid.
 _MAX_CELLS_PER_PARTICLE = 8
 _MIN_MAX_CELLS = 4096
+# Hot loops cast indices to unsigned before indexing: numba then drops the negative-index
+# wraparound select from each access (same results; the sweep measured up to 1.3x faster).
+_U = numba.uint32
 
 
 @numba.njit(cache=True)
@@ -219,11 +222,12 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
             xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
             row0 = p
             for q in range(nrun):
-                for j in range(max(run_lo[q], i + 1), run_hi[q]):
+                for jj in range(max(run_lo[q], i + 1), run_hi[q]):
+                    j = _U(jj)
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
                     t2 = x[j, 2] - xi2
-                    buf[min(p, limit)] = j  # branch-free: kept only if p advances
+                    buf[_U(min(p, limit))] = j  # branch-free: kept only if p advances
                     p += t0 * t0 + t1 * t1 + t2 * t2 < c2
             counts[i] = p - row0
             rstart[i] = row0
@@ -276,10 +280,11 @@ def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
             xi0, xi1 = x[i, 0], x[i, 1]
             row0 = p
             for q in range(nrun):
-                for j in range(max(run_lo[q], i + 1), run_hi[q]):
+                for jj in range(max(run_lo[q], i + 1), run_hi[q]):
+                    j = _U(jj)
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
-                    buf[min(p, limit)] = j  # branch-free: kept only if p advances
+                    buf[_U(min(p, limit))] = j  # branch-free: kept only if p advances
                     p += t0 * t0 + t1 * t1 < c2
             counts[i] = p - row0
             rstart[i] = row0
@@ -333,13 +338,13 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
         for i in range(slabs[k - 1] if k > 0 else 0, j0):
             p = rstart[i] + counts[i] - 1
             while p >= rstart[i] and buf[p] >= j0:
-                fill[buf[p]] += 1
+                fill[_U(buf[p])] += 1
                 p -= 1
         for i in range(j0, j1):
             e = rstart[i] + counts[i]
             p = rstart[i]
             while p < e and buf[p] < j1:
-                fill[buf[p]] += 1
+                fill[_U(buf[p])] += 1
                 p += 1
     offsets[0] = 0
     for i in range(n):
@@ -359,15 +364,15 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
             while p > b and buf[p - 1] >= j0:  # the tail in slab k, then in ascending order
                 p -= 1
             for q in range(p, b + counts[i]):
-                j = buf[q]
-                indices[fill[j]] = i
+                j = _U(buf[q])
+                indices[_U(fill[j])] = i
                 fill[j] += 1
         for i in range(j0, j1):
             e = rstart[i] + counts[i]
             p = rstart[i]
             while p < e and buf[p] < j1:
-                j = buf[p]
-                indices[fill[j]] = i
+                j = _U(buf[p])
+                indices[_U(fill[j])] = i
                 fill[j] += 1
                 p += 1
 
@@ -382,19 +387,19 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 # impulse passes take them after the listed pairs.
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def displacements_sq(x, x_ref, out):
-    """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest."""
+    """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0)."""
     n, d = x.shape
-    m = 0.0
-    for i in range(n):
+    for i in numba.prange(n):
         s = 0.0
         for a in range(d):
             t = x[i, a] - x_ref[i, a]
             s += t * t
         out[i] = s
-        if s > m:
-            m = s
+    m = 0.0
+    for i in range(n):
+        m = max(m, out[i])
     return m
 
 
@@ -487,25 +492,25 @@ def bounds(x):
     return lo, hi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def permute_rows(a, perm, tmp):
     """a[:] = a[perm] for an (n, d) float array, through tmp (n, d); no allocation."""
     n, d = a.shape
-    for i in range(n):
+    for i in numba.prange(n):
         for b in range(d):
-            tmp[i, b] = a[perm[i], b]
-    for i in range(n):
+            tmp[i, b] = a[_U(perm[i]), b]
+    for i in numba.prange(n):
         for b in range(d):
             a[i, b] = tmp[i, b]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def permute_ints(a, perm, tmp):
     """a[:] = a[perm] for an (n,) array (integers, or any 1-D type), through tmp (n,)."""
     n = a.shape[0]
-    for i in range(n):
-        tmp[i] = a[perm[i]]
-    for i in range(n):
+    for i in numba.prange(n):
+        tmp[i] = a[_U(perm[i])]
+    for i in numba.prange(n):
         a[i] = tmp[i]
 
 
@@ -690,6 +695,20 @@ class SortedNeighbourList(NeighbourList):
         self.n_extra = 0
         self.builds += 1
         return perm
+
+    def warm_up(self, d: int) -> None:
+        """Compile (or load) the kernels of a patched refresh, which a run may first need many
+        steps in: a throwaway list over a few particles of dimension d, one of them moved."""
+        if self.skin == 0.0:
+            return  # every refresh builds: no patch
+        x = np.zeros((2, d))
+        x[1, 0] = 0.5 * self.h
+        nb = SortedNeighbourList(self.h, self.skin)
+        nb.patch_max_fraction, nb.patch_max_move = 1.0, np.inf
+        nb.refresh(x)
+        y = nb._x_ref.copy()
+        y[0, 0] += 0.6 * self.skin
+        nb.refresh(y, patch=True)
 
     def build(self, x: np.ndarray) -> None:  # a plain build would break the sorted invariant
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
