@@ -160,3 +160,62 @@ def test_frames_are_in_seeding_order(make_scene):
     x, v, lab = solver.frame_arrays()
     np.testing.assert_array_equal(lab, labels0)
     np.testing.assert_array_equal(x[solver.ids], solver.x)
+
+
+def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
+    """After warm_up, stepping (list builds and patches included) allocates nothing near the
+    size of a per-particle array and compiles nothing, except where a reused work buffer grows
+    (by a quarter at least, so rarely): numpy and Python allocations are traced per step, and
+    every step without a growth peaks under n bytes, less than one (n,) bool array."""
+    import tracemalloc
+
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    sc = make_scene({
+        "simulation": {"dimensions": 3, "dt": 0.2, "gravity": [0.0, -0.1, 0.0],
+                       "order": "parallel", "neighbour_skin": 0.05},
+        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.1},
+        "domain": {"min": [0.0] * 3, "max": [20.0, 20.0, 20.0]},
+        "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.05},
+                   {"name": "b", "rest_density": 2.0, "viscosity": 0.05}],
+        "blocks": [{"fluid": "a", "min": [0.0, 0.0, 0.0], "max": [20.0, 7.0, 20.0],
+                    "jitter": 0.05},
+                   {"fluid": "b", "min": [0.0, 7.0, 0.0], "max": [20.0, 12.0, 20.0],
+                    "jitter": 0.05}],
+    })
+    grew = []
+    real = SortedNeighbourList._buffer
+
+    def buffer(self, name, size, dtype):
+        old = self._buffers.get(name)
+        out = real(self, name, size, dtype)
+        if out is not old:
+            grew.append(name)
+        return out
+
+    monkeypatch.setattr(SortedNeighbourList, "_buffer", buffer)
+    solver = DDRSolver(build_arrays(sc))
+    n = solver.arrays.n
+    assert n > 30_000
+    solver.warm_up()  # as mfsim run does: nothing may compile inside the loop either
+    for _ in range(8):
+        solver.step()
+    nb = solver.neighbours
+    b0, p0 = nb.builds, nb.patches
+    quiet, growing = [], 0
+    tracemalloc.start()
+    try:
+        for _ in range(20):
+            grew.clear()
+            tracemalloc.reset_peak()
+            base = tracemalloc.get_traced_memory()[0]
+            solver.step()
+            peak = tracemalloc.get_traced_memory()[1] - base
+            if grew:
+                growing += 1
+            else:
+                quiet.append(peak)
+    finally:
+        tracemalloc.stop()
+    assert nb.builds - b0 >= 10 and nb.patches - p0 >= 5  # both paths ran
+    assert growing <= 6 and max(quiet) < n, (growing, max(quiet), n)  # not even an (n,) bool

@@ -122,6 +122,9 @@ class DDRSolver(PlanSolver):
                     slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
                     if nb.n_extra:
                         kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, n)
+                # warm_up compiles the patched pairs' kernel too (over no particle)
+                self._warm.append(lambda: kernel(*args, nb.extra_offsets, nb.extra_indices,
+                                                 nb.extra_offsets, 0, 0))
             else:
                 def run():
                     slab_kernel(*args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
@@ -133,6 +136,7 @@ class DDRSolver(PlanSolver):
 
     # -- the plan -------------------------------------------------------------------------
     def _make_plan(self) -> list[Pass]:
+        self._warm: list = []  # calls that compile kernels the plan may need late
         a = self.arrays
         na = self.n_active  # the active prefix (all particles unless some left)
         x, v, lab = self.x[:na], self.v[:na], self.labels[:na]
@@ -290,6 +294,8 @@ class DDRSolver(PlanSolver):
         if isinstance(self.neighbours, SortedNeighbourList):
             self.neighbours.warm_up(self.arrays.d)
         self.step()
+        for call in self._warm:
+            call()
         K.state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
         self.frame_arrays()
         self.set_state(saved)

@@ -388,8 +388,9 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 
 
 @numba.njit(cache=True, parallel=True)
-def displacements_sq(x, x_ref, out):
-    """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0)."""
+def displacements_sq(x, x_ref, out, move2):
+    """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0) and
+    how many exceed move2 (the movers)."""
     n, d = x.shape
     for i in numba.prange(n):
         s = 0.0
@@ -398,9 +399,22 @@ def displacements_sq(x, x_ref, out):
             s += t * t
         out[i] = s
     m = 0.0
+    k = 0
     for i in range(n):
         m = max(m, out[i])
-    return m
+        k += out[i] > move2
+    return m, k
+
+
+@numba.njit(cache=True)
+def fill_offsets(rows, out):
+    """CSR offsets into out (n+1,) of entries whose row indices, ascending, are rows (m,)."""
+    n = out.shape[0] - 1
+    p = 0
+    for i in range(n + 1):
+        while p < rows.shape[0] and rows[p] < i:
+            p += 1
+        out[i] = p
 
 
 @numba.njit(cache=True)
@@ -698,17 +712,21 @@ class SortedNeighbourList(NeighbourList):
 
     def warm_up(self, d: int) -> None:
         """Compile (or load) the kernels of a patched refresh, which a run may first need many
-        steps in: a throwaway list over a few particles of dimension d, one of them moved."""
+        steps in: a throwaway list over two particles of dimension d, just beyond the cutoff,
+        moved to within h of each other (one missing pair)."""
         if self.skin == 0.0:
             return  # every refresh builds: no patch
         x = np.zeros((2, d))
-        x[1, 0] = 0.5 * self.h
+        x[1, 0] = self.cutoff + 0.01 * self.h  # not listed; both move to within h
         nb = SortedNeighbourList(self.h, self.skin)
         nb.patch_max_fraction, nb.patch_max_move = 1.0, np.inf
         nb.refresh(x)
         y = nb._x_ref.copy()
-        y[0, 0] += 0.6 * self.skin
+        step = 0.5 * self.skin + 0.01 * self.h
+        y[np.argmin(y[:, 0]), 0] += step
+        y[np.argmax(y[:, 0]), 0] -= step
         nb.refresh(y, patch=True)
+        assert nb.n_extra == 1, "warm-up patch found no pair"
 
     def build(self, x: np.ndarray) -> None:  # a plain build would break the sorted invariant
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
@@ -733,13 +751,12 @@ class SortedNeighbourList(NeighbourList):
             return self.build_sorted(x)
         n = x.shape[0]
         disp2 = self._buffer("disp2", n, np.float64)[:n]
-        m2 = displacements_sq(x, self._x_ref, disp2)
         move2 = (0.5 * self.skin) ** 2
+        m2, movers = displacements_sq(x, self._x_ref, disp2, move2)
         if m2 <= move2:
             return None
         if not patch or m2 > (self.patch_max_move * self.h) ** 2:
             return self.build_sorted(x)
-        movers = int(np.count_nonzero(disp2 > move2))
         if movers > self.patch_max_fraction * n:
             return self.build_sorted(x)
         cell, key, start, sdims = self._grid  # type: ignore[misc]
@@ -752,12 +769,12 @@ class SortedNeighbourList(NeighbourList):
             if m <= cap:
                 break
             self._buffers["extra_pairs"] = np.empty(2 * m + 64, dtype=np.int32)
-        pairs = pairs[:m]
-        order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-        if self.extra_offsets.shape[0] != n + 1:
-            self.extra_offsets = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(np.bincount(pairs[:, 0], minlength=n), out=self.extra_offsets[1:])
-        self.extra_indices = np.ascontiguousarray(pairs[order, 1])
+        if m:  # a handful of pairs: sorted by (i, j), no particle-sized temporaries
+            pairs = pairs[np.lexsort((pairs[:m, 1], pairs[:m, 0]))]
+            if self.extra_offsets.shape[0] != n + 1:
+                self.extra_offsets = np.zeros(n + 1, dtype=np.int64)
+            fill_offsets(np.ascontiguousarray(pairs[:, 0]), self.extra_offsets)
+            self.extra_indices = np.ascontiguousarray(pairs[:, 1])
         self.n_extra = m
         self.patches += 1
         return None
