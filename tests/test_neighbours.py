@@ -135,15 +135,16 @@ def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d, r):
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_sorted_lists_on_a_coarsened_grid_are_exact(d):
-    """Two clusters far apart: the grid coarsens its cells (r drops below 3, runs reach all
-    of the stencil) and the sorted lists stay exact; single-particle and all-in-one-cell too."""
+    """Two clusters far apart: the grid coarsens its cells (r drops below cells_per_cutoff,
+    runs reach all of the stencil) and the sorted lists stay exact; single-particle and
+    all-in-one-cell too."""
     from mfsim.solvers.neighbours import SortedNeighbourList
 
     rng = np.random.default_rng(11 + d)
     x = np.concatenate([rng.uniform(0, 1, (60, d)), rng.uniform(0, 1, (60, d)) + 1e4])
     nb = SortedNeighbourList(h=0.25, skin=0.05)
     nb.refresh(x)
-    assert nb.cell > 0.3 / 3.0  # coarsened
+    assert nb.cell > nb.cutoff / nb.cells_per_cutoff  # coarsened
     assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == \
         brute_force_pairs(x, 0.3)
     for y in (np.zeros((1, d)), np.full((5, d), 0.5) + 1e-3 * np.arange(5)[:, None]):
@@ -218,23 +219,24 @@ def test_patch_gives_way_to_a_build():
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_patch_scans_as_far_as_the_movers_reach(d):
-    """Two movers 1.85 apart at the build (cells 0 and 3 of 0.6) each move 0.43 towards the
-    other: now 0.99 apart. The scan must reach h + d_i + d_max, three cells, not the two
-    that h alone needs."""
+    """Two movers 1.22 apart at the build (cells 0 and 3 of 0.6: not listed) move 0.11 and
+    0.12 towards each other: now 0.99 apart. A neighbour now within h was within
+    h + d_i + d_j at the build, so each side's scan must reach h + d_i + d_max (three cells);
+    h + d_i alone (two cells) misses the pair from both sides."""
     from mfsim.solvers.neighbours import SortedNeighbourList
 
     filler = np.stack([np.linspace(0.0, 9.0, 40)] + [np.full(40, 6.0)] * (d - 1), -1)
     pair = np.zeros((2, d))
-    pair[1, 0] = 1.85
+    pair[:, 0] = 0.59, 1.81
     x = np.concatenate([pair, filler])
     nb = SortedNeighbourList(h=1.0, skin=0.2)
     nb.refresh(x)
     assert nb.cell == pytest.approx(0.6)
     y = nb._x_ref.copy()
     a, b = (int(np.nonzero((np.abs(y[:, 0] - c) < 1e-12) & (y[:, -1] < 1.0))[0][0])
-            for c in (0.0, 1.85))
-    y[a, 0] += 0.43
-    y[b, 0] -= 0.43
+            for c in (0.59, 1.81))
+    y[a, 0] += 0.11
+    y[b, 0] -= 0.12
     assert nb.refresh(y, patch=True) is None and nb.patches == 1
     listed, extra = _pairs_within(y, 1.0, nb, True)
     assert extra == [(min(a, b), max(a, b))]

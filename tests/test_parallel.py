@@ -90,23 +90,59 @@ def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, make_scene):
     assert np.abs(got - x).max() > 1e-4
 
 
+def patching_solver(make_scene, skin=0.02):
+    """The 3D scene with a thin skin and patches allowed for any number of movers: patches
+    that find missing pairs happen every few steps (with the default skin and limits they are
+    rare in a scene this small and calm)."""
+    d = scene(make_scene, 3).model_dump(mode="json")
+    d["simulation"]["neighbour_skin"] = skin
+    solver = DDRSolver(build_arrays(make_scene(d)))
+    solver.neighbours.patch_max_fraction = 1.0
+    return solver
+
+
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads")
-def test_one_and_two_threads_give_bit_identical_frames(make_scene):
-    frames = {}
+@pytest.mark.parametrize("patching", [False, True])
+def test_one_and_two_threads_give_bit_identical_frames(make_scene, patching):
+    frames, solvers = {}, {}
     for threads in (1, 2):
         numba.set_num_threads(threads)
         try:
-            solver = DDRSolver(build_arrays(scene(make_scene, 3)))
+            solver = (patching_solver(make_scene) if patching
+                      else DDRSolver(build_arrays(scene(make_scene, 3))))
             out = []
             for _ in range(30):
                 solver.step()
                 out.append(np.concatenate([a.ravel() for a in solver.frame_arrays()[:2]]))
-            frames[threads] = out
+            frames[threads], solvers[threads] = out, solver
         finally:
             numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     for k, (a, b) in enumerate(zip(frames[1], frames[2])):
         assert np.array_equal(a, b), f"step {k + 1}"
-    assert solver.neighbours.patches > 0  # the patched impulse passes were part of it
+    if patching:  # the pairs found by patches were part of it
+        assert solvers[2].neighbours.patched_pairs > 20
+
+
+def test_resume_is_bit_identical_across_patches_with_missing_pairs(make_scene):
+    """A checkpoint taken just before a step whose impulse passes take patched pairs: a fresh
+    solver restored from it gives the uninterrupted run's next five steps bit for bit."""
+    ref = patching_solver(make_scene)
+    states, frames, found = {}, {}, []
+    for k in range(1, 31):
+        states[k - 1] = ref.state()
+        before = ref.neighbours.patched_pairs
+        ref.step()
+        frames[k] = tuple(np.array(u) for u in ref.frame_arrays()[:2])
+        if ref.neighbours.patched_pairs > before:
+            found.append(k)
+    assert len(found) >= 3
+    for k in [f for f in found if f + 4 <= 30][:3]:
+        solver = patching_solver(make_scene)
+        solver.set_state(states[k - 1])
+        for j in range(5):
+            solver.step()
+            for u, w in zip(solver.frame_arrays()[:2], frames[k + j]):
+                assert np.array_equal(u, w), (k, j)
 
 
 def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene):
@@ -163,13 +199,20 @@ def test_frames_are_in_seeding_order(make_scene):
 
 
 def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
-    """After warm_up, stepping (list builds and patches included) allocates nothing near the
-    size of a per-particle array and compiles nothing, except where a reused work buffer grows
-    (by a quarter at least, so rarely): numpy and Python allocations are traced per step, and
-    every step without a growth peaks under n bytes, less than one (n,) bool array."""
+    """After warm_up, stepping (list builds and patches included) compiles nothing and
+    allocates nothing near the size of a per-particle array, except where a reused work array
+    grows (by a quarter at least, so rarely): numpy and Python allocations are traced per step
+    (tracemalloc does not see arrays numba allocates inside kernels; those are small row
+    buffers), and every step without a growth peaks under n bytes, less than one (n,) bool."""
     import tracemalloc
 
+    from mfsim.solvers import ddr_kernels_3d as K3
+    from mfsim.solvers import neighbours as N
     from mfsim.solvers.neighbours import SortedNeighbourList
+
+    def signatures():
+        return {(m.__name__, k): len(f.signatures) for m in (K, K3, N)
+                for k, f in vars(m).items() if hasattr(f, "signatures")}
 
     sc = make_scene({
         "simulation": {"dimensions": 3, "dt": 0.2, "gravity": [0.0, -0.1, 0.0],
@@ -198,24 +241,28 @@ def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
     n = solver.arrays.n
     assert n > 30_000
     solver.warm_up()  # as mfsim run does: nothing may compile inside the loop either
+    compiled = signatures()
     for _ in range(8):
         solver.step()
     nb = solver.neighbours
     b0, p0 = nb.builds, nb.patches
+    held = ("indices", "offsets", "upper", "_tmp", "_x_ref", "extra_offsets")
     quiet, growing = [], 0
     tracemalloc.start()
     try:
         for _ in range(20):
             grew.clear()
+            ids = [id(getattr(nb, a)) for a in held]
             tracemalloc.reset_peak()
             base = tracemalloc.get_traced_memory()[0]
             solver.step()
             peak = tracemalloc.get_traced_memory()[1] - base
-            if grew:
+            if grew or ids != [id(getattr(nb, a)) for a in held]:
                 growing += 1
             else:
                 quiet.append(peak)
     finally:
         tracemalloc.stop()
     assert nb.builds - b0 >= 10 and nb.patches - p0 >= 5  # both paths ran
+    assert signatures() == compiled  # warm_up compiled all: nothing compiled in the steps
     assert growing <= 6 and max(quiet) < n, (growing, max(quiet), n)  # not even an (n,) bool

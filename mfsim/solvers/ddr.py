@@ -99,15 +99,13 @@ class DDRSolver(PlanSolver):
     def _refresh(self, patch: bool = False) -> None:
         """Rebuild the lists if needed; in parallel order also re-sort the particles. With
         ``patch`` (before the impulse passes) a few movers get their missing pairs instead of
-        a rebuild (:meth:`SortedNeighbourList.refresh`); x_prev is then about to be
-        overwritten by the prediction, so it is not permuted."""
+        a rebuild (:meth:`SortedNeighbourList.refresh`)."""
         nb, na = self.neighbours, self.n_active
         if isinstance(nb, SortedNeighbourList):
             perm = nb.refresh(self.x[:na], patch=patch)  # permutes x itself
             if perm is not None:
                 permute_rows(self.v[:na], perm, self._tmp_rows[:na])
-                if not patch:
-                    permute_rows(self.x_prev[:na], perm, self._tmp_rows[:na])
+                permute_rows(self.x_prev[:na], perm, self._tmp_rows[:na])
                 permute_ints(self.labels[:na], perm, self._tmp_labels[:na])
                 permute_ints(self.ids[:na], perm, self._tmp_ints[:na])
         else:
@@ -121,7 +119,8 @@ class DDRSolver(PlanSolver):
                 def run():
                     slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
                     if nb.n_extra:
-                        kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, n)
+                        kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets,
+                               *nb.extra_rows)
                 # warm_up compiles the patched pairs' kernel too (over no particle)
                 self._warm.append(lambda: kernel(*args, nb.extra_offsets, nb.extra_indices,
                                                  nb.extra_offsets, 0, 0))
@@ -163,8 +162,9 @@ class DDRSolver(PlanSolver):
         use_interface = bool(np.any(kint > 0.0))
         use_viscosity = bool(np.any(a.viscosity > 0.0) or np.any(a.quadratic_viscosity > 0.0))
         if use_interface or use_viscosity:
-            plan.append(Pass("neighbours", "refresh lists (skin, patched for movers)",
-                             lambda: self._refresh(patch=True)))
+            detail = "refresh lists (skin, patched for movers)" if self.order == "parallel" \
+                else "refresh lists (skin)"
+            plan.append(Pass("neighbours", detail, lambda: self._refresh(patch=True)))
         if use_interface:
             if one:
                 k0 = float(kint[0, 0])

@@ -4,7 +4,8 @@ The list stores, for each particle i, every j != i with ``|x_j - x_i| < cutoff``
 ``cutoff = h + skin``, in CSR form (``offsets`` (n+1,), ``indices``), each row sorted by
 ascending j. Passes test ``r < h`` themselves on the current positions, so a list stays exact
 until some particle has moved more than ``skin / 2`` since the build
-(:func:`max_displacement_sq`); the solver rebuilds it then.
+(:func:`displacements_sq`); the solver rebuilds it then, or, before the impulse passes of the
+parallel order, patches it (:meth:`SortedNeighbourList.refresh` with ``patch``).
 
 Rows sorted by j make the sequential pass order a property of particle indices alone
 ("pairs (i, j) with i ascending, then j ascending"), which is what the brute-force oracle
@@ -528,21 +529,6 @@ def permute_ints(a, perm, tmp):
         a[i] = tmp[i]
 
 
-@numba.njit(cache=True)
-def max_displacement_sq(x, x_ref):
-    """max_i |x_i - x_ref_i|^2 for (n, d) arrays."""
-    n, d = x.shape
-    m = 0.0
-    for i in range(n):
-        s = 0.0
-        for a in range(d):
-            t = x[i, a] - x_ref[i, a]
-            s += t * t
-        if s > m:
-            m = s
-    return m
-
-
 def grid_for(x: np.ndarray, cutoff: float) -> tuple[np.ndarray, float, np.ndarray]:
     """Grid origin (d,), cell size and cells per axis (d,) covering the points ``x`` (n, d).
 
@@ -578,6 +564,7 @@ class NeighbourList:
         self.indices = np.zeros(0, dtype=np.int32)
         self.upper = np.zeros(0, dtype=np.int64)
         self._x_ref: np.ndarray | None = None
+        self._disp2 = np.empty(0)  # squared displacements since the build (scratch)
         self.builds = 0
 
     def invalidate(self) -> None:
@@ -596,7 +583,10 @@ class NeighbourList:
         if self._x_ref is None or self.skin == 0.0 or self._x_ref.shape != x.shape:
             self.build(x)
             return True
-        if max_displacement_sq(x, self._x_ref) > (0.5 * self.skin) ** 2:
+        n = x.shape[0]
+        if self._disp2.shape[0] != n:
+            self._disp2 = np.empty(n)
+        if displacements_sq(x, self._x_ref, self._disp2, 0.0)[0] > (0.5 * self.skin) ** 2:
             self.build(x)
             return True
         return False
@@ -615,7 +605,9 @@ class SortedNeighbourList(NeighbourList):
 
     ``refresh(x)`` returns the permutation applied to the particles at a rebuild (``x[perm]``
     is the new order; the caller must permute its other per-particle arrays the same way with
-    :func:`permute_rows` / :func:`permute_ints`), or None when the lists were still valid. The
+    :func:`permute_rows` / :func:`permute_ints`), or None when the lists were kept: still
+    valid, or, with ``patch=True``, completed by the pairs in ``extra_offsets`` /
+    ``extra_indices`` (``n_extra`` of them, rows ``extra_rows``), which a pass must take too. The
     longest grid axis varies slowest, so ``slabs`` (m+1,) cuts the sorted particles into
     contiguous slabs two cutoffs thick along it: the unit of the parallel passes.
     """
@@ -636,7 +628,9 @@ class SortedNeighbourList(NeighbourList):
         self.extra_offsets = np.zeros(1, dtype=np.int64)
         self.extra_indices = np.zeros(0, dtype=np.int32)
         self.n_extra = 0
+        self.extra_rows = (0, 0)  # the rows [i0, i1) that hold the extra pairs
         self.patches = 0  # refreshes answered by a patch instead of a build (diagnostics)
+        self.patched_pairs = 0  # missing pairs those patches found, in all (diagnostics)
         self._grid: tuple | None = None  # (cell, key, start, sorted dims) of the last build
 
     def _buffer(self, name: str, size: int, dtype) -> np.ndarray:
@@ -687,6 +681,9 @@ class SortedNeighbourList(NeighbourList):
         sdims = np.ascontiguousarray(dims[axes])
         while True:  # one sweep, unless the room per particle (cap) was too small
             cap = self._cap
+            if nch * (chunk * cap + 1) >= 2**32:  # the kernels index with uint32
+                raise ValueError(f"{n} particles need more than 2^32 list slots; use fewer "
+                                 "particles per run or a smaller neighbour_skin")
             buf = self._buffer("upper_halves", nch * (chunk * cap + 1), np.int32)
             bad = kernel(x, self.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts,
                          rstart, need)
@@ -726,7 +723,8 @@ class SortedNeighbourList(NeighbourList):
         y[np.argmin(y[:, 0]), 0] += step
         y[np.argmax(y[:, 0]), 0] -= step
         nb.refresh(y, patch=True)
-        assert nb.n_extra == 1, "warm-up patch found no pair"
+        if nb.n_extra != 1:
+            raise RuntimeError("neighbour-list warm-up: the patch found no pair")
 
     def build(self, x: np.ndarray) -> None:  # a plain build would break the sorted invariant
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
@@ -760,21 +758,23 @@ class SortedNeighbourList(NeighbourList):
         if movers > self.patch_max_fraction * n:
             return self.build_sorted(x)
         cell, key, start, sdims = self._grid  # type: ignore[misc]
-        while True:
-            out = self._buffer("extra_pairs", 2 * (64 * movers + 64), np.int32)
+        while True:  # room for a few pairs a mover (typically 0-5 in all); regrown if short
+            out = self._buffer("extra_pairs", 2 * (movers + 64), np.int32)
             cap = out.shape[0] // 2
             pairs = out[:2 * cap].reshape(cap, 2)
             m = patch_pairs(x, self._x_ref, disp2, move2, float(np.sqrt(m2)), self.h,
                             self.cutoff, cell * (1.0 - 1e-9), key, start, sdims, pairs)
             if m <= cap:
                 break
-            self._buffers["extra_pairs"] = np.empty(2 * m + 64, dtype=np.int32)
+            self._buffer("extra_pairs", 2 * m + 64, np.int32)
         if m:  # a handful of pairs: sorted by (i, j), no particle-sized temporaries
             pairs = pairs[np.lexsort((pairs[:m, 1], pairs[:m, 0]))]
             if self.extra_offsets.shape[0] != n + 1:
                 self.extra_offsets = np.zeros(n + 1, dtype=np.int64)
             fill_offsets(np.ascontiguousarray(pairs[:, 0]), self.extra_offsets)
             self.extra_indices = np.ascontiguousarray(pairs[:, 1])
+            self.extra_rows = (int(pairs[0, 0]), int(pairs[-1, 0]) + 1)
         self.n_extra = m
+        self.patched_pairs += m
         self.patches += 1
         return None
