@@ -491,7 +491,9 @@ def run_scene(
         say(f"time per step by pass: {split}")
         nb = getattr(solver, "neighbours", None)
         if nb is not None:
-            say(f"neighbour lists: {nb.builds} builds, "
+            patched = (f", {nb.patches} patches ({nb.patched_pairs} missing pairs found)"
+                       if getattr(nb, "patches", 0) else "")
+            say(f"neighbour lists: {nb.builds} builds{patched}, "
                 f"{int(nb.offsets[-1]) / max(n, 1):.0f} candidates per particle")
     return result
 
