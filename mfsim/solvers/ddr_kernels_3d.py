@@ -9,10 +9,11 @@ differs is only how the work reaches the machine:
   kernels re-read it from memory after every write to x_j or v_j, because the compiler cannot
   rule out j == i;
 * indices are cast to unsigned before use (no wraparound check per access);
-* relaxation takes each row in two branch-free sweeps (density, then displacement): a
-  candidate beyond h gets weight max(1 - r/h, 0) = 0 and moves nothing, where the generic
-  kernel skips it with a branch that mispredicts for about half of the candidates; and the
-  per-fluid rest-density sum of eq. (3) is gathered in the density sweep.
+* relaxation takes each row in two branch-free sweeps (density, then displacement, which
+  reuses the density sweep's r and weight of each entry): a candidate beyond h gets weight
+  max(1 - r/h, 0) = 0 and moves nothing, where the generic kernel skips it with a branch that
+  mispredicts for about half of the candidates; and the per-fluid rest-density sum of eq. (3)
+  is gathered in the density sweep.
 
 Measured on 89k cell-sorted particles of three_fluids (one thread, same call, same input):
 relaxation 2.1x faster than the generic kernel (``scripts/bench_run.py`` has the whole-step
@@ -167,9 +168,11 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
 
 # ----------------------------------------------------------------- relaxation
 @numba.njit(cache=True)
-def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf):
+def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf,
+                  wbuf):
     """Clavet's displacements over row [o, e) of i, branch-free (candidates beyond h have
-    weight 0); x_j moves at once, x_i after the row (Clavet 2005 Algorithm 2)."""
+    weight 0); x_j moves at once, x_i after the row (Clavet 2005 Algorithm 2). rbuf, wbuf:
+    r and w = max(1 - r/h, 0) of each entry, from the density sweep."""
     rmin = _COINCIDENT * h
     half_dt2 = 0.5 * dt * dt
     d0 = 0.0
@@ -177,8 +180,8 @@ def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, ind
     d2 = 0.0
     for p in range(o, e):
         r = rbuf[_U(p - o)]
+        w = wbuf[_U(p - o)]
         j = _U(indices[p])
-        w = max(1.0 - r / h, 0.0)
         mag = half_dt2 * (pressure * w + pressure_near * w * w)
         if r < rmin:
             # coincident: no direction; separate along axis 0 by index order (deterministic)
@@ -206,10 +209,12 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
     """Multi-fluid double density relaxation, Sakamoto eqs. (1)-(4), 3D; see
     :func:`mfsim.solvers.ddr_kernels.relax_multi`."""
     rbuf = np.empty(64)
+    wbuf = np.empty(64)
     for i in range(i0, i1):
         o, e = offsets[i], offsets[i + 1]
         if e - o > rbuf.shape[0]:
             rbuf = np.empty(2 * (e - o))
+            wbuf = np.empty(2 * (e - o))
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         rho = 0.0
         rho_near = 0.0
@@ -220,8 +225,9 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
             t1 = x[j, 1] - xi1
             t2 = x[j, 2] - xi2
             r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-            rbuf[_U(p - o)] = r
             w = max(1.0 - r / h, 0.0)
+            rbuf[_U(p - o)] = r
+            wbuf[_U(p - o)] = w
             rho += w * w
             rho_near += w * w * w
             mix += w * w * rho0[labels[j]]
@@ -229,17 +235,19 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
             continue
         kt = ktension[labels[i]]
         _displace_row(x, i, xi0, xi1, xi2, kt * k * (rho - mix / rho), kt * k_near * rho_near,
-                      h, dt, o, e, indices, rbuf)
+                      h, dt, o, e, indices, rbuf, wbuf)
 
 
 @numba.njit(cache=True)
 def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
     """Clavet 2005 Algorithm 2 (doubleDensityRelaxation), one fluid, 3D."""
     rbuf = np.empty(64)
+    wbuf = np.empty(64)
     for i in range(i0, i1):
         o, e = offsets[i], offsets[i + 1]
         if e - o > rbuf.shape[0]:
             rbuf = np.empty(2 * (e - o))
+            wbuf = np.empty(2 * (e - o))
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         rho = 0.0
         rho_near = 0.0
@@ -249,12 +257,13 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
             t1 = x[j, 1] - xi1
             t2 = x[j, 2] - xi2
             r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-            rbuf[_U(p - o)] = r
             w = max(1.0 - r / h, 0.0)
+            rbuf[_U(p - o)] = r
+            wbuf[_U(p - o)] = w
             rho += w * w
             rho_near += w * w * w
         _displace_row(x, i, xi0, xi1, xi2, k * (rho - rho0), k_near * rho_near, h, dt, o, e,
-                      indices, rbuf)
+                      indices, rbuf, wbuf)
 
 
 # ----------------------------------------------------------------- slab drivers (parallel)
