@@ -53,15 +53,17 @@ class Simulation(_Strict):
     neighbour_skin: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
         0.1,
         description="Verlet skin of the neighbour lists, as a fraction of h; lists are rebuilt "
-        "once a particle has moved more than half of it. Only speed depends on it (0.1 was "
-        "fastest of 0.05-0.25 on scripts/bench_run.py: builds are cheap, candidates beyond h "
-        "are not).",
+        "once a particle has moved more than half of it (in the parallel order, before the "
+        "impulse passes, a few such particles are patched instead). In the sequential order "
+        "only speed depends on it; in the parallel order it also sets the grid cells, so the "
+        "particle order (0.05 and 0.1 were fastest of 0.05-0.25 on scripts/bench_run.py).",
     )
     order: Literal["parallel", "sequential"] = Field(
         "parallel",
-        description='"parallel": particles sorted by grid cell, passes run over slabs two cells '
-        'thick (even slabs at once, then odd), on all threads, results independent of the thread '
-        'count; "sequential": the reference Gauss-Seidel order by particle index, one thread.',
+        description='"parallel": particles sorted by grid cell, passes run over slabs two '
+        'cutoffs thick (even slabs at once, then odd), on all threads, results independent of '
+        'the thread count; "sequential": the reference Gauss-Seidel order by particle index, '
+        'one thread.',
     )
 
     @model_validator(mode="after")
