@@ -583,13 +583,18 @@ class NeighbourList:
         if self._x_ref is None or self.skin == 0.0 or self._x_ref.shape != x.shape:
             self.build(x)
             return True
-        n = x.shape[0]
-        if self._disp2.shape[0] != n:
-            self._disp2 = np.empty(n)
-        if displacements_sq(x, self._x_ref, self._disp2, 0.0)[0] > (0.5 * self.skin) ** 2:
+        if self._displacements(x, (0.5 * self.skin) ** 2)[0] > (0.5 * self.skin) ** 2:
             self.build(x)
             return True
         return False
+
+    def _displacements(self, x: np.ndarray, move2: float) -> tuple[float, int]:
+        """Squared displacements since the build into ``self._disp2`` (n,), reused scratch;
+        returns the largest and how many exceed move2."""
+        n = x.shape[0]
+        if self._disp2.shape[0] != n:
+            self._disp2 = np.empty(n)
+        return displacements_sq(x, self._x_ref, self._disp2, move2)
 
 
 def brute_force_pairs(x: np.ndarray, cutoff: float) -> list[list[int]]:
@@ -631,7 +636,7 @@ class SortedNeighbourList(NeighbourList):
         self.extra_rows = (0, 0)  # the rows [i0, i1) that hold the extra pairs
         self.patches = 0  # refreshes answered by a patch instead of a build (diagnostics)
         self.patched_pairs = 0  # missing pairs those patches found, in all (diagnostics)
-        self._grid: tuple | None = None  # (cell, key, start, sorted dims) of the last build
+        self._grid: tuple | None = None  # (key, start, sorted dims) of the last build
 
     def _buffer(self, name: str, size: int, dtype) -> np.ndarray:
         """A reusable work array of at least ``size`` entries (grown by a quarter when short)."""
@@ -702,7 +707,7 @@ class SortedNeighbourList(NeighbourList):
             self._x_ref = np.empty_like(x)
         self._x_ref[...] = x
         self.cell = cell
-        self._grid = (cell, key, start, sdims)
+        self._grid = (key, start, sdims)
         self.n_extra = 0
         self.builds += 1
         return perm
@@ -748,16 +753,17 @@ class SortedNeighbourList(NeighbourList):
         if self._x_ref is None or self.skin == 0.0 or self._x_ref.shape != x.shape:
             return self.build_sorted(x)
         n = x.shape[0]
-        disp2 = self._buffer("disp2", n, np.float64)[:n]
         move2 = (0.5 * self.skin) ** 2
-        m2, movers = displacements_sq(x, self._x_ref, disp2, move2)
+        m2, movers = self._displacements(x, move2)
+        disp2 = self._disp2
         if m2 <= move2:
             return None
         if not patch or m2 > (self.patch_max_move * self.h) ** 2:
             return self.build_sorted(x)
         if movers > self.patch_max_fraction * n:
             return self.build_sorted(x)
-        cell, key, start, sdims = self._grid  # type: ignore[misc]
+        key, start, sdims = self._grid  # type: ignore[misc]
+        cell = self.cell
         while True:  # room for a few pairs a mover (typically 0-5 in all); regrown if short
             out = self._buffer("extra_pairs", 2 * (movers + 64), np.int32)
             cap = out.shape[0] // 2
