@@ -164,7 +164,9 @@ def scenes(draw):
     return sc
 
 
-@settings(max_examples=60, deadline=None, database=None,
+# derandomize: the same 60 examples on every machine, so a CI failure can be replayed here (one
+# clean-clone run hung in this test with 7 GB resident; 5000 random examples did not repeat it)
+@settings(max_examples=60, deadline=None, database=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(data=scenes())
 def test_random_scenes_run_or_are_rejected_cleanly(tmp_path, data):
