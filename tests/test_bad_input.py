@@ -150,7 +150,10 @@ def scenes(draw):
     if kind == "value":
         table = draw(st.sampled_from(["simulation", "ddr", "output"]))
         key = draw(st.sampled_from(sorted(sc[table])))
-        sc[table][key] = draw(st.sampled_from(_BAD_VALUES))
+        # 10**9 steps is valid, and a scene of a few particles fits it on disk: a real run of
+        # a billion steps, not bad input (it hung a CI run)
+        sc[table][key] = draw(st.sampled_from(
+            [b for b in _BAD_VALUES if not (key == "steps" and b == 10**9)]))
     elif kind == "unknown":
         sc[draw(st.sampled_from(["simulation", "ddr", "output"]))]["typo"] = 1
     elif kind == "outside":
@@ -164,8 +167,7 @@ def scenes(draw):
     return sc
 
 
-# derandomize: the same 60 examples on every machine, so a CI failure can be replayed here (one
-# clean-clone run hung in this test with 7 GB resident; 5000 random examples did not repeat it)
+# derandomize: the same 60 examples on every machine, so a CI failure can be replayed here
 @settings(max_examples=60, deadline=None, database=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(data=scenes())
