@@ -113,13 +113,13 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
             r2 = t0 * t0 + t1 * t1 + t2 * t2
             if r2 >= h2:
                 continue
+            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
+            if u <= 0.0:  # receding (u r <= 0): decided before the square root and division
+                continue
             r = math.sqrt(r2)
             if r < rmin:
                 continue
-            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
             u /= r
-            if u <= 0.0:
-                continue
             lj = labels[j]
             sa = 0.5 * (alpha[li] + alpha[lj])
             sb = 0.5 * (beta[li] + beta[lj])
@@ -149,13 +149,13 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
             r2 = t0 * t0 + t1 * t1 + t2 * t2
             if r2 >= h2:
                 continue
+            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
+            if u <= 0.0:  # receding (u r <= 0): decided before the square root and division
+                continue
             r = math.sqrt(r2)
             if r < rmin:
                 continue
-            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
             u /= r
-            if u <= 0.0:
-                continue
             mag = 0.5 * dt * (1.0 - r / h) * (alpha * u + beta * u * u) / r
             vi0 -= mag * t0
             vi1 -= mag * t1

@@ -466,6 +466,32 @@ def patch_pairs(x, x_ref, disp2, move2, dmax, h, cutoff, cell, key, start, dims,
     return m
 
 
+def slab_edges(work: np.ndarray, thick: int) -> np.ndarray:
+    """Where to cut L layers of the slowest axis into slabs: (P+1,) layer indices from 0 to L.
+
+    work (L,) is each layer's share of a pass (row entries plus particles); every slab is at
+    least ``thick`` layers (two cutoffs), and the cuts make the slabs' work as equal as that
+    allows. P depends on the layers alone, never on the thread count (the slabs fix the
+    visiting order, hence the results): with P_max = L // thick slabs possible, P is P_max
+    below 4, 4 up to 7, and the largest multiple of 4 up to P_max / 2 beyond, so each
+    parity has an even number of slabs of nearly equal work (balanced on 2 or 4 threads)
+    and each cut has room to move.
+    """
+    n_layers = int(work.shape[0])
+    p_max = max(n_layers // thick, 1)
+    p = p_max if p_max < 4 else (4 if p_max < 8 else 4 * (p_max // 8))
+    cum = np.concatenate(([0], np.cumsum(work, dtype=np.float64)))
+    edges = np.zeros(p + 1, dtype=np.int64)
+    edges[p] = n_layers
+    for k in range(1, p):  # nearest cut to the ideal share, kept room for the slabs left
+        lo, hi = edges[k - 1] + thick, n_layers - (p - k) * thick
+        c = int(np.clip(np.searchsorted(cum, cum[-1] * k / p), lo, hi))
+        if c > lo and abs(cum[c - 1] - cum[-1] * k / p) <= abs(cum[c] - cum[-1] * k / p):
+            c -= 1
+        edges[k] = c
+    return edges
+
+
 def slab_schedule(work: np.ndarray, tasks: int) -> np.ndarray:
     """Which slabs each of ``tasks`` parallel tasks runs, per parity: (2, tasks, L) int64,
     rows padded with -1. work (m,): each slab's cost (its list entries). Longest slab first
@@ -671,13 +697,6 @@ class SortedNeighbourList(NeighbourList):
             kernel = sorted_upper_2d
         else:
             raise ValueError(f"sorted neighbour lists support 2 or 3 dimensions, not {d}")
-        # slabs 2r cells of the slowest axis thick (two cutoffs): a slab's particles reach r
-        # cells into each neighbour slab, so slabs of one parity never share a particle
-        per_slab = int(np.prod(dims[axes[1:]])) * 2 * r
-        edges = np.arange(0, ncells + per_slab, per_slab)
-        edges[-1] = min(edges[-1], ncells)
-        edges = np.unique(np.minimum(edges, ncells))
-        self.slabs = start[edges].astype(np.int64)
         chunk = self.chunk
         nch = max((n + chunk - 1) // chunk, 1)
         counts = self._buffer("counts", n, np.int64)[:n]
@@ -697,6 +716,18 @@ class SortedNeighbourList(NeighbourList):
             if bad == 0:
                 break
             self.overflows += 1
+        # slabs at least 2r cells of the slowest axis thick (two cutoffs): a slab's particles
+        # reach r cells into each neighbour slab, so slabs of one parity never share one;
+        # cut where they carry equal work (see slab_edges)
+        plane = int(np.prod(sdims[1:]))
+        layer_start = start[::plane]  # (layers+1,): particles of each layer of the slowest axis
+        sizes = np.diff(layer_start)
+        work = sizes.copy()
+        if n:  # plus each layer's upper-half entries (reduceat: a value, not 0, when empty)
+            work += np.where(sizes > 0, np.add.reduceat(counts, np.minimum(layer_start[:-1],
+                                                                           n - 1)), 0)
+        edges = slab_edges(work, 2 * r)
+        self.slabs = layer_start[edges].astype(np.int64)
         total = 2 * int(counts.sum())
         if self.indices.shape[0] < total:
             self.indices = np.empty(int(total * 1.25) + 16, dtype=np.int32)
