@@ -6,6 +6,12 @@ multiplied so the particle count reaches the target; spacing, fluids and paramet
 each size in a fresh process so its peak memory (max RSS) is its own. Kernels are compiled (or
 loaded from numba's cache) before timing; the compile time is reported separately.
 
+What is timed is the run from its start: by default its first 200 steps (20 at 1M). At 100k
+the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
+blocks collapse and splash (steps ~60-180: up to 14 % of the particles move past half the
+skin between refreshes, some by 2 h, and the neighbour count rises by a half). A window of
+the first 20 steps, the default before, measured only the calm part: about 1.6x faster.
+
     python scripts/bench_run.py                      # 10k and 100k particles
     python scripts/bench_run.py --sizes 10000 --steps 50 --json bench.json
     python scripts/bench_run.py --sizes 100000 --orders parallel --skins 0.1 0.15 0.25
@@ -110,7 +116,9 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
-    ap.add_argument("--steps", type=int, default=0, help="steps per size (default: ~2M particle-steps, 10..100)")
+    ap.add_argument("--steps", type=int, default=0,
+                    help="steps per size, from the start (default: 200 up to 100k particles, "
+                         "fewer above: ~20M particle-steps, at least 10)")
     ap.add_argument("--orders", nargs="+", default=["sequential", "parallel"],
                     choices=["sequential", "parallel"])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
@@ -132,7 +140,7 @@ def main() -> None:
     peer = None if args.no_peer else find_peer()
     rows, peer_rows = [], []
     for size in args.sizes:
-        steps = args.steps or max(10, min(100, 2_000_000 // size))
+        steps = args.steps or max(10, min(200, 20_000_000 // size))
         for order in args.orders:
             for threads in (args.threads if order == "parallel" else [1]):
                 for skin in args.skins:

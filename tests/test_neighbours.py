@@ -210,33 +210,42 @@ def test_patch_gives_way_to_a_build():
     nb.refresh(x)
     assert nb.refresh(x + 0.05, patch=True) is None and nb.builds == 1 and nb.patches == 0
     y = x.copy()
-    y[:400] += 0.15  # a fifth of the particles are movers
+    y[:600] += 0.15  # 30 % of the particles are movers (over patch_max_fraction)
     assert nb.refresh(y, patch=True) is not None and nb.builds == 2
     y = nb._x_ref.copy()
-    y[7] += 0.6  # beyond patch_max_move h
+    y[7, 0] += 1.1 * nb.patch_max_move  # beyond patch_max_move h
     assert nb.refresh(y, patch=True) is not None and nb.builds == 3 and nb.patches == 0
+    y = nb._x_ref.copy()
+    y[7, 0] += 0.9 * nb.patch_max_move  # within it: one far mover is patched
+    assert nb.refresh(y, patch=True) is None and nb.builds == 3 and nb.patches == 1
+    listed, extra = _pairs_within(y, 1.0, nb, True)
+    want = brute_force_pairs(y, 1.0)
+    assert sorted(listed + extra) == sorted((i, j) for i in range(len(y)) for j in want[i]
+                                            if j > i) and len(extra) > 10
 
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_patch_scans_as_far_as_the_movers_reach(d):
-    """Two movers 1.22 apart at the build (cells 0 and 3 of 0.6: not listed) move 0.11 and
-    0.12 towards each other: now 0.99 apart. A neighbour now within h was within
-    h + d_i + d_j at the build, so each side's scan must reach h + d_i + d_max (three cells);
-    h + d_i alone (two cells) misses the pair from both sides."""
+    """Two movers 1.85 apart at the build (cells 0 and 4 of 0.6: not listed) move 0.3 and
+    0.6 towards each other: now 0.95 apart. The one that moved further reports the pair: its
+    scan (around where it is now) must reach the other's build position 1.25 away, beyond
+    h + skin/2 = 1.1 (what a non-mover needs) and within h + d = 1.6. From the other end
+    (h + 0.3) it is out of reach, so a wrong choice of end misses it too. Mutation checked:
+    a scan of h + skin/2, or reporting from the end that moved less, fails here."""
     from mfsim.solvers.neighbours import SortedNeighbourList
 
     filler = np.stack([np.linspace(0.0, 9.0, 40)] + [np.full(40, 6.0)] * (d - 1), -1)
     pair = np.zeros((2, d))
-    pair[:, 0] = 0.59, 1.81
+    pair[:, 0] = 0.59, 2.44
     x = np.concatenate([pair, filler])
     nb = SortedNeighbourList(h=1.0, skin=0.2)
     nb.refresh(x)
     assert nb.cell == pytest.approx(0.6)
     y = nb._x_ref.copy()
     a, b = (int(np.nonzero((np.abs(y[:, 0] - c) < 1e-12) & (y[:, -1] < 1.0))[0][0])
-            for c in (0.59, 1.81))
-    y[a, 0] += 0.11
-    y[b, 0] -= 0.12
+            for c in (0.59, 2.44))
+    y[a, 0] += 0.3
+    y[b, 0] -= 0.6
     assert nb.refresh(y, patch=True) is None and nb.patches == 1
     listed, extra = _pairs_within(y, 1.0, nb, True)
     assert extra == [(min(a, b), max(a, b))]

@@ -419,38 +419,72 @@ def fill_offsets(rows, out):
 
 
 @numba.njit(cache=True)
-def patch_pairs(x, x_ref, disp2, move2, dmax, h, cutoff, cell, key, start, dims, out):
+def collect_movers(disp2, move2, out):
+    """The indices i (ascending) with disp2[i] > move2, into out (n,); returns how many."""
+    m = 0
+    for i in range(disp2.shape[0]):
+        if disp2[i] > move2:
+            out[m] = i
+            m += 1
+    return m
+
+
+@numba.njit(cache=True, parallel=True)
+def patch_pairs(x, x_ref, disp2, move2, movers, h, cutoff, cell, lo, axes, start, dims, out,
+                found):
     """The pairs closer than h at x that lists built from x_ref (cutoff) lack.
 
     x, x_ref (n, d) in the sorted order of the last build; disp2 (n,) squared displacements
-    since it; movers have disp2 > move2. key (n,), start (ncells+1,), dims (d,): the build's
-    grid (sorted axes, the last fastest; see :func:`cell_sort`), cells of size ``cell``;
-    dmax the largest displacement. Writes pairs (i < j) as rows of out (cap, 2) and returns
-    how many there are (all are counted; only the first cap are written).
+    since it; movers (m,) the particles with disp2 > move2. lo (d,), axes (d,), start
+    (ncells+1,), dims (d,): the build's grid (origin, sorted axes with the last fastest,
+    cell starts, cells per sorted axis; see :func:`cell_sort`), cells of size ``cell``.
+
+    A pair now within h has x_ref_j within h + d_j of x_i (d = |x - x_ref|). It is reported
+    by the end that moved further (ties: the smaller index), so mover i looks for the
+    x_ref_j within h + d_i of its *current* position (a non-mover's d is at most half the
+    skin, below any mover's): the cells that sphere touches, a trimmed run along the
+    fastest axis per column. Mover q writes its pairs (i < j) to out[q] (m, cap, 2) and
+    their number to found[q] (all counted, the first cap written); in parallel over movers.
+    Returns the largest found.
     """
     n, d = x.shape
     h2 = h * h
     c2 = cutoff * cutoff
-    cap = out.shape[0]
-    m = 0
-    for i in range(n):
-        if disp2[i] <= move2:
-            continue
-        # a neighbour now within h was within h + d_i + d_j <= h + d_i + dmax at x_ref
-        rr = int(np.ceil((h + np.sqrt(disp2[i]) + dmax) / cell))
-        cc = key[i]
-        kz = cc % dims[d - 1]
-        t = cc // dims[d - 1]
-        ky = t % dims[d - 2] if d == 3 else t
-        kx = t // dims[d - 2] if d == 3 else 0
-        for ax in range(max(kx - rr, 0), min(kx + rr + 1, dims[0]) if d == 3 else 1):
-            for ay in range(max(ky - rr, 0), min(ky + rr + 1, dims[d - 2])):
+    cap = out.shape[1]
+    for q in numba.prange(movers.shape[0]):
+        i = movers[q]
+        di2 = disp2[i]
+        rad = (h + np.sqrt(di2)) * (1.0 + 1e-9) + 1e-12 * cell
+        # x_i in grid units along the sorted axes (u0 slowest; 2D: u1, u2 only)
+        u0 = (x[i, axes[0]] - lo[axes[0]]) / cell if d == 3 else 0.0
+        uy = (x[i, axes[d - 2]] - lo[axes[d - 2]]) / cell
+        uz = (x[i, axes[d - 1]] - lo[axes[d - 1]]) / cell
+        ru = rad / cell
+        r2u = ru * ru
+        m = 0
+        a0_lo = max(int(np.floor(u0 - ru)), 0) if d == 3 else 0
+        a0_hi = min(int(np.floor(u0 + ru)), dims[0] - 1) if d == 3 else 0
+        for ax in range(a0_lo, a0_hi + 1):
+            g0 = max(ax - u0, u0 - ax - 1.0, 0.0) if d == 3 else 0.0
+            a1_lo = max(int(np.floor(uy - ru)), 0)
+            a1_hi = min(int(np.floor(uy + ru)), dims[d - 2] - 1)
+            for ay in range(a1_lo, a1_hi + 1):
+                g1 = max(ay - uy, uy - ay - 1.0, 0.0)
+                rem = r2u - g0 * g0 - g1 * g1
+                if rem < 0.0:
+                    continue
+                half = np.sqrt(rem)
+                z0 = max(int(np.floor(uz - half)), 0)
+                z1 = min(int(np.floor(uz + half)), dims[d - 1] - 1)
+                if z1 < z0:
+                    continue
                 rb = ((ax * dims[1] + ay) if d == 3 else ay) * dims[d - 1]
-                lo_ = start[rb + max(kz - rr, 0)]
-                hi_ = start[rb + min(kz + rr, dims[d - 1] - 1) + 1]
-                for j in range(lo_, hi_):
-                    if j == i or (disp2[j] > move2 and j < i):  # each mover pair once
+                for j in range(start[rb + z0], start[rb + z1 + 1]):
+                    if j == i:
                         continue
+                    dj2 = disp2[j]
+                    if dj2 > move2 and (dj2 > di2 or (dj2 == di2 and j < i)):
+                        continue  # a mover pair that j reports
                     r2 = 0.0
                     q2 = 0.0
                     for a in range(d):
@@ -460,9 +494,26 @@ def patch_pairs(x, x_ref, disp2, move2, dmax, h, cutoff, cell, key, start, dims,
                         q2 += t1 * t1
                     if r2 < h2 and q2 >= c2:
                         if m < cap:
-                            out[m, 0] = min(i, j)
-                            out[m, 1] = max(i, j)
+                            out[q, m, 0] = min(i, j)
+                            out[q, m, 1] = max(i, j)
                         m += 1
+        found[q] = m
+    most = 0
+    for q in range(movers.shape[0]):
+        most = max(most, found[q])
+    return most
+
+
+@numba.njit(cache=True)
+def gather_pairs(out, found, dest):
+    """The pairs of :func:`patch_pairs` (out[q, :found[q]] for each mover q) into dest
+    (total, 2), mover by mover; returns the total."""
+    m = 0
+    for q in range(found.shape[0]):
+        for k in range(found[q]):
+            dest[m, 0] = out[q, k, 0]
+            dest[m, 1] = out[q, k, 1]
+            m += 1
     return m
 
 
@@ -662,7 +713,8 @@ class SortedNeighbourList(NeighbourList):
         self.extra_rows = (0, 0)  # the rows [i0, i1) that hold the extra pairs
         self.patches = 0  # refreshes answered by a patch instead of a build (diagnostics)
         self.patched_pairs = 0  # missing pairs those patches found, in all (diagnostics)
-        self._grid: tuple | None = None  # (key, start, sorted dims) of the last build
+        self._grid: tuple | None = None  # (start, sorted dims, lo, axes) of the last build
+        self._patch_cap = 4  # room per mover for its missing pairs; grows when short
 
     def _buffer(self, name: str, size: int, dtype) -> np.ndarray:
         """A reusable work array of at least ``size`` entries (grown by a quarter when short)."""
@@ -738,7 +790,7 @@ class SortedNeighbourList(NeighbourList):
             self._x_ref = np.empty_like(x)
         self._x_ref[...] = x
         self.cell = cell
-        self._grid = (key, start, sdims)
+        self._grid = (start, sdims, lo, axes)
         self.n_extra = 0
         self.builds += 1
         return perm
@@ -766,9 +818,12 @@ class SortedNeighbourList(NeighbourList):
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
 
     # a patch is tried while movers are at most this fraction of the particles and have moved
-    # at most this many h; beyond that a build is cheaper (or the scan too wide)
-    patch_max_fraction = 1.0 / 16.0
-    patch_max_move = 0.5
+    # at most this many h; beyond that a build is cheaper (or the scan too wide). On
+    # three_fluids at 89k, steps 80-140 (a splash: up to 14 % movers, moves up to 2.3 h), a
+    # patch cost about 0.9 us a mover and a build 0.5 us a particle; 1/16 and h/2 rebuilt
+    # 1.5 times a step there, 1/4 and 2 h 1.07 times
+    patch_max_fraction = 0.25
+    patch_max_move = 2.0
 
     def refresh(self, x: np.ndarray, patch: bool = False):  # type: ignore[override]
         """Rebuild (and re-sort) when some particle moved more than half the skin; returns the
@@ -793,17 +848,22 @@ class SortedNeighbourList(NeighbourList):
             return self.build_sorted(x)
         if movers > self.patch_max_fraction * n:
             return self.build_sorted(x)
-        key, start, sdims = self._grid  # type: ignore[misc]
-        cell = self.cell
-        while True:  # room for a few pairs a mover (typically 0-5 in all); regrown if short
-            out = self._buffer("extra_pairs", 2 * (movers + 64), np.int32)
-            cap = out.shape[0] // 2
-            pairs = out[:2 * cap].reshape(cap, 2)
-            m = patch_pairs(x, self._x_ref, disp2, move2, float(np.sqrt(m2)), self.h,
-                            self.cutoff, cell * (1.0 - 1e-9), key, start, sdims, pairs)
-            if m <= cap:
+        start, sdims, lo, axes = self._grid  # type: ignore[misc]
+        mv = self._buffer("movers", movers, np.int64)[:movers]
+        collect_movers(disp2, move2, mv)
+        found = self._buffer("found", movers, np.int64)[:movers]
+        while True:  # room for a few pairs a mover (typically 0-2); regrown if short
+            cap = self._patch_cap
+            out = self._buffer("patch_out", 2 * cap * movers, np.int32)
+            out = out[:2 * cap * movers].reshape(movers, cap, 2)
+            most = patch_pairs(x, self._x_ref, disp2, move2, mv, self.h, self.cutoff,
+                               self.cell, lo, axes, start, sdims, out, found)
+            if most <= cap:
                 break
-            self._buffer("extra_pairs", 2 * m + 64, np.int32)
+            self._patch_cap = 2 * most
+        m = int(found.sum())
+        pairs = self._buffer("extra_pairs", 2 * m + 2, np.int32)[:2 * m].reshape(m, 2)
+        gather_pairs(out, found, pairs)
         if m:  # a handful of pairs: sorted by (i, j), no particle-sized temporaries
             pairs = pairs[np.lexsort((pairs[:m, 1], pairs[:m, 0]))]
             if self.extra_offsets.shape[0] != n + 1:
