@@ -112,7 +112,7 @@ def build_verlet_lists(x, cutoff, lo, cell, dims):
     return counts, indices, upper
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
     """Stable counting sort of particles by cell, with ``axes[0]`` the slowest-varying axis.
 
@@ -125,7 +125,7 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
     ncells = counts.shape[0] - 1
     for c in range(ncells + 1):
         counts[c] = 0
-    for i in range(n):
+    for i in numba.prange(n):  # each particle's cell (the divisions), in parallel
         c = 0
         for b in range(d):
             a = axes[b]
@@ -136,7 +136,8 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
                 k = dims[a] - 1
             c = c * dims[a] + k
         key_of[i] = c
-        counts[c + 1] += 1
+    for i in range(n):
+        counts[key_of[i] + 1] += 1
     for c in range(ncells):
         counts[c + 1] += counts[c]
     for i in range(n):  # place, using key as the running fill pointer of each cell
@@ -207,8 +208,9 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
                 k1 = t % d1
                 k0 = t // d1
                 nrun = 0
-                for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
-                    for a1 in range(max(k1 - r, 0), min(k1 + r + 1, d1)):
+                # columns (a0, a1) before (k0, k1) hold only cells before this one: no j > i
+                for a0 in range(k0, min(k0 + r + 1, d0)):
+                    for a1 in range(k1 if a0 == k0 else max(k1 - r, 0), min(k1 + r + 1, d1)):
                         rz = reach[a0 - k0 + r, a1 - k1 + r]
                         if rz < 0:
                             continue
@@ -266,7 +268,7 @@ def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
                 k1 = cc % d1
                 k0 = cc // d1
                 nrun = 0
-                for a0 in range(max(k0 - r, 0), min(k0 + r + 1, d0)):
+                for a0 in range(k0, min(k0 + r + 1, d0)):  # columns before k0: no j > i
                     rz = reach[a0 - k0 + r]
                     if rz < 0:
                         continue
@@ -568,19 +570,33 @@ def slab_schedule(work: np.ndarray, tasks: int) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def bounds(x):
-    """Per-axis min and max of x (n, d), n >= 1: two (d,) arrays (one pass, row order)."""
+    """Per-axis min and max of x (n, d), n >= 1: two (d,) arrays (in parallel over 64 blocks
+    of rows; min and max are exact, so the result does not depend on the split)."""
     n, d = x.shape
-    lo = x[0].copy()
-    hi = x[0].copy()
-    for i in range(1, n):
+    nb = min(64, n)
+    plo = np.empty((nb, d))
+    phi = np.empty((nb, d))
+    for b in numba.prange(nb):
+        i0 = b * n // nb
+        i1 = (b + 1) * n // nb
         for a in range(d):
-            t = x[i, a]
-            if t < lo[a]:
-                lo[a] = t
-            elif t > hi[a]:
-                hi[a] = t
+            plo[b, a] = x[i0, a]
+            phi[b, a] = x[i0, a]
+        for i in range(i0 + 1, i1):
+            for a in range(d):
+                t = x[i, a]
+                if t < plo[b, a]:
+                    plo[b, a] = t
+                elif t > phi[b, a]:
+                    phi[b, a] = t
+    lo = plo[0].copy()
+    hi = phi[0].copy()
+    for b in range(1, nb):
+        for a in range(d):
+            lo[a] = min(lo[a], plo[b, a])
+            hi[a] = max(hi[a], phi[b, a])
     return lo, hi
 
 
