@@ -260,13 +260,15 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
             u = 0.0
             for a in range(d):
                 u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
-            u /= r
             if u <= 0.0:
                 continue
             lj = labels[j]
             sa = 0.5 * (alpha[li] + alpha[lj])
             sb = 0.5 * (beta[li] + beta[lj])
-            mag = 0.5 * dt * (1.0 - r / h) * (sa * u + sb * u * u) / r
+            # I/2 = dt/2 (1 - q) (sa u + sb u^2) n_ij, written as a factor of (x_j - x_i)
+            ir = 1.0 / r
+            u *= ir
+            mag = 0.5 * dt * (1.0 - r / h) * ir * (sa + sb * u) * u
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])
                 v[i, a] -= imp
@@ -294,10 +296,11 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
             u = 0.0
             for a in range(d):
                 u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
-            u /= r
             if u <= 0.0:
                 continue
-            mag = 0.5 * dt * (1.0 - r / h) * (alpha * u + beta * u * u) / r
+            ir = 1.0 / r  # as in viscosity_impulses
+            u *= ir
+            mag = 0.5 * dt * (1.0 - r / h) * ir * (alpha + beta * u) * u
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])
                 v[i, a] -= imp

@@ -113,23 +113,24 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
             r2 = t0 * t0 + t1 * t1 + t2 * t2
             if r2 >= h2:
                 continue
-            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
-            if u <= 0.0:  # receding (u r <= 0): decided before the square root and division
-                continue
             r = math.sqrt(r2)
             if r < rmin:
                 continue
-            u /= r
+            vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
+            ir = 1.0 / r
+            c = 0.5 * dt * (1.0 - r / h) * ir  # off the chain through v_i
+            # receding pairs (u <= 0) get u = 0, so mag = 0: no branch on u
+            u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
             lj = labels[j]
             sa = 0.5 * (alpha[li] + alpha[lj])
             sb = 0.5 * (beta[li] + beta[lj])
-            mag = 0.5 * dt * (1.0 - r / h) * (sa * u + sb * u * u) / r
+            mag = c * (sa + sb * u) * u
             vi0 -= mag * t0
             vi1 -= mag * t1
             vi2 -= mag * t2
-            v[j, 0] += mag * t0
-            v[j, 1] += mag * t1
-            v[j, 2] += mag * t2
+            v[j, 0] = vj0 + mag * t0
+            v[j, 1] = vj1 + mag * t1
+            v[j, 2] = vj2 + mag * t2
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
@@ -149,20 +150,20 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
             r2 = t0 * t0 + t1 * t1 + t2 * t2
             if r2 >= h2:
                 continue
-            u = (vi0 - v[j, 0]) * t0 + (vi1 - v[j, 1]) * t1 + (vi2 - v[j, 2]) * t2
-            if u <= 0.0:  # receding (u r <= 0): decided before the square root and division
-                continue
             r = math.sqrt(r2)
             if r < rmin:
                 continue
-            u /= r
-            mag = 0.5 * dt * (1.0 - r / h) * (alpha * u + beta * u * u) / r
+            vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
+            ir = 1.0 / r
+            c = 0.5 * dt * (1.0 - r / h) * ir
+            u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
+            mag = c * (alpha + beta * u) * u
             vi0 -= mag * t0
             vi1 -= mag * t1
             vi2 -= mag * t2
-            v[j, 0] += mag * t0
-            v[j, 1] += mag * t1
-            v[j, 2] += mag * t2
+            v[j, 0] = vj0 + mag * t0
+            v[j, 1] = vj1 + mag * t1
+            v[j, 2] = vj2 + mag * t2
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
