@@ -381,13 +381,14 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 
 
 # Repairing a list for the impulse passes instead of rebuilding it. Relaxation and the walls
-# move a few particles more than half the skin (on three_fluids at 89k: 0.3-1.7 % of them,
-# up to 0.13 h), which would force a second full build in every step. A pair now closer than
-# h that the list lacks has |x_ref_i - x_ref_j| >= cutoff, so d_i + d_j > skin with
-# d = |x - x_ref|: at least one of the two is a *mover* (d > skin / 2). :func:`patch_pairs`
-# scans the cells around each mover (in the grid of the last build, whose cell of x_ref every
-# particle still is in) out to h + d_i + d_max and returns exactly those missing pairs; the
-# impulse passes take them after the listed pairs.
+# move some particles more than half the skin (on three_fluids at 89k: 0.1-1.7 % of them in
+# the calm first 60 steps, up to 14 % and by up to 2.3 h in the splash after), which would
+# force a second full build in every step. A pair now closer than h that the list lacks has
+# |x_ref_i - x_ref_j| >= cutoff, so d_i + d_j > skin with d = |x - x_ref|: at least one of
+# the two is a *mover* (d > skin / 2). :func:`patch_pairs` scans, in the grid of the last
+# build (which holds every x_ref), the cells within h + d_i of each mover's current position
+# and returns exactly those missing pairs; the impulse passes take them after the listed
+# pairs.
 
 
 @numba.njit(cache=True, parallel=True)
