@@ -10,7 +10,8 @@ What is timed is the run from its start: by default its first 200 steps (20 at 1
 the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
 blocks collapse and splash (steps ~60-180: up to 14 % of the particles move past half the
 skin between refreshes, some by 2 h, and the neighbour count rises by a half). A window of
-the first 20 steps, the default before, measured only the calm part: about 1.6x faster.
+the first 20 steps, the default before, measured only the calm part: about 1.4x faster
+than the 200 steps, 1.6x faster than the splash alone.
 
     python scripts/bench_run.py                      # 10k and 100k particles
     python scripts/bench_run.py --sizes 10000 --steps 50 --json bench.json
