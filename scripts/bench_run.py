@@ -6,7 +6,8 @@ multiplied so the particle count reaches the target; spacing, fluids and paramet
 each size in a fresh process so its peak memory (max RSS) is its own. Kernels are compiled (or
 loaded from numba's cache) before timing; the compile time is reported separately.
 
-What is timed is the run from its start: by default its first 200 steps (20 at 1M). At 100k
+What is timed is the run from its start (after one untimed step): by default 200 steps
+(20 at 1M). At 100k
 the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
 blocks collapse and splash (steps ~60-180: up to 14 % of the particles move past half the
 skin between refreshes, some by 2 h, and the neighbour count rises by a half). A window of

@@ -181,7 +181,7 @@ def test_patched_lists_give_every_pair_once(d):
     movers = rng.choice(n, 30, replace=False)
     y[movers] += rng.uniform(-0.3, 0.3, (30, d))
     # pairs just beyond the cutoff whose ends both move 0.17 towards each other (a pair of
-    # movers: found from both sides, kept once)
+    # movers: reported once, by the end that moved further)
     r = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
     far = [(i, j) for i, j in zip(*np.nonzero((r > 1.2) & (r < 1.3))) if i < j][:15]
     assert len(far) == 15
@@ -249,6 +249,35 @@ def test_patch_scans_as_far_as_the_movers_reach(d):
     assert nb.refresh(y, patch=True) is None and nb.patches == 1
     listed, extra = _pairs_within(y, 1.0, nb, True)
     assert extra == [(min(a, b), max(a, b))]
+
+
+def test_slab_edges_are_thick_balanced_and_count_only_layers():
+    """Slabs of at least `thick` layers, covering all layers in order; their number depends
+    on the layer count alone (4 up to 7 possible slabs, then multiples of 8); with uneven
+    work the cuts follow the work (each slab within one layer's work of the ideal share)."""
+    from mfsim.solvers.neighbours import slab_edges
+
+    rng = np.random.default_rng(3)
+    for n_layers in range(0, 70):
+        for thick in (2, 4):
+            work = rng.integers(0, 50, n_layers)
+            work[rng.random(n_layers) < 0.2] = 0  # empty layers
+            e = slab_edges(work, thick)
+            assert e[0] == 0 and e[-1] == n_layers and np.all(np.diff(e) >= 0)
+            if n_layers >= thick:
+                assert np.diff(e).min() >= thick
+            p_max = max(n_layers // thick, 1)
+            p = len(e) - 1
+            assert p == (p_max if p_max < 4 else 4 if p_max < 8 else p)
+            if p_max >= 8:
+                assert p % 8 == 0 and 8 <= p <= max(8, 3 * p_max // 4)
+            assert np.array_equal(e, slab_edges(work.copy(), thick))  # no state
+    # uneven work: one dense half; equal shares, not equal thickness
+    work = np.r_[np.full(40, 10), np.full(40, 1)]
+    e = slab_edges(work, 4)
+    shares = np.add.reduceat(work, e[:-1])
+    assert len(e) - 1 == 8 and shares.max() - shares.min() <= 10
+    assert np.diff(e)[0] < np.diff(e)[-1]
 
 
 def test_slab_schedule_runs_every_slab_once_balanced_by_work():

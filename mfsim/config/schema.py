@@ -60,8 +60,8 @@ class Simulation(_Strict):
     )
     order: Literal["parallel", "sequential"] = Field(
         "parallel",
-        description='"parallel": particles sorted by grid cell, passes run over slabs two '
-        'cutoffs thick (even slabs at once, then odd), on all threads, results independent of '
+        description='"parallel": particles sorted by grid cell, passes run over slabs at '
+        'least two cutoffs thick (even slabs at once, then odd), on all threads, results independent of '
         'the thread count; "sequential": the reference Gauss-Seidel order by particle index, '
         'one thread.',
     )

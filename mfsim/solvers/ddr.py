@@ -28,7 +28,8 @@ Two orders (``[simulation] order``):
 * ``"sequential"``, the reference: particles in seeding order, every pass one Gauss-Seidel
   sweep by index (what the tests' Clavet oracle does), one thread.
 * ``"parallel"``: at every list rebuild the particles are re-sorted by grid cell (the longest
-  axis slowest), which makes slabs two cutoffs thick contiguous index ranges; each pair pass
+  axis slowest), which makes slabs (at least two cutoffs thick, cut where their work is equal:
+  :func:`~mfsim.solvers.neighbours.slab_edges`) contiguous index ranges; each pair pass
   sweeps all even slabs at once, then all odd ones, each slab in index order. Slabs of one
   parity share no particle and no neighbour, so this is race-free, still Gauss-Seidel within a
   slab, and gives bit-identical results for any number of threads.

@@ -13,7 +13,7 @@ Every pass tests ``r < h`` on the positions as they are when the pair is visited
 
 The sequential reference runs each kernel once over ``[0, n)``. The ``*_slabs`` drivers run
 the same kernels over slabs of particles (contiguous index ranges of cell-sorted particles,
-two neighbour cutoffs thick): first every even slab, in parallel, then every odd one.
+at least two neighbour cutoffs thick): first every even slab, in parallel, then every odd one.
 Slabs of one parity share no particle and no neighbour, so the result is race-free and does not
 depend on the number of threads.
 
@@ -260,14 +260,14 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
             u = 0.0
             for a in range(d):
                 u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
-            if u <= 0.0:
-                continue
             lj = labels[j]
             sa = 0.5 * (alpha[li] + alpha[lj])
             sb = 0.5 * (beta[li] + beta[lj])
-            # I/2 = dt/2 (1 - q) (sa u + sb u^2) n_ij, written as a factor of (x_j - x_i)
+            # I/2 = dt/2 (1 - q) (sa u + sb u^2) n_ij, written as a factor of (x_j - x_i);
+            # receding pairs (u <= 0) get u = 0, an impulse of 0 (as the 3D kernels do, which
+            # keeps even the sign of a zero velocity the same)
             ir = 1.0 / r
-            u *= ir
+            u = max(u * ir, 0.0)
             mag = 0.5 * dt * (1.0 - r / h) * ir * (sa + sb * u) * u
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])
@@ -296,10 +296,8 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
             u = 0.0
             for a in range(d):
                 u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
-            if u <= 0.0:
-                continue
             ir = 1.0 / r  # as in viscosity_impulses
-            u *= ir
+            u = max(u * ir, 0.0)
             mag = 0.5 * dt * (1.0 - r / h) * ir * (alpha + beta * u) * u
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])

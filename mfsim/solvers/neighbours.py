@@ -527,13 +527,16 @@ def slab_edges(work: np.ndarray, thick: int) -> np.ndarray:
     least ``thick`` layers (two cutoffs), and the cuts make the slabs' work as equal as that
     allows. P depends on the layers alone, never on the thread count (the slabs fix the
     visiting order, hence the results): with P_max = L // thick slabs possible, P is P_max
-    below 4, 4 up to 7, and the largest multiple of 4 up to P_max / 2 beyond, so each
-    parity has an even number of slabs of nearly equal work (balanced on 2 or 4 threads)
-    and each cut has room to move.
+    below 4, 4 up to 7, and from 8 on the largest multiple of 8 up to 3/4 of P_max (at
+    least 8). So each parity has 4 or more slabs of nearly equal work when there is room
+    (balanced on 2 and 4 threads, all busy up to 4 or more) and each cut has room to move.
     """
     n_layers = int(work.shape[0])
     p_max = max(n_layers // thick, 1)
-    p = p_max if p_max < 4 else (4 if p_max < 8 else 4 * (p_max // 8))
+    if p_max < 8:
+        p = p_max if p_max < 4 else 4
+    else:
+        p = max(8, 8 * ((3 * p_max) // 32))
     cum = np.concatenate(([0], np.cumsum(work, dtype=np.float64)))
     edges = np.zeros(p + 1, dtype=np.int64)
     edges[p] = n_layers
@@ -708,7 +711,8 @@ class SortedNeighbourList(NeighbourList):
     valid, or, with ``patch=True``, completed by the pairs in ``extra_offsets`` /
     ``extra_indices`` (``n_extra`` of them, rows ``extra_rows``), which a pass must take too. The
     longest grid axis varies slowest, so ``slabs`` (m+1,) cuts the sorted particles into
-    contiguous slabs two cutoffs thick along it: the unit of the parallel passes.
+    contiguous slabs at least two cutoffs thick along it, cut where their work is equal
+    (:func:`slab_edges`): the unit of the parallel passes.
     """
 
     def __init__(self, h: float, skin: float):
@@ -792,7 +796,9 @@ class SortedNeighbourList(NeighbourList):
         layer_start = start[::plane]  # (layers+1,): particles of each layer of the slowest axis
         sizes = np.diff(layer_start)
         work = sizes.copy()
-        if n:  # plus each layer's upper-half entries (reduceat: a value, not 0, when empty)
+        if n:  # plus each layer's upper-half entries (reduceat: a value, not 0, when empty;
+            # indices clamped to n - 1 for empty trailing layers, which drops nothing: the last
+            # particle has no j > i)
             work += np.where(sizes > 0, np.add.reduceat(counts, np.minimum(layer_start[:-1],
                                                                            n - 1)), 0)
         edges = slab_edges(work, 2 * r)
@@ -881,7 +887,7 @@ class SortedNeighbourList(NeighbourList):
         m = int(found.sum())
         pairs = self._buffer("extra_pairs", 2 * m + 2, np.int32)[:2 * m].reshape(m, 2)
         gather_pairs(out, found, pairs)
-        if m:  # a handful of pairs: sorted by (i, j), no particle-sized temporaries
+        if m:  # pairs sorted by (i, j): temporaries of m (missing pairs), not of n
             pairs = pairs[np.lexsort((pairs[:m, 1], pairs[:m, 0]))]
             if self.extra_offsets.shape[0] != n + 1:
                 self.extra_offsets = np.zeros(n + 1, dtype=np.int64)
