@@ -392,9 +392,9 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 
 
 @numba.njit(cache=True, parallel=True)
-def displacements_sq(x, x_ref, out, move2):
+def displacements_sq(x, x_ref, out, move2, movers):
     """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0) and
-    how many exceed move2 (the movers)."""
+    how many exceed move2 (the movers), whose indices (ascending) go to movers[:count] (n,)."""
     n, d = x.shape
     for i in numba.prange(n):
         s = 0.0
@@ -406,7 +406,9 @@ def displacements_sq(x, x_ref, out, move2):
     k = 0
     for i in range(n):
         m = max(m, out[i])
-        k += out[i] > move2
+        if out[i] > move2:
+            movers[k] = i
+            k += 1
     return m, k
 
 
@@ -419,17 +421,6 @@ def fill_offsets(rows, out):
         while p < rows.shape[0] and rows[p] < i:
             p += 1
         out[i] = p
-
-
-@numba.njit(cache=True)
-def collect_movers(disp2, move2, out):
-    """The indices i (ascending) with disp2[i] > move2, into out (n,); returns how many."""
-    m = 0
-    for i in range(disp2.shape[0]):
-        if disp2[i] > move2:
-            out[m] = i
-            m += 1
-    return m
 
 
 @numba.njit(cache=True, parallel=True)
@@ -662,6 +653,7 @@ class NeighbourList:
         self.upper = np.zeros(0, dtype=np.int64)
         self._x_ref: np.ndarray | None = None
         self._disp2 = np.empty(0)  # squared displacements since the build (scratch)
+        self._movers = np.empty(0, dtype=np.int64)  # who moved past half the skin (scratch)
         self.builds = 0
 
     def invalidate(self) -> None:
@@ -686,12 +678,14 @@ class NeighbourList:
         return False
 
     def _displacements(self, x: np.ndarray, move2: float) -> tuple[float, int]:
-        """Squared displacements since the build into ``self._disp2`` (n,), reused scratch;
-        returns the largest and how many exceed move2."""
+        """Squared displacements since the build into ``self._disp2`` (n,) and the indices of
+        the movers (beyond move2) into ``self._movers[:count]``, reused scratch; returns the
+        largest and the count."""
         n = x.shape[0]
         if self._disp2.shape[0] != n:
             self._disp2 = np.empty(n)
-        return displacements_sq(x, self._x_ref, self._disp2, move2)
+            self._movers = np.empty(n, dtype=np.int64)
+        return displacements_sq(x, self._x_ref, self._disp2, move2, self._movers)
 
 
 def brute_force_pairs(x: np.ndarray, cutoff: float) -> list[list[int]]:
@@ -872,8 +866,7 @@ class SortedNeighbourList(NeighbourList):
         if movers > self.patch_max_fraction * n:
             return self.build_sorted(x)
         start, sdims, lo, axes = self._grid  # type: ignore[misc]
-        mv = self._buffer("movers", movers, np.int64)[:movers]
-        collect_movers(disp2, move2, mv)
+        mv = self._movers[:movers]
         found = self._buffer("found", movers, np.int64)[:movers]
         while True:  # room for a few pairs a mover (typically 0-2); regrown if short
             cap = self._patch_cap
