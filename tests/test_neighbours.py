@@ -313,3 +313,45 @@ def test_warm_up_takes_the_patch_path(d, monkeypatch):
     nb = N.SortedNeighbourList(h=1.0, skin=0.1)
     nb.warm_up(d)
     assert called and nb.builds == 0 and nb.patches == 0
+
+
+@pytest.mark.parametrize("sorted_lists", [False, True])
+@pytest.mark.parametrize("d", [2, 3])
+def test_rows_cut_to_h_are_the_listed_pairs_within_h_in_order(d, sorted_lists):
+    """cut_near keeps, for each i and in row order, exactly the listed j > i now closer than
+    h (brute force at the moved positions), in the rows' own slots; the impulse kernels then
+    give bit for bit what they give on the full rows."""
+    from mfsim.solvers import ddr_kernels as K
+    from mfsim.solvers import ddr_kernels_3d as K3
+    from mfsim.solvers.neighbours import SortedNeighbourList
+
+    rng = np.random.default_rng(70 + d)
+    n = 1500 if d == 3 else 800
+    x = rng.uniform(0.0, 6.0 if d == 3 else 14.0, (n, d))
+    nb = SortedNeighbourList(1.0, 0.3) if sorted_lists else NeighbourList(1.0, 0.3)
+    nb.refresh(x)
+    y = x + rng.uniform(-0.07, 0.07, x.shape)  # within half the skin: the lists still hold
+    assert nb.refresh(y) in (None, False)
+    nb.cut_near(y)
+    want = brute_force_pairs(y, 1.0)
+    kept = 0
+    for i in range(n):
+        row = list(nb.near_indices[nb.upper[i]:nb.near_ends[i + 1]])
+        assert row == [j for j in want[i] if j > i], f"row {i}"
+        kept += len(row)
+    listed = int(sum(nb.offsets[i + 1] - nb.upper[i] for i in range(n)))
+    assert 0 < kept < 0.9 * listed  # the skin's entries were there, and were cut
+
+    labels = rng.integers(0, 2, n).astype(np.int32)
+    v = rng.normal(0.0, 0.3, (n, d))
+    alpha, beta = np.array([0.5, 0.2]), np.array([0.1, 0.3])
+    kint = np.array([[0.3, 0.2], [0.2, 0.4]])
+    kern = K3 if d == 3 else K
+    for name, args in (("viscosity_impulses", (labels, alpha, beta)),
+                       ("interface_impulses", (labels, kint))):
+        f = getattr(kern, name)
+        full, cut = v.copy(), v.copy()
+        f(y, full, *args, 1.0, 0.2, nb.offsets, nb.indices, nb.upper, 0, n)
+        f(y, cut, *args, 1.0, 0.2, nb.near_ends, nb.near_indices, nb.upper, 0, n)
+        assert np.array_equal(full, cut), name
+        assert not np.array_equal(full, v)

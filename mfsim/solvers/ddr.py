@@ -21,7 +21,10 @@ and rebuilt only when a particle has moved more than half the skin. Before the i
 (parallel order) a few such movers are patched instead: the lists are kept and the pairs they
 lack are found around the movers and taken after the listed ones
 (:meth:`SortedNeighbourList.refresh`). Relaxation and the walls move a few particles past half
-the skin every step, so this saves one of the two builds a step would need.
+the skin every step, so this saves one of the two builds a step would need. The impulse
+passes move no particle, so they then take the listed upper halves cut to the pairs within h
+(:meth:`~mfsim.solvers.neighbours.NeighbourList.cut_near`; the same pairs in the same order,
+so the same results, without the branch over the skin's entries).
 
 Two orders (``[simulation] order``):
 
@@ -97,10 +100,12 @@ class DDRSolver(PlanSolver):
         self.plan: list[Pass] = self._make_plan()
 
     # -- neighbours and particle order --------------------------------------------------
-    def _refresh(self, patch: bool = False) -> None:
+    def _refresh(self, patch: bool = False, near: bool = False) -> None:
         """Rebuild the lists if needed; in parallel order also re-sort the particles. With
         ``patch`` (before the impulse passes) a few movers get their missing pairs instead of
-        a rebuild (:meth:`SortedNeighbourList.refresh`)."""
+        a rebuild (:meth:`SortedNeighbourList.refresh`); with ``near`` the upper halves are
+        then cut to the pairs within h, which the impulse passes take
+        (:meth:`NeighbourList.cut_near`: they move no particle, so these pairs hold for them)."""
         nb, na = self.neighbours, self.n_active
         if isinstance(nb, SortedNeighbourList):
             perm = nb.refresh(self.x[:na], patch=patch)  # permutes x itself
@@ -111,14 +116,18 @@ class DDRSolver(PlanSolver):
                 permute_ints(self.ids[:na], perm, self._tmp_ints[:na])
         else:
             nb.refresh(self.x[:na])
+        if near:
+            nb.cut_near(self.x[:na])
 
     def _pairs(self, name: str, detail: str, kernel, slab_kernel, args: tuple, upper: bool):
         """A pair pass: the sequential kernel over [0, n) or its slab driver."""
         nb, n = self.neighbours, self.n_active
         if self.order == "parallel":
-            if upper:  # the listed pairs by slabs, then (in order, one thread) the patched ones
+            if upper:  # the listed pairs (cut to h) by slabs, then (in order, one thread) the
+                # patched ones
                 def run():
-                    slab_kernel(*args, nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
+                    slab_kernel(*args, nb.near_ends, nb.near_indices, nb.upper, nb.slabs,
+                                nb.tasks)
                     if nb.n_extra:
                         kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets,
                                *nb.extra_rows)
@@ -129,7 +138,7 @@ class DDRSolver(PlanSolver):
                 def run():
                     slab_kernel(*args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         elif upper:
-            run = lambda: kernel(*args, nb.offsets, nb.indices, nb.upper, 0, n)  # noqa: E731
+            run = lambda: kernel(*args, nb.near_ends, nb.near_indices, nb.upper, 0, n)  # noqa: E731
         else:
             run = lambda: kernel(*args, nb.offsets, nb.indices, 0, n)  # noqa: E731
         return Pass(name, detail, run)
@@ -165,7 +174,8 @@ class DDRSolver(PlanSolver):
         if use_interface or use_viscosity:
             detail = "refresh lists (skin, patched for movers)" if self.order == "parallel" \
                 else "refresh lists (skin)"
-            plan.append(Pass("neighbours", detail, lambda: self._refresh(patch=True)))
+            plan.append(Pass("neighbours", detail + "; rows cut to h",
+                             lambda: self._refresh(patch=True, near=True)))
         if use_interface:
             if one:
                 k0 = float(kint[0, 0])

@@ -380,6 +380,55 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
                 p += 1
 
 
+# The impulse passes change velocities only, so the pairs they act on are fixed by the
+# positions at the start of the step. Before them each listed upper half is cut, once, to its
+# entries closer than h (:func:`near_upper`), and they run over the cut rows: they then skip
+# no entry. About a quarter of the listed entries lie beyond h (the skin), and the branch that
+# skipped them mispredicted often: on three_fluids at 89k (step 100, one thread, same input,
+# same results) the interface pass ran 1.65x and viscosity 1.3x faster on cut rows, for a cut
+# costing a quarter of what they saved. Relaxation keeps the full rows: it moves particles as
+# it goes, so a pair beyond h at its start can come within h during the pass.
+
+
+@numba.njit(cache=True, parallel=True)
+def near_upper(x, h, offsets, indices, upper, out, ends):
+    """The upper halves (j > i) of the lists cut to the pairs closer than h at x.
+
+    x (n, d); offsets (n+1,), indices, upper (n,) a list (rows sorted, j > i from upper[i]).
+    Row i keeps, in order, the j of ``indices[upper[i]:offsets[i+1]]`` with
+    ``sum_a (x_ja - x_ia)^2 < h^2``, the same sum in the same order as the pair kernels'
+    test (so they take exactly the pairs they took from the full rows), written to
+    ``out[upper[i]:ends[i+1]]``: out is like indices, ends (n+1,) with ends[0] = 0, so that
+    (ends, out, upper) is a list the impulse kernels take in place of (offsets, indices,
+    upper). In parallel by row; branch-free (every entry stored, the end advanced on a hit).
+    """
+    n, d = x.shape
+    h2 = h * h
+    ends[0] = 0
+    for i in numba.prange(n):
+        q = upper[i]
+        if d == 3:
+            xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+            for p in range(upper[i], offsets[i + 1]):
+                j = indices[p]
+                ju = _U(j)
+                t0 = x[ju, 0] - xi0
+                t1 = x[ju, 1] - xi1
+                t2 = x[ju, 2] - xi2
+                out[_U(q)] = j
+                q += t0 * t0 + t1 * t1 + t2 * t2 < h2
+        else:
+            for p in range(upper[i], offsets[i + 1]):
+                j = indices[p]
+                r2 = 0.0
+                for a in range(d):
+                    t = x[_U(j), a] - x[i, a]
+                    r2 += t * t
+                out[_U(q)] = j
+                q += r2 < h2
+        ends[i + 1] = q
+
+
 # Repairing a list for the impulse passes instead of rebuilding it. Relaxation and the walls
 # move some particles more than half the skin (on three_fluids at 89k: 0.1-1.7 % of them in
 # the calm first 60 steps, up to 14 % and by up to 2.3 h in the splash after), which would
@@ -655,6 +704,9 @@ class NeighbourList:
         self._disp2 = np.empty(0)  # squared displacements since the build (scratch)
         self._movers = np.empty(0, dtype=np.int64)  # who moved past half the skin (scratch)
         self.builds = 0
+        # the upper halves cut to the pairs within h for the impulse passes (see cut_near)
+        self.near_ends = np.zeros(1, dtype=np.int64)
+        self.near_indices = np.zeros(0, dtype=np.int32)
 
     def invalidate(self) -> None:
         """Forget the current lists: the next :meth:`refresh` rebuilds (and, sorted, re-sorts)."""
@@ -676,6 +728,18 @@ class NeighbourList:
             self.build(x)
             return True
         return False
+
+    def cut_near(self, x: np.ndarray) -> None:
+        """Cut the current lists' upper halves to the pairs within h at x (n, d)
+        (:func:`near_upper`): ``(near_ends, near_indices, upper)`` is then a list over the
+        same rows, for passes that do not move particles (the impulse passes)."""
+        n = x.shape[0]
+        if self.near_ends.shape[0] != n + 1:
+            self.near_ends = np.zeros(n + 1, dtype=np.int64)
+        if self.near_indices.shape[0] < self.indices.shape[0]:
+            self.near_indices = np.empty(self.indices.shape[0], dtype=np.int32)
+        near_upper(x, self.h, self.offsets, self.indices, self.upper, self.near_indices,
+                   self.near_ends)
 
     def _displacements(self, x: np.ndarray, move2: float) -> tuple[float, int]:
         """Squared displacements since the build into ``self._disp2`` (n,) and the indices of
