@@ -266,3 +266,29 @@ def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
     assert nb.builds - b0 >= 10 and nb.patches - p0 >= 5  # both paths ran
     assert signatures() == compiled  # warm_up compiled all: nothing compiled in the steps
     assert growing <= 6 and max(quiet) < n, (growing, max(quiet), n)  # not even an (n,) bool
+
+
+@pytest.mark.parametrize("patching", [False, True])
+def test_impulse_passes_on_cut_rows_equal_full_rows(make_scene, patching):
+    """The solver's own steps (slab drivers, patched pairs) with the impulse passes on rows cut
+    to h give the frames they give on the full rows, bit for bit."""
+    def run(cut):
+        solver = (patching_solver(make_scene) if patching
+                  else DDRSolver(build_arrays(scene(make_scene, 3))))
+        nb = solver.neighbours
+        if not cut:  # the "cut" rows are the full rows: what the passes took before the cut
+            def full_rows(x):
+                nb.near_ends, nb.near_indices = nb.offsets, nb.indices
+            nb.cut_near = full_rows
+        out = []
+        for _ in range(25):
+            solver.step()
+            out.append(np.concatenate([a.ravel() for a in solver.frame_arrays()[:2]]))
+        return out, solver
+    (cut, s_cut), (full, _) = run(True), run(False)
+    for k, (a, b) in enumerate(zip(cut, full)):
+        assert np.array_equal(a, b), f"step {k + 1}"
+    nb = s_cut.neighbours
+    assert nb.near_ends[-1] < nb.offsets[-1]  # entries were cut
+    if patching:
+        assert nb.patched_pairs > 10

@@ -3,7 +3,9 @@
 Every kernel takes arrays and scalars only. Shapes: x, v, x_prev (n, d) float64; labels (n,)
 int32 (fluid index); per-fluid arrays (f,); neighbour lists in CSR form from
 :mod:`mfsim.solvers.neighbours` (``offsets`` (n+1,), ``indices``, ``upper`` (n,)), rows sorted
-by ascending j.
+by ascending j. The impulse kernels read only ``upper[i]`` (row start) and ``offsets[i+1]``
+(row end), so they also take the rows cut to h, ``(near_ends, near_indices, upper)``
+(:meth:`~mfsim.solvers.neighbours.NeighbourList.cut_near`); relaxation needs true offsets.
 
 Order: pair kernels visit particles i in ``[i0, i1)`` ascending and each pair once as (i, j)
 with j > i ascending, each pair seeing the velocities already changed by earlier pairs

@@ -385,8 +385,8 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 # entries closer than h (:func:`near_upper`), and they run over the cut rows: they then skip
 # no entry. About a quarter of the listed entries lie beyond h (the skin), and the branch that
 # skipped them mispredicted often: on three_fluids at 89k (step 100, one thread, same input,
-# same results) the interface pass ran 1.65x and viscosity 1.3x faster on cut rows, for a cut
-# costing a quarter of what they saved. Relaxation keeps the full rows: it moves particles as
+# same results) the interface pass ran 1.65x and viscosity 1.3x faster on cut rows; in the step,
+# on two threads, the cut costs about 40 % of what they save. Relaxation keeps the full rows: it moves particles as
 # it goes, so a pair beyond h at its start can come within h during the pass.
 
 
@@ -415,8 +415,8 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
                 t0 = x[ju, 0] - xi0
                 t1 = x[ju, 1] - xi1
                 t2 = x[ju, 2] - xi2
-                out[_U(q)] = j
-                q += t0 * t0 + t1 * t1 + t2 * t2 < h2
+                out[q] = j
+                q += not (t0 * t0 + t1 * t1 + t2 * t2 >= h2)  # the kernels' skip, negated
         else:
             for p in range(upper[i], offsets[i + 1]):
                 j = indices[p]
@@ -424,8 +424,8 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
                 for a in range(d):
                     t = x[_U(j), a] - x[i, a]
                     r2 += t * t
-                out[_U(q)] = j
-                q += r2 < h2
+                out[q] = j
+                q += not (r2 >= h2)
         ends[i + 1] = q
 
 
