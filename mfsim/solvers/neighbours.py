@@ -385,9 +385,10 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 # entries closer than h (:func:`near_upper`), and they run over the cut rows: they then skip
 # no entry. About a quarter of the listed entries lie beyond h (the skin), and the branch that
 # skipped them mispredicted often: on three_fluids at 89k (step 100, one thread, same input,
-# same results) the interface pass ran 1.65x and viscosity 1.3x faster on cut rows; in the step,
-# on two threads, the cut costs about 40 % of what they save. Relaxation keeps the full rows: it moves particles as
-# it goes, so a pair beyond h at its start can come within h during the pass.
+# same results) the interface pass ran 1.65x and viscosity 1.3x faster on cut rows; in the
+# step, on two threads, the cut costs about 40 % of what they save. Relaxation keeps the full
+# rows: it moves particles as it goes, so a pair beyond h at its start can come within h
+# during the pass.
 
 
 @numba.njit(cache=True, parallel=True)
