@@ -292,3 +292,49 @@ def test_impulse_passes_on_cut_rows_equal_full_rows(make_scene, patching):
     assert nb.near_ends[-1] < nb.offsets[-1]  # entries were cut
     if patching:
         assert nb.patched_pairs > 10
+
+
+_THREADS_SCRIPT = """
+import hashlib, json, sys
+import numba
+import numpy as np
+from mfsim.config import scene_from_dict
+from mfsim.scene import build_arrays
+from mfsim.solvers import DDRSolver
+scene = scene_from_dict(json.loads(sys.argv[1]), "threads")
+out = {}
+for threads in (1, 3, 4):
+    numba.set_num_threads(threads)
+    solver = DDRSolver(build_arrays(scene))
+    digest = hashlib.sha256()
+    for _ in range(20):
+        solver.step()
+        for a in solver.frame_arrays()[:2]:
+            digest.update(np.ascontiguousarray(a).tobytes())
+    nb = solver.neighbours
+    out[threads] = [digest.hexdigest(), len(nb.slabs) - 1, int(nb.tasks.shape[1]), nb.patches]
+print(json.dumps(out))
+"""
+
+
+def test_one_three_and_four_threads_give_bit_identical_frames(make_scene):
+    """Frames do not depend on the thread count beyond the two this machine has: a subprocess
+    with NUMBA_NUM_THREADS=4 (oversubscribed is fine) steps a scene long enough for 8 slabs
+    at 1, 3 and 4 threads, where the slab schedule gives 1, 3 and 4 lanes (3 leaves a lane
+    short: uneven lanes)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    d = scene(make_scene, 3).model_dump(mode="json")
+    d["domain"]["max"] = [24.0, 6.0, 3.0]
+    d["blocks"][0]["max"] = [24.0, 3.0, 3.0]
+    env = dict(os.environ, NUMBA_NUM_THREADS="4")  # NUMBA_CACHE_DIR: the session's, shared
+    res = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT, json.dumps(d)], env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert {k: v[2] for k, v in out.items()} == {"1": 1, "3": 3, "4": 4}  # lanes per parity
+    assert out["4"][1] >= 8  # slabs: each parity has 4 or more, so 4 lanes all get work
+    assert out["1"][0] == out["3"][0] == out["4"][0]

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from mfsim.jit import kernel
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -75,7 +77,7 @@ def make_grid(lo, hi, kernel_radius: float, spacing: float | None = None,
     return Grid(origin=origin, spacing=sp, shape=shape)
 
 
-@numba.njit(cache=True)
+@kernel
 def slab_sort(positions, origin0, spacing0, n_slabs):
     """Counting sort of particles by the vertex x-slab below them.
 
@@ -106,7 +108,7 @@ def slab_sort(positions, origin0, spacing0, n_slabs):
     return order, start
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def density_3d(positions, labels, order, start, origin, spacing, h, n_threads, out):
     """Sakamoto eq. (9) on a 3D grid, parallel over x-slabs.
 
@@ -164,7 +166,7 @@ def density_3d(positions, labels, order, start, origin, spacing, h, n_threads, o
                     plane[j, k, f] = np.sqrt(plane[j, k, f])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def density_2d(positions, labels, order, start, origin, spacing, h, n_threads, out):
     """Sakamoto eq. (9) on a 2D grid, parallel over x-columns; out (nx, ny, n_fluids) float32."""
     nx, ny, nf = out.shape

@@ -12,8 +12,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from mfsim.jit import kernel
 
-@numba.njit(cache=True, parallel=True)
+
+@kernel(parallel=True)
 def _label_kernel(dens, threshold, out):
     """dens (n, F) float32, out (n,) uint8 labels (0 empty, f + 1 fluid f); ties -> lower f."""
     n, nf = dens.shape

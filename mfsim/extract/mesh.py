@@ -15,11 +15,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from mfsim.extract import tetra
 from mfsim.extract.density import Grid
+from mfsim.jit import kernel
 
 
 @dataclass
@@ -138,7 +138,7 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
 # ---------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def _csr(n, a, b):
     """Compressed rows of the directed pairs a[i] -> b[i]: (start (n + 1,), nbr)."""
     start = np.zeros(n + 1, np.int64)
@@ -154,7 +154,7 @@ def _csr(n, a, b):
     return start, nbr
 
 
-@numba.njit(cache=True)
+@kernel
 def _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, tangential, out):
     """One Jacobi step of constrained umbrella smoothing, into out (P, 3).
 
@@ -222,7 +222,7 @@ def _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, tangential, ou
                     out[v, c] = pts[v, c] + lam * dd / tt * (pts[b, c] - pts[a, c])
 
 
-@numba.njit(cache=True)
+@kernel
 def _smooth_step_2d(pts, kind, nstart, nbr, lam, along, out):
     """One Jacobi step on 2D curves, into out (P, 2): kind-2 points towards the mean of their
     two neighbours (along=True: only along the chord between them); triple points fixed."""

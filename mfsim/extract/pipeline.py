@@ -11,7 +11,6 @@ import re
 import time
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from mfsim.errors import InputError
@@ -19,6 +18,7 @@ from mfsim.extract import tetra
 from mfsim.extract.density import Grid, sample_density
 from mfsim.extract.labels import auto_threshold, label_vertices
 from mfsim.extract.mesh import Interfaces, extract_interfaces, smooth
+from mfsim.jit import kernel
 
 
 @dataclass
@@ -61,7 +61,7 @@ def extract_frame(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: f
 # ---------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def _chain(n_points, segs):
     """Polylines from directed segments (each point at most one out, one in).
 

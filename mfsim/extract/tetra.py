@@ -60,8 +60,9 @@ from __future__ import annotations
 
 from itertools import permutations
 
-import numba
 import numpy as np
+
+from mfsim.jit import kernel
 
 #: Label of empty space in extraction (METHOD.md eq. (11)); fluid k of the file is label k + 1.
 EMPTY = 0
@@ -320,13 +321,13 @@ TRI_TABLE = build_tri_table()
 # ---------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def label_rank(label):
     """Order of labels for orientation and pair naming: fluids by index, empty space last."""
     return 256 if label == 0 else label
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _popcount(x):
     n = 0
     while x:
@@ -335,7 +336,7 @@ def _popcount(x):
     return n
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _crossing_t(gu, gv):
     """Zero of the linear interpolation between gu > 0 (at t = 0) and gv <= 0 (at t = 1)."""
     den = gu - gv
@@ -349,7 +350,7 @@ def _crossing_t(gu, gv):
     return t
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _edge_t_sums(dens, u, v, lu, lv, su, sv, threshold, midpoint):
     """``_edge_t`` with the summed densities su, sv of u and v already computed."""
     if midpoint:
@@ -364,7 +365,7 @@ def _edge_t_sums(dens, u, v, lu, lv, su, sv, threshold, midpoint):
     return _crossing_t(threshold - su, threshold - sv)
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _dens_sum(dens, u):
     s = 0.0
     for f in range(dens.shape[1]):
@@ -372,7 +373,7 @@ def _dens_sum(dens, u):
     return s
 
 
-@numba.njit(cache=True)
+@kernel
 def _edge_t(dens, u, v, lu, lv, threshold, midpoint):
     """Parameter t in [0, 1] of the crossing on grid edge u -> v (flat vertex ids).
 
@@ -396,7 +397,7 @@ def _edge_t(dens, u, v, lu, lv, threshold, midpoint):
 # ---------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def find_active_cubes_3d(labels):
     """Flat ids of the base vertex of every cube whose 8 labels are not all equal.
 
@@ -450,7 +451,7 @@ def find_active_cubes_3d(labels):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def cube_masks_3d(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc):
     """Per active cube: owned crossing edges, three-label faces, four-label tetrahedra.
 
@@ -506,7 +507,7 @@ def cube_masks_3d(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc):
     return emask, fmask, tmask, counts
 
 
-@numba.njit(cache=True)
+@kernel
 def _sort_small(vals, n):
     for i in range(1, n):
         x = vals[i]
@@ -517,7 +518,7 @@ def _sort_small(vals, n):
         vals[j + 1] = x
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _find_forward(active, walk, b, target):
     """Index of target in the increasing array active, searching forward from walk[b].
 
@@ -532,7 +533,7 @@ def _find_forward(active, walk, b, target):
     return j
 
 
-@numba.njit(cache=True)
+@kernel
 def mesh_cubes_3d(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase,
                   edge_u, edge_d, face_c, face_type, face_edges, tet_point, corners, parity,
                   n_poly, poly, poly_vw, n_junc, junc, origin, spacing, threshold, midpoint,
@@ -752,7 +753,7 @@ def mesh_cubes_3d(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fba
 # ---------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@kernel
 def find_active_squares_2d(labels):
     """Flat ids of the base vertex of every grid square whose 4 labels are not all equal."""
     nx, ny = labels.shape
@@ -772,7 +773,7 @@ def find_active_squares_2d(labels):
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def mesh_2d(lab, dens, shape, active, origin, spacing, threshold, midpoint, n_seg, seg, seg_vw):
     """All 2D interface segments (METHOD.md section 4 on triangles).
 

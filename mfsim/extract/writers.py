@@ -28,11 +28,12 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import meshio
-import numba
 import numpy as np
 
+from mfsim.jit import kernel
 
-@numba.njit(cache=True)
+
+@kernel
 def _put_uint(buf, pos, m):
     """Decimal digits of m >= 0 at buf[pos:], returns the new position."""
     if m == 0:
@@ -49,7 +50,7 @@ def _put_uint(buf, pos, m):
     return pos + n
 
 
-@numba.njit(cache=True)
+@kernel
 def _put_float32(buf, pos, x):
     """x (a float32 value held in a float64) with 9 significant digits, shortest trailing zeros.
 
@@ -116,7 +117,7 @@ def _put_float32(buf, pos, x):
     return pos
 
 
-@numba.njit(cache=True)
+@kernel
 def _obj_body(points, cells, tag):
     """'v x y z' lines, then one 'f'/'l' line per cell (1-based), as bytes (uint8 array).
 

@@ -30,6 +30,8 @@ import math
 import numba
 import numpy as np
 
+from mfsim.jit import kernel
+
 # Pairs closer than this fraction of h have no usable direction n_ij.
 _COINCIDENT = 1e-9
 
@@ -37,7 +39,7 @@ _COINCIDENT = 1e-9
 # ----------------------------------------------------------------- element-wise passes
 # Serial on purpose: they are memory-bound and cheap (a few ms at 1M particles), and a parallel
 # region per call costs more than it saves at small n, badly so when the cores are shared.
-@numba.njit(cache=True)
+@kernel
 def apply_gravity(v, labels, grav, dt):
     """v_i += dt * g_{L(i)}; grav (f, d) already holds Sakamoto's rest-density scaling."""
     n, d = v.shape
@@ -47,7 +49,7 @@ def apply_gravity(v, labels, grav, dt):
             v[i, a] += dt * grav[li, a]
 
 
-@numba.njit(cache=True)
+@kernel
 def apply_gravity_uniform(v, g, dt):
     """v_i += dt * g for every particle; g (d,). The one-fluid form."""
     n, d = v.shape
@@ -56,7 +58,7 @@ def apply_gravity_uniform(v, g, dt):
             v[i, a] += dt * g[a]
 
 
-@numba.njit(cache=True)
+@kernel
 def predict(x, x_prev, v, dt):
     """x_prev = x; x += dt * v (Clavet 2005 Algorithm 1)."""
     n, d = x.shape
@@ -66,7 +68,7 @@ def predict(x, x_prev, v, dt):
             x[i, a] += dt * v[i, a]
 
 
-@numba.njit(cache=True)
+@kernel
 def box_walls(x, lo, hi):
     """Project positions into the closed box [lo, hi] (lo, hi (d,)).
 
@@ -82,7 +84,7 @@ def box_walls(x, lo, hi):
                 x[i, a] = hi[a]
 
 
-@numba.njit(cache=True)
+@kernel
 def obstacle_collisions(x, x_prev, dt, kind, oa, ob, radius, friction, restitution):
     """Project particles out of solid obstacles (after relaxation, before the velocity update).
 
@@ -167,7 +169,7 @@ def obstacle_collisions(x, x_prev, dt, kind, oa, ob, radius, friction, restituti
                 x_prev[i, a] = x[i, a] - dt * u_new
 
 
-@numba.njit(cache=True)
+@kernel
 def update_velocity(x, x_prev, v, dt):
     """v = (x - x_prev) / dt (Clavet 2005 Algorithm 1)."""
     n, d = x.shape
@@ -178,7 +180,7 @@ def update_velocity(x, x_prev, v, dt):
 
 
 # ----------------------------------------------------------------- pair impulses
-@numba.njit(cache=True)
+@kernel
 def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i1):
     """Interface velocity impulses, Sakamoto eqs. (5)-(6), one pair at a time.
 
@@ -210,7 +212,7 @@ def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i
                 v[j, a] -= imp
 
 
-@numba.njit(cache=True)
+@kernel
 def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
     """Sakamoto eq. (5) with one fluid: every pair attracts with strength k."""
     d = x.shape[1]
@@ -235,7 +237,7 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
                 v[j, a] -= imp
 
 
-@numba.njit(cache=True)
+@kernel
 def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
     """Per-fluid viscosity impulses, Sakamoto eqs. (7)-(8) (Clavet 2005 Algorithm 5).
 
@@ -277,7 +279,7 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
                 v[j, a] += imp
 
 
-@numba.njit(cache=True)
+@kernel
 def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
     """Clavet 2005 Algorithm 5 (applyViscosity) with scalar sigma = alpha, beta."""
     d = x.shape[1]
@@ -308,7 +310,7 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
 
 
 # ----------------------------------------------------------------- relaxation
-@numba.njit(cache=True)
+@kernel
 def _densities(x, i, h, offsets, indices, rbuf):
     """rho_i = sum_j (1-q)^2 and rho_near_i = sum_j (1-q)^3 over the j within h (eqs. (1)-(2)).
 
@@ -337,7 +339,7 @@ def _densities(x, i, h, offsets, indices, rbuf):
     return rho, rho_near
 
 
-@numba.njit(cache=True)
+@kernel
 def _displace(x, i, pressure, pressure_near, h, dt, offsets, indices, rbuf, dx):
     """Clavet's displacements D = dt^2 (P (1-q) + P_near (1-q)^2) n_ij: x_j += D/2 at once,
     x_i -= D/2 summed and applied after the loop (Clavet 2005 Algorithm 2)."""
@@ -369,7 +371,7 @@ def _displace(x, i, pressure, pressure_near, h, dt, offsets, indices, rbuf, dx):
         x[i, a] += dx[a]
 
 
-@numba.njit(cache=True)
+@kernel
 def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i0, i1):
     """Multi-fluid double density relaxation, Sakamoto eqs. (1)-(4), Gauss-Seidel order.
 
@@ -397,7 +399,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
                   indices, rbuf, dx)
 
 
-@numba.njit(cache=True)
+@kernel
 def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
     """Clavet 2005 Algorithm 2 (doubleDensityRelaxation), one fluid: P = k (rho - rho0)."""
     dx = np.empty(x.shape[1])
@@ -417,7 +419,7 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
 # one parity run in parallel, balanced by work: :func:`mfsim.solvers.neighbours.slab_schedule`).
 # Slabs of one parity share no particle and no neighbour, so the result does not depend on
 # which task runs which slab, nor on the thread count.
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -429,7 +431,7 @@ def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper,
                                    slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -440,7 +442,7 @@ def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, task
                 cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs,
                              tasks):
     for parity in range(2):
@@ -453,7 +455,7 @@ def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices,
                                    slabs[s], slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs,
                                     tasks):
     for parity in range(2):
@@ -466,7 +468,7 @@ def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, 
                                           slabs[s], slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -478,7 +480,7 @@ def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indi
                             slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -490,7 +492,7 @@ def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs, tasks
 
 
 # ----------------------------------------------------------------- guards
-@numba.njit(cache=True)
+@kernel
 def state_check(x, v, lo, hi):
     """One pass over the state for the numerical guards.
 

@@ -27,6 +27,7 @@ import math
 import numba
 import numpy as np
 
+from mfsim.jit import kernel
 from mfsim.solvers.ddr_kernels import _COINCIDENT
 
 # Indices cast to unsigned before indexing: numba then drops the negative-index wraparound
@@ -35,7 +36,7 @@ _U = numba.uint32
 
 
 # ----------------------------------------------------------------- pair impulses
-@numba.njit(cache=True)
+@kernel
 def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i1):
     """Sakamoto eqs. (5)-(6), 3D; see :func:`mfsim.solvers.ddr_kernels.interface_impulses`."""
     h2 = h * h
@@ -67,7 +68,7 @@ def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
-@numba.njit(cache=True)
+@kernel
 def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
     """Sakamoto eq. (5) with one fluid, 3D."""
     h2 = h * h
@@ -96,7 +97,7 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
-@numba.njit(cache=True)
+@kernel
 def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
     """Per-fluid viscosity, Sakamoto eqs. (7)-(8), 3D."""
     h2 = h * h
@@ -134,7 +135,7 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
-@numba.njit(cache=True)
+@kernel
 def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
     """Clavet 2005 Algorithm 5 (applyViscosity), 3D."""
     h2 = h * h
@@ -168,7 +169,7 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
 
 
 # ----------------------------------------------------------------- relaxation
-@numba.njit(cache=True)
+@kernel
 def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf,
                   wbuf):
     """Clavet's displacements over row [o, e) of i, branch-free (candidates beyond h have
@@ -205,7 +206,7 @@ def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, ind
     x[i, 2] = xi2 + d2
 
 
-@numba.njit(cache=True)
+@kernel
 def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i0, i1):
     """Multi-fluid double density relaxation, Sakamoto eqs. (1)-(4), 3D; see
     :func:`mfsim.solvers.ddr_kernels.relax_multi`."""
@@ -239,7 +240,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
                       h, dt, o, e, indices, rbuf, wbuf)
 
 
-@numba.njit(cache=True)
+@kernel
 def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
     """Clavet 2005 Algorithm 2 (doubleDensityRelaxation), one fluid, 3D."""
     rbuf = np.empty(64)
@@ -269,7 +270,7 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
 
 # ----------------------------------------------------------------- slab drivers (parallel)
 # As in ddr_kernels: even slabs in parallel, then odd ones, by the tasks of tasks.
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -281,7 +282,7 @@ def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper,
                                    slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -292,7 +293,7 @@ def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, task
                 cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs,
                              tasks):
     for parity in range(2):
@@ -305,7 +306,7 @@ def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices,
                                    slabs[s], slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs,
                                     tasks):
     for parity in range(2):
@@ -318,7 +319,7 @@ def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, 
                                           slabs[s], slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -330,7 +331,7 @@ def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indi
                             slabs[s + 1])
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from mfsim.jit import kernel
+
 # Keep the grid's cell count within a small multiple of the particle count: a scattered scene in
 # a huge box gets coarser cells (more candidates per cell, still exact) instead of a huge grid.
 _MAX_CELLS_PER_PARTICLE = 8
@@ -26,7 +28,7 @@ _MIN_MAX_CELLS = 4096
 _U = numba.uint32
 
 
-@numba.njit(cache=True)
+@kernel
 def _stencil(d: int) -> np.ndarray:
     """All offsets in {-1, 0, 1}^d, lexicographic order: (3**d, d) int64."""
     m = 3**d
@@ -39,7 +41,7 @@ def _stencil(d: int) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@kernel
 def build_verlet_lists(x, cutoff, lo, cell, dims):
     """CSR neighbour lists of all pairs closer than ``cutoff``.
 
@@ -112,7 +114,7 @@ def build_verlet_lists(x, cutoff, lo, cell, dims):
     return counts, indices, upper
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
     """Stable counting sort of particles by cell, with ``axes[0]`` the slowest-varying axis.
 
@@ -172,7 +174,7 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 # transpose of the upper halves) in parallel by slab. Half the candidates of a full sweep.
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart,
                     need):
     """The upper halves (j > i) of the Verlet lists of cell-sorted 3D particles, one sweep.
@@ -242,7 +244,7 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
     return bad
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart,
                     need):
     """The 2D form of :func:`sorted_upper_3d` (sorted axis 1 fastest; reach (2r+1,))."""
@@ -320,7 +322,7 @@ def run_reach(d: int, r: int, cell: float, cutoff: float) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
     """Full CSR rows from the upper halves of :func:`sorted_upper_3d`, in parallel by slab.
 
@@ -391,7 +393,7 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 # during the pass.
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def near_upper(x, h, offsets, indices, upper, out, ends):
     """The upper halves (j > i) of the lists cut to the pairs closer than h at x.
 
@@ -441,7 +443,7 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
 # pairs.
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def displacements_sq(x, x_ref, out, move2, movers):
     """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0) and
     how many exceed move2 (the movers), whose indices (ascending) go to movers[:count] (n,)."""
@@ -462,7 +464,7 @@ def displacements_sq(x, x_ref, out, move2, movers):
     return m, k
 
 
-@numba.njit(cache=True)
+@kernel
 def fill_offsets(rows, out):
     """CSR offsets into out (n+1,) of entries whose row indices, ascending, are rows (m,)."""
     n = out.shape[0] - 1
@@ -473,7 +475,7 @@ def fill_offsets(rows, out):
         out[i] = p
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def patch_pairs(x, x_ref, disp2, move2, movers, h, cutoff, cell, lo, axes, start, dims, out,
                 found):
     """The pairs closer than h at x that lists built from x_ref (cutoff) lack.
@@ -548,7 +550,7 @@ def patch_pairs(x, x_ref, disp2, move2, movers, h, cutoff, cell, lo, axes, start
     return most
 
 
-@numba.njit(cache=True)
+@kernel
 def gather_pairs(out, found, dest):
     """The pairs of :func:`patch_pairs` (out[q, :found[q]] for each mover q) into dest
     (total, 2), mover by mover; returns the total."""
@@ -615,7 +617,7 @@ def slab_schedule(work: np.ndarray, tasks: int) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def bounds(x):
     """Per-axis min and max of x (n, d), n >= 1: two (d,) arrays (in parallel over 64 blocks
     of rows; min and max are exact, so the result does not depend on the split)."""
@@ -645,7 +647,7 @@ def bounds(x):
     return lo, hi
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def permute_rows(a, perm, tmp):
     """a[:] = a[perm] for an (n, d) float array, through tmp (n, d); no allocation."""
     n, d = a.shape
@@ -657,7 +659,7 @@ def permute_rows(a, perm, tmp):
             a[i, b] = tmp[i, b]
 
 
-@numba.njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def permute_ints(a, perm, tmp):
     """a[:] = a[perm] for an (n,) array (integers, or any 1-D type), through tmp (n,)."""
     n = a.shape[0]

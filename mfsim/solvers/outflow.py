@@ -17,13 +17,13 @@ walls) do; a scene without open sides has neither these kernels nor an outflow p
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from mfsim.jit import kernel
 from mfsim.solvers.neighbours import permute_ints, permute_rows
 
 
-@numba.njit(cache=True)
+@kernel
 def box_walls_open(x, lo, hi, open_lo, open_hi):
     """Project positions onto the closed sides of the box [lo, hi]; open sides let them pass.
 
@@ -41,7 +41,7 @@ def box_walls_open(x, lo, hi, open_lo, open_hi):
                     x[i, a] = hi[a]
 
 
-@numba.njit(cache=True)
+@kernel
 def sph_box_walls_open(x, v, lo, hi, open_lo, open_hi, restitution):
     """The SPH walls (:func:`mfsim.solvers.sph_kernels.box_walls`) on the closed sides only."""
     n, d = x.shape
@@ -59,7 +59,7 @@ def sph_box_walls_open(x, v, lo, hi, open_lo, open_hi, restitution):
                         v[i, a] = -restitution * v[i, a]
 
 
-@numba.njit(cache=True)
+@kernel
 def _beyond_open_side(x, i, lo, hi, open_lo, open_hi):
     for a in range(x.shape[1]):
         if (open_lo[a] and x[i, a] < lo[a]) or (open_hi[a] and x[i, a] > hi[a]):
@@ -67,7 +67,7 @@ def _beyond_open_side(x, i, lo, hi, open_lo, open_hi):
     return False
 
 
-@numba.njit(cache=True)
+@kernel
 def outflow_order(x, lo, hi, open_lo, open_hi, perm):
     """Find the particles of x (n, d) beyond an open side; return how many stay.
 

@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import math
 
-import numba
+from mfsim.jit import kernel
+
 
 # Pairs closer than this fraction of h have no usable direction.
 _COINCIDENT = 1e-9
@@ -54,7 +55,7 @@ def kernel_constants(d: int, h: float) -> tuple[float, float, float, float, floa
     raise ValueError(f"dimension must be 2 or 3, got {d}")
 
 
-@numba.njit(cache=True)
+@kernel
 def density_mass(x, m, rest, k, h, c_poly, offsets, indices, rho, p, vol):
     """Density, MSKG05 eq. (2), and pressure, eq. (7).
 
@@ -81,7 +82,7 @@ def density_mass(x, m, rest, k, h, c_poly, offsets, indices, rho, p, vol):
         vol[i] = m[i] / s
 
 
-@numba.njit(cache=True)
+@kernel
 def density_number(x, m, rest, k, h, c_poly, offsets, indices, rho, p, vol):
     """Number-density variant (Solenthaler and Pajarola 2008, not MSKG05).
 
@@ -108,7 +109,7 @@ def density_number(x, m, rest, k, h, c_poly, offsets, indices, rho, p, vol):
         vol[i] = 1.0 / s
 
 
-@numba.njit(cache=True)
+@kernel
 def pressure_forces(x, vol, p, h, c_spiky_grad, offsets, indices, f):
     """Pressure force density, MSKG05 eq. (5); overwrites f (n, d).
 
@@ -138,7 +139,7 @@ def pressure_forces(x, vol, p, h, c_spiky_grad, offsets, indices, f):
                 f[i, a] += mag * (x[i, a] - x[j, a])
 
 
-@numba.njit(cache=True)
+@kernel
 def viscosity_forces(x, v, vol, mu, h, c_visc_lap, offsets, indices, f):
     """Viscosity force density, MSKG05 eq. (9); adds to f (n, d).
 
@@ -161,7 +162,7 @@ def viscosity_forces(x, v, vol, mu, h, c_visc_lap, offsets, indices, f):
                 f[i, a] += mag * (v[j, a] - v[i, a])
 
 
-@numba.njit(cache=True)
+@kernel
 def tension_forces(x, labels, vol, sigma_s, sigma_i, threshold, h, c_poly_grad, c_poly_lap,
                    lap_a, lap_b, offsets, indices, grad_l, lap_l, f):
     """Colour-field surface tension, MSKG05 eq. (12), and interface tension, eq. (11); adds to f.
@@ -237,7 +238,7 @@ def tension_forces(x, labels, vol, sigma_s, sigma_i, threshold, h, c_poly_grad, 
                     f[i, a] += mag * 0.5 * (grad_l[b, a] - grad_l[li, a])
 
 
-@numba.njit(cache=True)
+@kernel
 def integrate(x, v, f, rho, dt):
     """Symplectic Euler with a_i = f_i / rho_i (MSKG05 eq. (8)): v += dt a; x += dt v (new v)."""
     n, d = x.shape
@@ -248,7 +249,7 @@ def integrate(x, v, f, rho, dt):
             x[i, a] += dt * v[i, a]
 
 
-@numba.njit(cache=True)
+@kernel
 def box_walls(x, v, lo, hi, restitution):
     """Closed box [lo, hi] (MCG03 sec. 3.4): project the particle back onto the wall it crossed
     and replace its outward normal velocity u by -restitution * u (0: inelastic; free slip)."""
@@ -265,7 +266,7 @@ def box_walls(x, v, lo, hi, restitution):
                     v[i, a] = -restitution * v[i, a]
 
 
-@numba.njit(cache=True)
+@kernel
 def lattice_poly6_sum(spacing, h, d, c_poly):
     """sum_j W_poly6(|x_j|) over an infinite cubic lattice of the given spacing, origin included.
 
