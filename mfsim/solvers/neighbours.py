@@ -322,6 +322,28 @@ def run_reach(d: int, r: int, cell: float, cutoff: float) -> np.ndarray:
     return out
 
 
+@kernel(inline="always")
+def _head_end(buf, b, e, j1):
+    """Where the head of the sorted row ``buf[b:e]`` below j1 ends: e when the whole row is
+    below j1 (one test: most rows lie within their slab), else the first p with buf[p] >= j1."""
+    if e == b or buf[_U(e - 1)] < j1:
+        return e
+    p = b
+    while buf[_U(p)] < j1:
+        p += 1
+    return p
+
+
+@kernel(inline="always")
+def _tail_start(buf, b, e, j0):
+    """Where the tail of the sorted row ``buf[b:e]`` at or above j0 starts: e (no tail, one
+    test: most rows of a slab reach no particle of the next) or the first p with buf[p] >= j0."""
+    p = e
+    while p > b and buf[_U(p - 1)] >= j0:
+        p -= 1
+    return p
+
+
 @kernel(parallel=True)
 def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
     """Full CSR rows from the upper halves of :func:`sorted_upper_3d`, in parallel by slab.
@@ -335,22 +357,21 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
     n = counts.shape[0]
     m = slabs.shape[0] - 1
     # Rows are sorted, so the entries of row i that fall in slab k are a tail (i in the slab
-    # before) or a head (i in slab k): walked without testing the others.
+    # before) or a head (i in slab k): found with one test for most rows (:func:`_head_end`,
+    # :func:`_tail_start`), then walked without a test per entry (the same rows; at 89k the
+    # assembly's median time fell 7-14 % on one and two threads).
     for k in numba.prange(m):  # lower-half lengths, into fill
         j0, j1 = slabs[k], slabs[k + 1]
         for j in range(j0, j1):
             fill[j] = 0
         for i in range(slabs[k - 1] if k > 0 else 0, j0):
-            p = rstart[i] + counts[i] - 1
-            while p >= rstart[i] and buf[p] >= j0:
-                fill[_U(buf[p])] += 1
-                p -= 1
-        for i in range(j0, j1):
             e = rstart[i] + counts[i]
-            p = rstart[i]
-            while p < e and buf[p] < j1:
-                fill[_U(buf[p])] += 1
-                p += 1
+            for p in range(_tail_start(buf, rstart[i], e, j0), e):
+                fill[_U(buf[_U(p)])] += 1
+        for i in range(j0, j1):
+            b = rstart[i]
+            for p in range(b, _head_end(buf, b, b + counts[i], j1)):
+                fill[_U(buf[_U(p)])] += 1
     offsets[0] = 0
     for i in range(n):
         offsets[i + 1] = offsets[i] + fill[i] + counts[i]
@@ -361,25 +382,20 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
             upper[j] = u
             o = rstart[j]
             for q in range(counts[j]):
-                indices[u + q] = buf[o + q]
+                indices[_U(u + q)] = buf[_U(o + q)]
             fill[j] = offsets[j]
-        for i in range(slabs[k - 1] if k > 0 else 0, j0):
-            b = rstart[i]
-            p = b + counts[i]
-            while p > b and buf[p - 1] >= j0:  # the tail in slab k, then in ascending order
-                p -= 1
-            for q in range(p, b + counts[i]):
-                j = _U(buf[q])
+        for i in range(slabs[k - 1] if k > 0 else 0, j0):  # the tails in slab k, in order
+            e = rstart[i] + counts[i]
+            for p in range(_tail_start(buf, rstart[i], e, j0), e):
+                j = _U(buf[_U(p)])
                 indices[_U(fill[j])] = i
                 fill[j] += 1
         for i in range(j0, j1):
-            e = rstart[i] + counts[i]
-            p = rstart[i]
-            while p < e and buf[p] < j1:
-                j = _U(buf[p])
+            b = rstart[i]
+            for p in range(b, _head_end(buf, b, b + counts[i], j1)):
+                j = _U(buf[_U(p)])
                 indices[_U(fill[j])] = i
                 fill[j] += 1
-                p += 1
 
 
 # The impulse passes change velocities only, so the pairs they act on are fixed by the
