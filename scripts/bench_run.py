@@ -7,7 +7,8 @@ each size in a fresh process so its peak memory (max RSS) is its own. Kernels ar
 loaded from numba's cache) before timing; the compile time is reported separately.
 
 What is timed is the run from its start (after one untimed step): by default 200 steps
-(20 at 1M). At 100k
+(20 at 1M), with what `mfsim run` does beside the solver (the guards every step, a frame to
+HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output". At 100k
 the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
 blocks collapse and splash (steps ~60-180: up to 14 % of the particles move past half the
 skin between refreshes, some by 2 h, and the neighbour count rises by a half). A window of
@@ -21,7 +22,12 @@ than the 200 steps, 1.6x faster than the splash alone.
 When SPlisHSPlasH's ``splash`` is found (see scripts/splash_peer.py: a venv made with
 ``--copies`` and ``pip install pysplishsplash``), every size is also run through SPlisHSPlasH's
 dam break scene at the same particle count and thread counts, in the same run, and the ratio of
-particle-steps per second is printed (``--no-peer`` skips it).
+particle-steps per second is printed (``--no-peer`` skips it). The host's speed drifts over
+minutes, so each SPlisHSPlasH run follows mfsim's at the same thread count at once, and
+``--rounds K`` repeats those pairs K times (the sequential reference runs once) and prints each
+ratio and the median:
+
+    python scripts/bench_run.py --sizes 100000 --orders parallel --peer-time 1.0 --rounds 3
 
 The machine is shared and noisy: compare ratios measured in one run, not figures across runs.
 """
@@ -32,6 +38,7 @@ import argparse
 import json
 import platform
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -62,11 +69,16 @@ def scaled_scene(target: int) -> dict:
 
 
 def worker(target: int, steps: int, order: str, threads: int, skin: float | None) -> dict:
+    import tempfile
+
     import numba
 
     from mfsim.config import scene_from_dict
+    from mfsim.driver import _active_state, _fluid_columns, _frame_arrays
+    from mfsim.io.hdf5 import FrameWriter, frame_index, frames_planned
     from mfsim.scene import build_arrays
     from mfsim.solvers import make_solver
+    from mfsim.solvers.guards import Guard
 
     numba.set_num_threads(threads)
     data = scaled_scene(target)
@@ -76,22 +88,51 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     scene = scene_from_dict(data, "three_fluids (scaled)")
     arrays = build_arrays(scene)
     solver = make_solver(arrays, scene.simulation.solver)
+    n = arrays.n
     t0 = time.perf_counter()
     solver.warm_up()
     compile_s = time.perf_counter() - t0
     # let the initial transient start before timing (lists rebuild more often at first)
     solver.step()
     solver.pass_seconds.clear()
+    # what `mfsim run` adds to the solver's passes, as its loop does it: the guards every step
+    # ("guards"), a frame every [output] every steps and a checkpoint every checkpoint_every
+    # ("output"), into an HDF5 file in a temporary folder
+    every, ck_every = scene.output.every, scene.output.checkpoint_every
+    guard = Guard(arrays.positions, arrays.velocities, arrays.labels, arrays.gravity,
+                  arrays.domain_min, arrays.domain_max, arrays.h, arrays.dt)
+    folder = tempfile.TemporaryDirectory(prefix="mfsim-bench-")
+    writer = FrameWriter.create(Path(folder.name) / "bench.h5", {}, _fluid_columns(arrays),
+                                n_particles=n, dimensions=arrays.d,
+                                frames=frames_planned(steps, every),
+                                precision=scene.output.precision,
+                                store_velocities=scene.output.velocities,
+                                state_template=solver.state())
+    t_guard = t_out = 0.0
     builds0 = solver.neighbours.builds
     patches0 = getattr(solver.neighbours, "patches", 0)
     t0 = time.perf_counter()
     c0 = time.process_time()
-    for _ in range(steps):
+    for s in range(1, steps + 1):
         solver.step(timed=True)
+        ta = time.perf_counter()
+        guard.check(*_active_state(solver), s)
+        tb = time.perf_counter()
+        if frame_index(s, steps, every) is not None:
+            x, v, lab = _frame_arrays(solver)
+            writer.write_frame(s, solver.time, x, v, lab)
+        if ck_every and s % ck_every == 0:
+            writer.checkpoint(solver.state(), {"frames": writer.n_frames})
+        t_guard += tb - ta
+        t_out += time.perf_counter() - tb
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    n = arrays.n
+    writer.close()
+    folder.cleanup()
     nb = solver.neighbours
+    passes = {k: v / steps for k, v in solver.pass_seconds.items()}
+    passes["guards"] = t_guard / steps
+    passes["output"] = t_out / steps
     return {
         "code": "mfsim",
         "particles": n,
@@ -102,10 +143,12 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
         "dimensions": arrays.d,
         "fluids": arrays.n_fluids,
         "steps": steps,
+        "output_every": every,
+        "checkpoint_every": ck_every,
         "seconds": wall,
         "particle_steps_per_second": n * steps / wall,
         "seconds_per_step": wall / steps,
-        "pass_seconds_per_step": {k: v / steps for k, v in solver.pass_seconds.items()},
+        "pass_seconds_per_step": passes,
         "neighbour_builds": nb.builds - builds0,
         "builds_per_step": (nb.builds - builds0) / steps,
         "patches_per_step": (getattr(nb, "patches", 0) - patches0) / steps,
@@ -129,6 +172,10 @@ def main() -> None:
     ap.add_argument("--no-peer", action="store_true", help="do not run SPlisHSPlasH")
     ap.add_argument("--peer-time", type=float, default=0.1,
                     help="simulated seconds of each SPlisHSPlasH run (default 0.1)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="repeat the parallel runs (and SPlisHSPlasH's, each right after "
+                         "mfsim's at the same thread count) this many times; the ratio is "
+                         "taken within each round and its median printed (default 1)")
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     ap.add_argument("--order", default="parallel", help=argparse.SUPPRESS)
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
@@ -143,33 +190,40 @@ def main() -> None:
     rows, peer_rows = [], []
     for size in args.sizes:
         steps = args.steps or max(10, min(200, 20_000_000 // size))
-        for order in args.orders:
-            for threads in (args.threads if order == "parallel" else [1]):
-                for skin in args.skins:
-                    cmd = [sys.executable, __file__, "--worker", str(size), "--steps", str(steps),
-                           "--order", order, "--threads", str(threads)]
-                    if skin is not None:
-                        cmd += ["--skins", str(skin)]
-                    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-                    rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        if peer is not None:
-            n = rows[-1]["particles"]  # the same particle count as mfsim's scaled scene
-            for threads in args.threads:
-                try:
-                    peer_rows.append(peer(n, threads, args.peer_time, PEER_WORKDIR))
-                except RuntimeError as exc:
-                    print(f"SPlisHSPlasH: {exc}", file=sys.stderr)
+        for rnd in range(args.rounds):
+            for order in args.orders:
+                if order == "sequential" and rnd > 0:
+                    continue  # the slow reference: once
+                for threads in (args.threads if order == "parallel" else [1]):
+                    for skin in args.skins:
+                        cmd = [sys.executable, __file__, "--worker", str(size), "--steps",
+                               str(steps), "--order", order, "--threads", str(threads)]
+                        if skin is not None:
+                            cmd += ["--skins", str(skin)]
+                        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+                        rows.append(dict(json.loads(out.stdout.strip().splitlines()[-1]),
+                                         round=rnd))
+                    if peer is not None and order == "parallel":
+                        # right after mfsim's run at this thread count: the host's speed
+                        # drifts over minutes, so the pair is timed as close together as it can
+                        try:
+                            peer_rows.append(dict(peer(rows[-1]["particles"], threads,
+                                                       args.peer_time, PEER_WORKDIR),
+                                                  round=rnd))
+                        except RuntimeError as exc:
+                            print(f"SPlisHSPlasH: {exc}", file=sys.stderr)
 
     passes = sorted({k for r in rows for k in r["pass_seconds_per_step"]},
                     key=lambda k: ["gravity", "neighbours", "interface", "viscosity", "predict",
-                                   "relax", "walls", "velocity"].index(k))
-    head = ["particles", "order", "threads", "skin", "cpu/wall", "steps", "particle-steps/s",
-            "s/step"] + [f"{p} s" for p in passes] + [
+                                   "relax", "walls", "velocity", "guards", "output"].index(k))
+    head = ["particles", "order", "threads", "round", "skin", "cpu/wall", "steps",
+            "particle-steps/s", "s/step"] + [f"{p} s" for p in passes] + [
         "builds/step", "patches/step", "cand/particle", "compile s", "peak MB"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
-        cells = [f"{r['particles']}", r["order"], f"{r['threads']}", f"{r['skin']:g}",
+        cells = [f"{r['particles']}", r["order"], f"{r['threads']}", f"{r.get('round', 0) + 1}",
+                 f"{r['skin']:g}",
                  f"{r['cpu_over_wall']:.2f}",
                  f"{r['steps']}",
                  f"{r['particle_steps_per_second']:.3g}", f"{r['seconds_per_step']:.3g}"]
@@ -202,22 +256,46 @@ def find_peer():
     return splash_peer.run_splash if splash_peer.setup_problem() is None else None
 
 
+def peer_ratio(rows: list[dict], p: dict) -> float:
+    """mfsim's particle-steps per second over the SPlisHSPlasH row p's: mfsim's best parallel
+    row of the same round and thread count at a particle count within 10 % (nan if none)."""
+    mine = [r for r in rows if r["order"] == "parallel" and r["threads"] == p["threads"]
+            and r.get("round", 0) == p.get("round", 0)
+            and abs(r["particles"] - p["particles"]) <= 0.1 * p["particles"]]
+    best = max((r["particle_steps_per_second"] for r in mine), default=float("nan"))
+    return best / p["particle_steps_per_second"]
+
+
+def ratios_by_case(rows: list[dict], peer_rows: list[dict]) -> dict[tuple[int, int], list]:
+    """{(peer particles, threads): [ratio of each round, in round order]}."""
+    out: dict[tuple[int, int], list[float]] = {}
+    for p in sorted(peer_rows, key=lambda p: p.get("round", 0)):
+        out.setdefault((p["particles"], p["threads"]), []).append(peer_ratio(rows, p))
+    return out
+
+
 def print_peer(rows: list[dict], peer_rows: list[dict]) -> None:
-    """SPlisHSPlasH rows and, per particle count and thread count, the mfsim/peer ratio."""
-    print("\n| code | particles | threads | cpu/wall | steps | particle-steps/s | s/step | "
-          "mfsim (parallel) / this |")
-    print("|---|---|---|---|---|---|---|---|")
+    """SPlisHSPlasH rows with the mfsim/peer ratio of their round (:func:`peer_ratio`); with
+    several rounds, each case's ratios and their median."""
+    print("\n| code | particles | threads | round | cpu/wall | steps | particle-steps/s | s/step "
+          "| mfsim (parallel) / this |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for p in peer_rows:
-        mine = [r for r in rows if r["order"] == "parallel" and r["threads"] == p["threads"]
-                and abs(r["particles"] - p["particles"]) <= 0.1 * p["particles"]]
-        best = max((r["particle_steps_per_second"] for r in mine), default=float("nan"))
         cw = p.get("cpu_over_wall")
         print(f"| {p['code']} ({p['method']}) | {p['particles']} | {p['threads']} | "
-              f"{'-' if cw is None else f'{cw:.2f}'} | {p['steps']} | "
+              f"{p.get('round', 0) + 1} | {'-' if cw is None else f'{cw:.2f}'} | {p['steps']} | "
               f"{p['particle_steps_per_second']:.3g} | {p['seconds_per_step']:.3g} | "
-              f"{best / p['particle_steps_per_second']:.2f}x |")
+              f"{peer_ratio(rows, p):.2f}x |")
     print("\n(SPlisHSPlasH: its own 3D dam break at the same fluid particle count, DFSPH with "
-          "adaptive dt; mfsim: three_fluids scaled. Same run, same machine.)")
+          "adaptive dt; mfsim: three_fluids scaled. Same run, same machine; a ratio is taken "
+          "within one round, where the two codes run one right after the other.)")
+    cases = ratios_by_case(rows, peer_rows)
+    if any(len(v) > 1 for v in cases.values()):
+        print("\n| SPlisHSPlasH particles | threads | ratio per round | median |")
+        print("|---|---|---|---|")
+        for (n, t), v in cases.items():
+            print(f"| {n} | {t} | {', '.join(f'{x:.2f}x' for x in v)} | "
+                  f"{statistics.median(v):.2f}x |")
 
 
 if __name__ == "__main__":
