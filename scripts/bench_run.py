@@ -8,8 +8,8 @@ loaded from numba's cache) before timing; the compile time is reported separatel
 
 What is timed is the run from its start (after one untimed step): by default 200 steps
 (20 at 1M), with what `mfsim run` does beside the solver (the guards every step, a frame to
-HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output". At 100k
-the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
+HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output".
+At 100k the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
 blocks collapse and splash (steps ~60-180: up to 14 % of the particles move past half the
 skin between refreshes, some by 2 h, and the neighbour count rises by a half). A window of
 the first 20 steps, the default before, measured only the calm part: about 1.4x faster
