@@ -50,7 +50,7 @@ SCENE = ROOT / "configs" / "three_fluids.toml"
 
 
 def scaled_scene(target: int) -> dict:
-    """three_fluids.toml with every length except spacing and h scaled to reach ~target particles."""
+    """three_fluids.toml with every length but spacing and h scaled to reach ~target particles."""
     from mfsim.config import scene_from_dict
     from mfsim.scene.seeding import seed_blocks
 
