@@ -2,18 +2,18 @@
 """Speed of `mfsim run`'s solver: particle-steps per second, time per pass, peak memory.
 
 Runs `configs/three_fluids.toml` scaled up in 3D (every coordinate of the domain and blocks
-multiplied so the particle count reaches the target; spacing, fluids and parameters unchanged),
+multiplied by s so the particle count reaches the target, gravity divided by s so the blocks
+fall as fast as in the shipped scene; spacing, fluids and the other parameters unchanged),
 each size in a fresh process so its peak memory (max RSS) is its own. Kernels are compiled (or
 loaded from numba's cache) before timing; the compile time is reported separately.
 
 What is timed is the run from its start (after one untimed step): by default 200 steps
 (20 at 1M), with what `mfsim run` does beside the solver (the guards every step, a frame to
 HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output".
-At 100k the first ~60 are calm (a list build a step, a patch before the impulse passes), then the
-blocks collapse and splash (steps ~60-180: up to 14 % of the particles move past half the
-skin between refreshes, some by 2 h, and the neighbour count rises by a half). A window of
-the first 20 steps, the default before, measured only the calm part: about 1.4x faster
-than the 200 steps, 1.6x faster than the splash alone.
+Up to session 5 gravity was not scaled: at 100k the blocks then collapsed and splashed from
+step ~60 (up to 14 % of the particles past half the skin between refreshes, the neighbour
+count up by a half), and at step 87 the guard stops that run (a particle moved 2.03 h in one
+step): those tables timed steps `mfsim run` refuses.
 
     python scripts/bench_run.py                      # 10k and 100k particles
     python scripts/bench_run.py --sizes 10000 --steps 50 --json bench.json
@@ -50,7 +50,8 @@ SCENE = ROOT / "configs" / "three_fluids.toml"
 
 
 def scaled_scene(target: int) -> dict:
-    """three_fluids.toml with every length but spacing and h scaled to reach ~target particles."""
+    """three_fluids.toml with every length but spacing and h scaled by s to reach ~target
+    particles, and gravity divided by s."""
     from mfsim.config import scene_from_dict
     from mfsim.scene.seeding import seed_blocks
 
@@ -65,6 +66,10 @@ def scaled_scene(target: int) -> dict:
                 blk[key] = [c * s for c in blk[key]]
         if "radius" in blk:
             blk["radius"] *= s
+    # gravity / s keeps g * height, so the blocks fall as fast as in the shipped scene: with g
+    # unchanged, the 100k scene's splash (parallel order) throws a particle 2.03 h in one
+    # step at step 87, which mfsim run's guard stops as an explosion (sessions 1-5 timed it)
+    data["simulation"]["gravity"] = [g / s for g in data["simulation"]["gravity"]]
     return data
 
 
