@@ -205,7 +205,11 @@ def main() -> None:
                                str(steps), "--order", order, "--threads", str(threads)]
                         if skin is not None:
                             cmd += ["--skins", str(skin)]
-                        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+                        out = subprocess.run(cmd, capture_output=True, text=True)
+                        if out.returncode != 0:  # e.g. a guard stopped the run: say why, once
+                            last = (out.stderr.strip().splitlines() or ["no message"])[-1]
+                            sys.exit(f"bench_run: the {size}-particle {order} run on {threads} "
+                                     f"thread(s) failed: {last}")
                         rows.append(dict(json.loads(out.stdout.strip().splitlines()[-1]),
                                          round=rnd))
                     if peer is not None and order == "parallel":
