@@ -3,16 +3,17 @@
 
 Runs `configs/three_fluids.toml` scaled up in 3D (every coordinate of the domain and blocks
 multiplied by s so the particle count reaches the target, gravity divided by s so the blocks
-fall as fast as in the shipped scene; spacing, fluids and the other parameters unchanged),
-each size in a fresh process so its peak memory (max RSS) is its own. Kernels are compiled (or
-loaded from numba's cache) before timing; the compile time is reported separately.
+reach the shipped scene's speeds, over s times as many steps; spacing, fluids and the other
+parameters unchanged), each size in a fresh process so its peak memory (max RSS) is its own.
+Kernels are compiled (or loaded from numba's cache) before timing; the compile time is
+reported separately.
 
 What is timed is the run from its start (after one untimed step): by default 200 steps
 (20 at 1M), with what `mfsim run` does beside the solver (the guards every step, a frame to
 HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output".
 Up to session 5 gravity was not scaled: at 100k the blocks then collapsed and splashed from
 step ~60 (up to 14 % of the particles past half the skin between refreshes, the neighbour
-count up by a half), and at step 87 the guard stops that run (a particle moved 2.03 h in one
+count up by a half), and at step 88 the guard stops that run (a particle moved 2.03 h in one
 step): those tables timed steps `mfsim run` refuses.
 
     python scripts/bench_run.py                      # 10k and 100k particles
@@ -66,9 +67,9 @@ def scaled_scene(target: int) -> dict:
                 blk[key] = [c * s for c in blk[key]]
         if "radius" in blk:
             blk["radius"] *= s
-    # gravity / s keeps g * height, so the blocks fall as fast as in the shipped scene: with g
+    # gravity / s keeps g * height, so the blocks reach the shipped scene's speeds: with g
     # unchanged, the 100k scene's splash (parallel order) throws a particle 2.03 h in one
-    # step at step 87, which mfsim run's guard stops as an explosion (sessions 1-5 timed it)
+    # step at step 88, which mfsim run's guard stops as an explosion (sessions 1-5 timed it)
     data["simulation"]["gravity"] = [g / s for g in data["simulation"]["gravity"]]
     return data
 
@@ -81,6 +82,7 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     from mfsim.config import scene_from_dict
     from mfsim.driver import _active_state, _fluid_columns, _frame_arrays
     from mfsim.io.hdf5 import FrameWriter, frame_index, frames_planned
+    from mfsim.io.xdmf import write_xdmf
     from mfsim.scene import build_arrays
     from mfsim.solvers import make_solver
     from mfsim.solvers.guards import Guard
@@ -102,14 +104,16 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     solver.pass_seconds.clear()
     # what `mfsim run` adds to the solver's passes, as its loop does it: the guards every step
     # ("guards"), a frame every [output] every steps and a checkpoint every checkpoint_every
-    # ("output"), into an HDF5 file in a temporary folder
+    # ("output": frames, checkpoints, the XDMF index), into an HDF5 file in a temporary folder
+    # (tempfile's: a tmpfs on some hosts, where the fsync of a checkpoint costs nothing)
     every, ck_every = scene.output.every, scene.output.checkpoint_every
     guard = Guard(arrays.positions, arrays.velocities, arrays.labels, arrays.gravity,
                   arrays.domain_min, arrays.domain_max, arrays.h, arrays.dt)
     folder = tempfile.TemporaryDirectory(prefix="mfsim-bench-")
-    writer = FrameWriter.create(Path(folder.name) / "bench.h5", {}, _fluid_columns(arrays),
+    out_path = Path(folder.name) / "bench.h5"
+    writer = FrameWriter.create(out_path, {"dimensions": arrays.d}, _fluid_columns(arrays),
                                 n_particles=n, dimensions=arrays.d,
-                                frames=frames_planned(steps, every),
+                                frames=frames_planned(steps + 1, every),
                                 precision=scene.output.precision,
                                 store_velocities=scene.output.velocities,
                                 state_template=solver.state())
@@ -118,14 +122,18 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     patches0 = getattr(solver.neighbours, "patches", 0)
     t0 = time.perf_counter()
     c0 = time.process_time()
-    for s in range(1, steps + 1):
+    t_index = t0
+    for s in range(2, steps + 2):  # the solver's own step numbers (step 1 was untimed)
         solver.step(timed=True)
         ta = time.perf_counter()
         guard.check(*_active_state(solver), s)
         tb = time.perf_counter()
-        if frame_index(s, steps, every) is not None:
+        if frame_index(s, steps + 1, every) is not None:
             x, v, lab = _frame_arrays(solver)
             writer.write_frame(s, solver.time, x, v, lab)
+            if s == steps + 1 or tb - t_index > 1.0:  # the ParaView index, as mfsim run does
+                write_xdmf(out_path, h5file=writer.file)
+                t_index = tb
         if ck_every and s % ck_every == 0:
             writer.checkpoint(solver.state(), {"frames": writer.n_frames})
         t_guard += tb - ta
@@ -247,6 +255,8 @@ def main() -> None:
         print_peer(rows, peer_rows)
     elif peer is None and not args.no_peer:
         print("\n(SPlisHSPlasH not found: see scripts/splash_peer.py to set it up)")
+    elif peer is not None and "parallel" not in args.orders:
+        print("\n(SPlisHSPlasH runs beside mfsim's parallel order only: add --orders parallel)")
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "peer": peer_rows,
                                          "command": " ".join(sys.argv)}, indent=2))

@@ -15,7 +15,7 @@ def row(n, threads, speed, rnd, order="parallel"):
 
 
 def test_each_peer_run_is_divided_by_mfsim_of_its_own_round_and_thread_count():
-    rows = [row(88740, 1, 5.0e5, 0), row(88740, 2, 9.0e5, 0), row(88740, 1, 8.24e4, 0,
+    rows = [row(88740, 1, 5.0e5, 0), row(88740, 2, 9.0e5, 0), row(88740, 1, 9.0e5, 0,
                                                                    "sequential"),
             row(88740, 1, 6.0e5, 1), row(88740, 2, 1.2e6, 1),
             row(88740, 1, 4.0e5, 2), row(88740, 2, 8.0e5, 2)]

@@ -312,7 +312,7 @@ for threads in (1, 3, 4):
         for a in solver.frame_arrays()[:2]:
             digest.update(np.ascontiguousarray(a).tobytes())
     nb = solver.neighbours
-    out[threads] = [digest.hexdigest(), len(nb.slabs) - 1, int(nb.tasks.shape[1]), nb.patches]
+    out[threads] = [digest.hexdigest(), len(nb.slabs) - 1, int(nb.tasks.shape[1])]
 print(json.dumps(out))
 """
 

@@ -449,14 +449,14 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
 
 
 # Repairing a list for the impulse passes instead of rebuilding it. Relaxation and the walls
-# move some particles more than half the skin (on three_fluids at 89k: 0.1-1.7 % of them in
-# the calm first 60 steps, up to 14 % and by up to 2.3 h in the splash after), which would
-# force a second full build in every step. A pair now closer than h that the list lacks has
-# |x_ref_i - x_ref_j| >= cutoff, so d_i + d_j > skin with d = |x - x_ref|: at least one of
-# the two is a *mover* (d > skin / 2). :func:`patch_pairs` scans, in the grid of the last
-# build (which holds every x_ref), the cells within h + d_i of each mover's current position
-# and returns exactly those missing pairs; the impulse passes take them after the listed
-# pairs.
+# move some particles more than half the skin (on the benchmark's three_fluids at 89k before
+# session 6, gravity not scaled: 0.1-1.7 % of them in the calm first 60 steps, up to 14 % and
+# by up to 2.3 h in the splash after), which would force a second full build in every step.
+# A pair now closer than h that the list lacks has |x_ref_i - x_ref_j| >= cutoff, so
+# d_i + d_j > skin with d = |x - x_ref|: at least one of the two is a *mover*
+# (d > skin / 2). :func:`patch_pairs` scans, in the grid of the last build (which holds every
+# x_ref), the cells within h + d_i of each mover's current position and returns exactly those
+# missing pairs; the impulse passes take them after the listed pairs.
 
 
 @kernel(parallel=True)
@@ -918,10 +918,11 @@ class SortedNeighbourList(NeighbourList):
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
 
     # a patch is tried while movers are at most this fraction of the particles and have moved
-    # at most this many h; beyond that a build is cheaper (or the scan too wide). On
-    # three_fluids at 89k, steps 80-140 (a splash: up to 14 % movers, moves up to 2.3 h), a
-    # patch cost about 0.9 us a mover and a build 0.5 us a particle; 1/16 and h/2 rebuilt
-    # 1.5 times a step there, 1/4 and 2 h 1.07 times
+    # at most this many h; beyond that a build is cheaper (or the scan too wide). On the
+    # benchmark's three_fluids at 89k before session 6 (gravity not scaled), steps 80-140 (a
+    # splash: up to 14 % movers, moves up to 2.3 h), a patch cost about 0.9 us a mover and a
+    # build 0.5 us a particle; 1/16 and h/2 rebuilt 1.5 times a step there, 1/4 and 2 h 1.07
+    # times
     patch_max_fraction = 0.25
     patch_max_move = 2.0
 
