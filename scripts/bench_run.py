@@ -171,6 +171,43 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     }
 
 
+def measure(args, peer) -> tuple[list[dict], list[dict], str | None]:
+    """Every mfsim run the options ask for (each in its own process) and, after each parallel
+    one, SPlisHSPlasH's at the same thread count: (mfsim rows, peer rows, None), or the rows
+    so far and why a run failed (e.g. a guard stopped it)."""
+    rows: list[dict] = []
+    peer_rows: list[dict] = []
+    for size in args.sizes:
+        steps = args.steps or max(10, min(200, 20_000_000 // size))
+        for rnd in range(args.rounds):
+            for order in args.orders:
+                if order == "sequential" and rnd > 0:
+                    continue  # the slow reference: once
+                for threads in (args.threads if order == "parallel" else [1]):
+                    for skin in args.skins:
+                        cmd = [sys.executable, __file__, "--worker", str(size), "--steps",
+                               str(steps), "--order", order, "--threads", str(threads)]
+                        if skin is not None:
+                            cmd += ["--skins", str(skin)]
+                        out = subprocess.run(cmd, capture_output=True, text=True)
+                        if out.returncode != 0:  # e.g. a guard stopped the run: say why, once
+                            last = (out.stderr.strip().splitlines() or ["no message"])[-1]
+                            return rows, peer_rows, (f"the {size}-particle {order} run on "
+                                                     f"{threads} thread(s) failed: {last}")
+                        rows.append(dict(json.loads(out.stdout.strip().splitlines()[-1]),
+                                         round=rnd))
+                    if peer is not None and order == "parallel":
+                        # right after mfsim's run at this thread count: the host's speed
+                        # drifts over minutes, so the pair is timed as close together as it can
+                        try:
+                            peer_rows.append(dict(peer(rows[-1]["particles"], threads,
+                                                       args.peer_time, PEER_WORKDIR),
+                                                  round=rnd))
+                        except RuntimeError as exc:
+                            print(f"SPlisHSPlasH: {exc}", file=sys.stderr)
+    return rows, peer_rows, None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
@@ -200,35 +237,7 @@ def main() -> None:
         return
 
     peer = None if args.no_peer else find_peer()
-    rows, peer_rows = [], []
-    for size in args.sizes:
-        steps = args.steps or max(10, min(200, 20_000_000 // size))
-        for rnd in range(args.rounds):
-            for order in args.orders:
-                if order == "sequential" and rnd > 0:
-                    continue  # the slow reference: once
-                for threads in (args.threads if order == "parallel" else [1]):
-                    for skin in args.skins:
-                        cmd = [sys.executable, __file__, "--worker", str(size), "--steps",
-                               str(steps), "--order", order, "--threads", str(threads)]
-                        if skin is not None:
-                            cmd += ["--skins", str(skin)]
-                        out = subprocess.run(cmd, capture_output=True, text=True)
-                        if out.returncode != 0:  # e.g. a guard stopped the run: say why, once
-                            last = (out.stderr.strip().splitlines() or ["no message"])[-1]
-                            sys.exit(f"bench_run: the {size}-particle {order} run on {threads} "
-                                     f"thread(s) failed: {last}")
-                        rows.append(dict(json.loads(out.stdout.strip().splitlines()[-1]),
-                                         round=rnd))
-                    if peer is not None and order == "parallel":
-                        # right after mfsim's run at this thread count: the host's speed
-                        # drifts over minutes, so the pair is timed as close together as it can
-                        try:
-                            peer_rows.append(dict(peer(rows[-1]["particles"], threads,
-                                                       args.peer_time, PEER_WORKDIR),
-                                                  round=rnd))
-                        except RuntimeError as exc:
-                            print(f"SPlisHSPlasH: {exc}", file=sys.stderr)
+    rows, peer_rows, failure = measure(args, peer)
 
     passes = sorted({k for r in rows for k in r["pass_seconds_per_step"]},
                     key=lambda k: ["gravity", "neighbours", "interface", "viscosity", "predict",
@@ -259,7 +268,10 @@ def main() -> None:
         print("\n(SPlisHSPlasH runs beside mfsim's parallel order only: add --orders parallel)")
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "peer": peer_rows,
-                                         "command": " ".join(sys.argv)}, indent=2))
+                                         "command": " ".join(sys.argv), "failure": failure},
+                                        indent=2))
+    if failure:  # the finished runs are printed (and saved) above
+        sys.exit(f"bench_run: {failure}")
 
 
 PEER_WORKDIR = Path("/tmp/mfsim-bench-peer")
