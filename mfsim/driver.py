@@ -498,6 +498,13 @@ def run_scene(
     return result
 
 
+def _add_seconds(solver, name: str, seconds: float) -> None:
+    """Add to the solver's ``pass_seconds`` (when it keeps one) under ``name``."""
+    ps = getattr(solver, "pass_seconds", None)
+    if ps is not None:
+        ps[name] = ps.get(name, 0.0) + seconds
+
+
 def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every, checkpoint,
           progress, after_step, last_ck, timed=False) -> float:
     n = solver.x.shape[0]
@@ -510,7 +517,9 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
     try:
         for s in range(start + 1, steps + 1):
             solver.step(timed=timed)
+            t_guard = time.perf_counter()
             guard.check(*_active_state(solver), s)
+            t_out = time.perf_counter()
             if frame_index(s, steps, every) is not None:
                 x, v, lab = _frame_arrays(solver)
                 writer.write_frame(s, solver.time, x, v, lab,
@@ -521,6 +530,9 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
                     t_index = now
             if ck_every and s % ck_every == 0:
                 checkpoint(s)
+            if timed:  # beside the solver's passes: the guards, and frames with checkpoints
+                _add_seconds(solver, "guards", t_out - t_guard)
+                _add_seconds(solver, "output", time.perf_counter() - t_out)
             bar.update(1)
             if after_step is not None:
                 after_step(s)

@@ -80,9 +80,8 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     import numba
 
     from mfsim.config import scene_from_dict
-    from mfsim.driver import _active_state, _fluid_columns, _frame_arrays
-    from mfsim.io.hdf5 import FrameWriter, frame_index, frames_planned
-    from mfsim.io.xdmf import write_xdmf
+    from mfsim.driver import _fluid_columns, _loop, _StopSignals
+    from mfsim.io.hdf5 import FrameWriter, frames_planned
     from mfsim.scene import build_arrays
     from mfsim.solvers import make_solver
     from mfsim.solvers.guards import Guard
@@ -102,10 +101,10 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     # let the initial transient start before timing (lists rebuild more often at first)
     solver.step()
     solver.pass_seconds.clear()
-    # what `mfsim run` adds to the solver's passes, as its loop does it: the guards every step
-    # ("guards"), a frame every [output] every steps and a checkpoint every checkpoint_every
-    # ("output": frames, checkpoints, the XDMF index), into an HDF5 file in a temporary folder
-    # (tempfile's: a tmpfs on some hosts, where the fsync of a checkpoint costs nothing)
+    # what `mfsim run` adds to the solver's passes, through its own loop (mfsim.driver._loop,
+    # which times them as "guards" and "output": frames, checkpoints, the XDMF index), into
+    # an HDF5 file in a temporary folder (tempfile's: a tmpfs on some hosts, where the fsync
+    # of a checkpoint costs nothing)
     every, ck_every = scene.output.every, scene.output.checkpoint_every
     guard = Guard(arrays.positions, arrays.velocities, arrays.labels, arrays.gravity,
                   arrays.domain_min, arrays.domain_max, arrays.h, arrays.dt)
@@ -117,35 +116,18 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
                                 precision=scene.output.precision,
                                 store_velocities=scene.output.velocities,
                                 state_template=solver.state())
-    t_guard = t_out = 0.0
     builds0 = solver.neighbours.builds
     patches0 = getattr(solver.neighbours, "patches", 0)
-    t0 = time.perf_counter()
     c0 = time.process_time()
-    t_index = t0
-    for s in range(2, steps + 2):  # the solver's own step numbers (step 1 was untimed)
-        solver.step(timed=True)
-        ta = time.perf_counter()
-        guard.check(*_active_state(solver), s)
-        tb = time.perf_counter()
-        if frame_index(s, steps + 1, every) is not None:
-            x, v, lab = _frame_arrays(solver)
-            writer.write_frame(s, solver.time, x, v, lab)
-            if s == steps + 1 or tb - t_index > 1.0:  # the ParaView index, as mfsim run does
-                write_xdmf(out_path, h5file=writer.file)
-                t_index = tb
-        if ck_every and s % ck_every == 0:
-            writer.checkpoint(solver.state(), {"frames": writer.n_frames})
-        t_guard += tb - ta
-        t_out += time.perf_counter() - tb
-    wall = time.perf_counter() - t0
+    with writer:  # mfsim run's own loop, from the solver's step 2 (step 1 was untimed)
+        wall = _loop(solver, guard, writer, _StopSignals(False), scene, out_path, 1, steps + 1,
+                     every, ck_every,
+                     lambda step: writer.checkpoint(solver.state(), {"frames": writer.n_frames}),
+                     False, None, lambda: -1, timed=True)
     cpu = time.process_time() - c0
-    writer.close()
     folder.cleanup()
     nb = solver.neighbours
     passes = {k: v / steps for k, v in solver.pass_seconds.items()}
-    passes["guards"] = t_guard / steps
-    passes["output"] = t_out / steps
     return {
         "code": "mfsim",
         "particles": n,
