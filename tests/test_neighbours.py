@@ -355,3 +355,35 @@ def test_rows_cut_to_h_are_the_listed_pairs_within_h_in_order(d, sorted_lists):
         f(y, cut, *args, 1.0, 0.2, nb.near_ends, nb.near_indices, nb.upper, 0, n)
         assert np.array_equal(full, cut), name
         assert not np.array_equal(full, v)
+
+
+def test_permute_state_permutes_every_array_like_fancy_indexing():
+    from mfsim.solvers.neighbours import permute_state
+
+    rng = np.random.default_rng(5)
+    n = 1000
+    perm = rng.permutation(n)
+    v, xp = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    labels, ids = rng.integers(0, 3, n).astype(np.int32), np.arange(n, dtype=np.int64)
+    want = [a[perm].copy() for a in (v, xp, labels, ids)]
+    permute_state(perm, v, xp, labels, ids, np.empty_like(v), np.empty_like(xp),
+                  np.empty_like(labels), np.empty_like(ids))
+    for got, w in zip((v, xp, labels, ids), want):
+        np.testing.assert_array_equal(got, w)
+
+
+def test_displacements_and_movers_match_numpy():
+    from mfsim.solvers.neighbours import displacements_sq
+
+    rng = np.random.default_rng(6)
+    for n in (0, 5, 1000):
+        x_ref = rng.normal(size=(n, 3))
+        x = x_ref + rng.normal(0.0, 0.05, (n, 3))
+        out, movers = np.empty(n), np.full(n, -7, dtype=np.int64)
+        m, k = displacements_sq(x, x_ref, out, 0.08**2, movers)
+        d2 = ((x - x_ref) ** 2).sum(axis=1)
+        np.testing.assert_allclose(out, d2, rtol=1e-15)
+        assert m == (d2.max() if n else 0.0)
+        want = np.nonzero(out > 0.08**2)[0]
+        assert k == len(want) and (n == 0 or k > 0)
+        np.testing.assert_array_equal(movers[:k], want)

@@ -117,7 +117,7 @@ def test_pair_terms_conserve_momentum(make_scene):
                     "spacing": 0.6, "velocity": [-0.1, 0.0, 0.05]}],
     })
     solver = DDRSolver(build_arrays(sc))
-    assert {"interface", "viscosity", "relax"} <= set(solver.active_terms)
+    assert {"impulses", "relax"} <= set(solver.active_terms)  # interface and viscosity
     assert "gravity" not in solver.active_terms
     p0 = solver.v.sum(axis=0)
     for _ in range(25):
@@ -148,6 +148,10 @@ def test_plan_has_only_the_terms_a_scene_needs(make_scene, base2d):
         "predict", "relax", "walls", "velocity"]
     assert "viscosity" in _plan(make_scene, b(base2d), fluids__0__quadratic_viscosity=0.1)
     assert "interface" in _plan(make_scene, b(base2d), ddr__interface_strength=0.1)
+    # both: one pass, each pair's interface impulse then its viscosity impulse
+    both = _plan(make_scene, b(base2d), ddr__interface_strength=0.1,
+                 fluids__0__quadratic_viscosity=0.1)
+    assert "impulses" in both and not {"interface", "viscosity"} & set(both)
     two = b(base2d)
     two["fluids"].append({"name": "oil", "rest_density": 2.0})
     two["blocks"].append({"fluid": "oil", "min": [5.0, 1.0], "max": [7.0, 3.0], "spacing": 0.4})
@@ -163,13 +167,14 @@ def test_plan_picks_one_fluid_kernels(make_scene, base2d):
     base2d["fluids"][0]["viscosity"] = 0.2
     solver = DDRSolver(build_arrays(make_scene(base2d)))
     detail = {p.name: p.detail for p in solver.plan}
-    assert "one fluid" in detail["relax"] and "cohesion" in detail["interface"]
-    assert "alpha=0.2" in detail["viscosity"] and detail["gravity"] == "uniform"
+    assert "one fluid" in detail["relax"] and "cohesion" in detail["impulses"]
+    assert "alpha=0.2" in detail["impulses"] and detail["gravity"] == "uniform"
     base2d["fluids"].append({"name": "oil", "rest_density": 2.0, "viscosity": 0.2})
     base2d["blocks"].append({"fluid": "oil", "min": [5.0, 1.0], "max": [7.0, 3.0]})
     solver = DDRSolver(build_arrays(make_scene(base2d)))
     detail = {p.name: p.detail for p in solver.plan}
     assert "multi-fluid" in detail["relax"] and "per fluid" in detail["gravity"]
+    assert "per-fluid viscosity" in detail["impulses"]
     assert "multi-fluid" in solver.describe()
 
 
@@ -184,3 +189,27 @@ def test_gravity_scaling(make_scene, base2d):
     base2d["ddr"]["gravity_scaling"] = "uniform"
     a = build_arrays(make_scene(base2d))
     np.testing.assert_allclose(a.gravity, [[0.0, -0.05], [0.0, -0.05]])
+
+
+def test_state_check_finds_the_first_bad_and_outside_particle_and_the_fastest():
+    """The guards' one pass (in parallel over blocks) against a plain numpy reading."""
+    from mfsim.solvers.ddr_kernels import state_check
+
+    rng = np.random.default_rng(4)
+    n = 5000
+    lo, hi = np.zeros(3), np.ones(3)
+    x = rng.uniform(0.0, 1.0, (n, 3))
+    v = rng.normal(0.0, 0.1, (n, 3))
+    ke, bad, out, vmax2, fastest = state_check(x, v, lo, hi)
+    s = (v**2).sum(axis=1)
+    assert (bad, out) == (-1, -1)
+    assert ke == pytest.approx(0.5 * s.sum(), rel=1e-12)
+    assert vmax2 == s.max() and fastest == int(np.argmax(s))
+    x[4100, 1] = 1.5  # outside (late block), then earlier ones
+    x[2600, 2] = -0.1
+    v[3900, 0] = np.nan  # non-finite
+    v[1234, 2] = 7.0  # the fastest
+    ke, bad, out, vmax2, fastest = state_check(x, v, lo, hi)
+    assert (bad, out, fastest) == (3900, 2600, 1234)
+    s = (v**2).sum(axis=1)
+    assert ke == pytest.approx(0.5 * np.nansum(s), rel=1e-12)

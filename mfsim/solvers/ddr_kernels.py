@@ -37,38 +37,40 @@ _COINCIDENT = 1e-9
 
 
 # ----------------------------------------------------------------- element-wise passes
-# Serial on purpose: they are memory-bound and cheap (a few ms at 1M particles), and a parallel
-# region per call costs more than it saves at small n, badly so when the cores are shared.
-@kernel
+# In parallel over particles, in both orders: each particle's update reads and writes only its
+# own rows, so the result is the same bit for bit for any thread count. Measured on 2 threads
+# (predict, idle host): 4k particles 12 against 15 us serial, 89k 0.19 against 0.38 ms, 1M 2.2
+# against 7.6 ms.
+@kernel(parallel=True)
 def apply_gravity(v, labels, grav, dt):
     """v_i += dt * g_{L(i)}; grav (f, d) already holds Sakamoto's rest-density scaling."""
     n, d = v.shape
-    for i in range(n):
+    for i in numba.prange(n):
         li = labels[i]
         for a in range(d):
             v[i, a] += dt * grav[li, a]
 
 
-@kernel
+@kernel(parallel=True)
 def apply_gravity_uniform(v, g, dt):
     """v_i += dt * g for every particle; g (d,). The one-fluid form."""
     n, d = v.shape
-    for i in range(n):
+    for i in numba.prange(n):
         for a in range(d):
             v[i, a] += dt * g[a]
 
 
-@kernel
+@kernel(parallel=True)
 def predict(x, x_prev, v, dt):
     """x_prev = x; x += dt * v (Clavet 2005 Algorithm 1)."""
     n, d = x.shape
-    for i in range(n):
+    for i in numba.prange(n):
         for a in range(d):
             x_prev[i, a] = x[i, a]
             x[i, a] += dt * v[i, a]
 
 
-@kernel
+@kernel(parallel=True)
 def box_walls(x, lo, hi):
     """Project positions into the closed box [lo, hi] (lo, hi (d,)).
 
@@ -76,7 +78,7 @@ def box_walls(x, lo, hi):
     velocity kept (inelastic, free-slip walls).
     """
     n, d = x.shape
-    for i in range(n):
+    for i in numba.prange(n):
         for a in range(d):
             if x[i, a] < lo[a]:
                 x[i, a] = lo[a]
@@ -84,7 +86,7 @@ def box_walls(x, lo, hi):
                 x[i, a] = hi[a]
 
 
-@kernel
+@kernel(parallel=True)
 def obstacle_collisions(x, x_prev, dt, kind, oa, ob, radius, friction, restitution):
     """Project particles out of solid obstacles (after relaxation, before the velocity update).
 
@@ -96,7 +98,7 @@ def obstacle_collisions(x, x_prev, dt, kind, oa, ob, radius, friction, restituti
     """
     n, d = x.shape
     m = kind.shape[0]
-    for i in range(n):
+    for i in numba.prange(n):
         for o in range(m):
             k = kind[o]
             nrm0 = 0.0
@@ -169,12 +171,12 @@ def obstacle_collisions(x, x_prev, dt, kind, oa, ob, radius, friction, restituti
                 x_prev[i, a] = x[i, a] - dt * u_new
 
 
-@kernel
+@kernel(parallel=True)
 def update_velocity(x, x_prev, v, dt):
     """v = (x - x_prev) / dt (Clavet 2005 Algorithm 1)."""
     n, d = x.shape
     inv = 1.0 / dt
-    for i in range(n):
+    for i in numba.prange(n):
         for a in range(d):
             v[i, a] = (x[i, a] - x_prev[i, a]) * inv
 
@@ -303,6 +305,94 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
             ir = 1.0 / r  # as in viscosity_impulses
             u = max(u * ir, 0.0)
             mag = 0.5 * dt * (1.0 - r / h) * ir * (alpha + beta * u) * u
+            for a in range(d):
+                imp = mag * (x[j, a] - x[i, a])
+                v[i, a] -= imp
+                v[j, a] += imp
+
+
+# Both impulses of METHOD.md step 2 in one pass: "applied to each pair (i, j) once, in
+# sequence, each seeing the velocities already updated by earlier pairs". Each pair gets its
+# interface impulse and then its viscosity impulse, the latter on the velocities the former
+# just changed; the formulas are those of the two passes above, operation for operation, so on
+# a single pair the result is bit for bit that of interface_impulses then viscosity_impulses.
+# One sweep reads each pair's positions and velocities once instead of twice (on three_fluids
+# at 89k, 2 threads: 0.78x the time of the two passes, cut included).
+@kernel
+def impulses(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
+    """Interface then viscosity impulse on each pair in turn, Sakamoto eqs. (5)-(8).
+
+    kint (f, f); alpha, beta (f,); see :func:`interface_impulses` and
+    :func:`viscosity_impulses` for the two impulses.
+    """
+    d = x.shape[1]
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for a in range(d):
+                t = x[j, a] - x[i, a]
+                r2 += t * t
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            lj = labels[j]
+            q1 = 1.0 - r / h
+            s = 1.0 if li == lj else -1.0
+            mag = 0.5 * kint[li, lj] * s * q1 * dt / r  # eqs. (5)-(6)
+            for a in range(d):
+                imp = mag * (x[j, a] - x[i, a])
+                v[i, a] += imp
+                v[j, a] -= imp
+            u = 0.0  # eqs. (7)-(8), on the velocities the interface impulse left
+            for a in range(d):
+                u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
+            sa = 0.5 * (alpha[li] + alpha[lj])
+            sb = 0.5 * (beta[li] + beta[lj])
+            ir = 1.0 / r
+            u = max(u * ir, 0.0)
+            mag = 0.5 * dt * q1 * ir * (sa + sb * u) * u
+            for a in range(d):
+                imp = mag * (x[j, a] - x[i, a])
+                v[i, a] -= imp
+                v[j, a] += imp
+
+
+@kernel
+def impulses_single(x, v, k, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
+    """One fluid: cohesion (eq. (5), strength k) then Clavet's viscosity on each pair in turn."""
+    d = x.shape[1]
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for a in range(d):
+                t = x[j, a] - x[i, a]
+                r2 += t * t
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            q1 = 1.0 - r / h
+            mag = 0.5 * k * q1 * dt / r
+            for a in range(d):
+                imp = mag * (x[j, a] - x[i, a])
+                v[i, a] += imp
+                v[j, a] -= imp
+            u = 0.0
+            for a in range(d):
+                u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
+            ir = 1.0 / r
+            u = max(u * ir, 0.0)
+            mag = 0.5 * dt * q1 * ir * (alpha + beta * u) * u
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])
                 v[i, a] -= imp
@@ -469,6 +559,30 @@ def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, 
 
 
 @kernel(parallel=True)
+def impulses_slabs(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                impulses(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper,
+                         slabs[s], slabs[s + 1])
+
+
+@kernel(parallel=True)
+def impulses_single_slabs(x, v, k, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                impulses_single(x, v, k, alpha, beta, h, dt, offsets, indices, upper, slabs[s],
+                                slabs[s + 1])
+
+
+@kernel(parallel=True)
 def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs, tasks):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -492,35 +606,62 @@ def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs, tasks
 
 
 # ----------------------------------------------------------------- guards
-@kernel
+@kernel(parallel=True)
 def state_check(x, v, lo, hi):
     """One pass over the state for the numerical guards.
 
     Returns ``(kinetic_energy, first_nonfinite, first_outside, max_speed_sq, fastest)``:
     kinetic energy sum 0.5 |v|^2 (unit particle mass); the first particle index with a
     non-finite position or velocity, and the first outside [lo, hi] (-1 for none); the largest
-    |v|^2 and the particle that has it.
+    |v|^2 and the (first) particle that has it. In parallel over 64 fixed blocks of particles,
+    combined in block order, so the result does not depend on the thread count.
     """
     n, d = x.shape
+    nb = 64
+    bke = np.zeros(nb)
+    bbad = np.full(nb, -1, dtype=np.int64)
+    bout = np.full(nb, -1, dtype=np.int64)
+    bvmax = np.zeros(nb)
+    bfast = np.full(nb, -1, dtype=np.int64)
+    for b in numba.prange(nb):
+        ke = 0.0
+        bad = -1
+        out = -1
+        vmax2 = 0.0
+        fastest = -1
+        for i in range(b * n // nb, (b + 1) * n // nb):
+            s = 0.0
+            for a in range(d):
+                xa = x[i, a]
+                va = v[i, a]
+                if not (math.isfinite(xa) and math.isfinite(va)):
+                    if bad < 0:
+                        bad = i
+                elif out < 0 and (xa < lo[a] or xa > hi[a]):
+                    out = i
+                s += va * va
+            if math.isfinite(s):
+                ke += 0.5 * s
+                if s > vmax2:
+                    vmax2 = s
+                    fastest = i
+        bke[b] = ke
+        bbad[b] = bad
+        bout[b] = out
+        bvmax[b] = vmax2
+        bfast[b] = fastest
     ke = 0.0
     bad = -1
     out = -1
     vmax2 = 0.0
     fastest = -1
-    for i in range(n):
-        s = 0.0
-        for a in range(d):
-            xa = x[i, a]
-            va = v[i, a]
-            if not (math.isfinite(xa) and math.isfinite(va)):
-                if bad < 0:
-                    bad = i
-            elif out < 0 and (xa < lo[a] or xa > hi[a]):
-                out = i
-            s += va * va
-        if math.isfinite(s):
-            ke += 0.5 * s
-            if s > vmax2:
-                vmax2 = s
-                fastest = i
+    for b in range(nb):
+        ke += bke[b]
+        if bad < 0:
+            bad = bbad[b]
+        if out < 0:
+            out = bout[b]
+        if bvmax[b] > vmax2:
+            vmax2 = bvmax[b]
+            fastest = bfast[b]
     return ke, bad, out, vmax2, fastest

@@ -462,22 +462,39 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
 @kernel(parallel=True)
 def displacements_sq(x, x_ref, out, move2, movers):
     """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0) and
-    how many exceed move2 (the movers), whose indices (ascending) go to movers[:count] (n,)."""
+    how many exceed move2 (the movers), whose indices (ascending) go to movers[:count] (n,).
+
+    All in parallel over 64 fixed blocks of rows (the max and the count are exact, and each
+    block writes its movers at its own offset, so nothing depends on the thread count)."""
     n, d = x.shape
-    for i in numba.prange(n):
-        s = 0.0
-        for a in range(d):
-            t = x[i, a] - x_ref[i, a]
-            s += t * t
-        out[i] = s
+    nb = 64
+    bmax = np.zeros(nb)
+    bcount = np.zeros(nb + 1, dtype=np.int64)
+    for b in numba.prange(nb):
+        m = 0.0
+        k = 0
+        for i in range(b * n // nb, (b + 1) * n // nb):
+            s = 0.0
+            for a in range(d):
+                t = x[i, a] - x_ref[i, a]
+                s += t * t
+            out[i] = s
+            m = max(m, s)
+            k += s > move2
+        bmax[b] = m
+        bcount[b + 1] = k
     m = 0.0
-    k = 0
-    for i in range(n):
-        m = max(m, out[i])
-        if out[i] > move2:
-            movers[k] = i
-            k += 1
-    return m, k
+    for b in range(nb):
+        m = max(m, bmax[b])
+        bcount[b + 1] += bcount[b]
+    if bcount[nb] > 0:
+        for b in numba.prange(nb):
+            k = bcount[b]
+            for i in range(b * n // nb, (b + 1) * n // nb):
+                if out[i] > move2:
+                    movers[k] = i
+                    k += 1
+    return m, bcount[nb]
 
 
 @kernel
@@ -596,13 +613,24 @@ def slab_edges(work: np.ndarray, thick: int) -> np.ndarray:
         p = p_max if p_max < 4 else 4
     else:
         p = max(8, 8 * ((3 * p_max) // 32))
-    cum = np.concatenate(([0], np.cumsum(work, dtype=np.float64)))
+    return _slab_cuts(np.ascontiguousarray(work, dtype=np.float64), p, int(thick))
+
+
+@kernel
+def _slab_cuts(work, p, thick):
+    """The cuts of :func:`slab_edges` for p slabs (compiled: a Python loop cost 0.4 ms a
+    build)."""
+    n_layers = work.shape[0]
+    cum = np.zeros(n_layers + 1)
+    for i in range(n_layers):
+        cum[i + 1] = cum[i] + work[i]
     edges = np.zeros(p + 1, dtype=np.int64)
     edges[p] = n_layers
     for k in range(1, p):  # nearest cut to the ideal share, kept room for the slabs left
         lo, hi = edges[k - 1] + thick, n_layers - (p - k) * thick
-        c = int(np.clip(np.searchsorted(cum, cum[-1] * k / p), lo, hi))
-        if c > lo and abs(cum[c - 1] - cum[-1] * k / p) <= abs(cum[c] - cum[-1] * k / p):
+        target = cum[n_layers] * k / p
+        c = min(max(np.searchsorted(cum, target), lo), hi)
+        if c > lo and abs(cum[c - 1] - target) <= abs(cum[c] - target):
             c -= 1
         edges[k] = c
     return edges
@@ -683,6 +711,27 @@ def permute_ints(a, perm, tmp):
         tmp[i] = a[_U(perm[i])]
     for i in numba.prange(n):
         a[i] = tmp[i]
+
+
+@kernel(parallel=True)
+def permute_state(perm, v, x_prev, labels, ids, tmp_v, tmp_x, tmp_labels, tmp_ids):
+    """v, x_prev (n, d) and labels, ids (n,) all permuted by perm at once (``a[:] = a[perm]``),
+    through the tmp_* arrays of the same shapes: one pass over perm instead of four (the
+    particles' other state at a re-sort; x is permuted by the list build itself)."""
+    n, d = v.shape
+    for i in numba.prange(n):
+        k = _U(perm[i])
+        for b in range(d):
+            tmp_v[i, b] = v[k, b]
+            tmp_x[i, b] = x_prev[k, b]
+        tmp_labels[i] = labels[k]
+        tmp_ids[i] = ids[k]
+    for i in numba.prange(n):
+        for b in range(d):
+            v[i, b] = tmp_v[i, b]
+            x_prev[i, b] = tmp_x[i, b]
+        labels[i] = tmp_labels[i]
+        ids[i] = tmp_ids[i]
 
 
 def grid_for(x: np.ndarray, cutoff: float) -> tuple[np.ndarray, float, np.ndarray]:
@@ -784,7 +833,7 @@ class SortedNeighbourList(NeighbourList):
 
     ``refresh(x)`` returns the permutation applied to the particles at a rebuild (``x[perm]``
     is the new order; the caller must permute its other per-particle arrays the same way with
-    :func:`permute_rows` / :func:`permute_ints`), or None when the lists were kept: still
+    :func:`permute_state`), or None when the lists were kept: still
     valid, or, with ``patch=True``, completed by the pairs in ``extra_offsets`` /
     ``extra_indices`` (``n_extra`` of them, rows ``extra_rows``), which a pass must take too. The
     longest grid axis varies slowest, so ``slabs`` (m+1,) cuts the sorted particles into
