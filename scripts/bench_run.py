@@ -222,9 +222,8 @@ def main() -> None:
     rows, peer_rows, failure = measure(args, peer)
 
     passes = sorted({k for r in rows for k in r["pass_seconds_per_step"]},
-                    key=lambda k: ["gravity", "neighbours", "impulses", "interface", "viscosity",
-                                   "predict", "relax", "walls", "velocity", "guards",
-                                   "output"].index(k))
+                    key=lambda k: ["gravity", "neighbours", "interface", "viscosity", "predict",
+                                   "relax", "walls", "velocity", "guards", "output"].index(k))
     head = ["particles", "order", "threads", "round", "skin", "cpu/wall", "steps",
             "particle-steps/s", "s/step"] + [f"{p} s" for p in passes] + [
         "builds/step", "patches/step", "cand/particle", "compile s", "peak MB"]

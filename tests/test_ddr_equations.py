@@ -228,55 +228,6 @@ def test_viscosity_three_particles_sequential():
     np.testing.assert_array_equal(v, w)
 
 
-# ------------------------------------------------- both impulses, each pair in turn (METHOD 1.2)
-def test_fused_impulses_three_particles_by_hand():
-    """Interface and viscosity per pair in turn, against both passes one after the other.
-
-    One fluid, cohesion k = 0.2, alpha = 1, beta = 0, dt = 1, h = 1, x = 0, 0.5, 1.0 ((0,2) at
-    r = h: no pair), v = 0.1, 0, -0.1. Each impulse is I/2 = 0.5 * (1 - q) * ... = 0.25 * ...
-    Per pair in turn: (0,1) cohesion 0.5 * 0.2 * 0.5 = 0.05: v = 0.15, -0.05; viscosity
-    u = 0.2, 0.25 * 0.2 = 0.05: v = 0.10, 0.0; (1,2) cohesion: v_1 = 0.05, v_2 = -0.15;
-    u = 0.2: v_1 = 0.0, v_2 = -0.10.
-    Cohesion on all pairs first: v = 0.15, 0.0, -0.15; then viscosity (0,1): u = 0.15,
-    0.0375: v = 0.1125, 0.0375; (1,2): u = 0.1875, 0.046875: v_1 = -0.009375,
-    v_2 = -0.103125. The order of METHOD.md step 2 is the first.
-    """
-    x = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
-    v0 = np.array([[0.1, 0.0], [0.0, 0.0], [-0.1, 0.0]])
-    off, idx, up = lists(x)
-    v = v0.copy()
-    K.impulses_single(x, v, 0.2, 1.0, 0.0, 1.0, 1.0, off, idx, up, 0, len(x))
-    np.testing.assert_allclose(v[:, 0], [0.1, 0.0, -0.1], atol=1e-16)
-    np.testing.assert_array_equal(v[:, 1], 0.0)
-    w = v0.copy()
-    K.impulses(x, w, np.zeros(3, np.int32), np.full((1, 1), 0.2), np.array([1.0]),
-               np.array([0.0]), 1.0, 1.0, off, idx, up, 0, len(x))
-    np.testing.assert_array_equal(v, w)  # one label: the multi-fluid kernel, bit for bit
-    two = v0.copy()
-    K.cohesion_impulses(x, two, 0.2, 1.0, 1.0, off, idx, up, 0, len(x))
-    K.viscosity_impulses_single(x, two, 1.0, 0.0, 1.0, 1.0, off, idx, up, 0, len(x))
-    np.testing.assert_allclose(two[:, 0], [0.1125, -0.009375, -0.103125], atol=1e-16)
-
-
-def test_fused_impulses_on_one_pair_are_the_two_passes_bit_for_bit():
-    """With a single pair the order cannot differ: the fused kernel's arithmetic is that of
-    interface_impulses then viscosity_impulses, operation for operation."""
-    rng = np.random.default_rng(3)
-    kint = np.array([[0.3, 0.2], [0.2, 0.5]])
-    alpha, beta = np.array([0.2, 0.4]), np.array([0.1, 0.3])
-    for _ in range(20):
-        x = rng.uniform(0.0, 0.6, (2, 3))
-        v0 = rng.normal(0.0, 0.3, (2, 3))
-        labels = rng.integers(0, 2, 2).astype(np.int32)
-        off, idx, up = lists(x)
-        a, b = v0.copy(), v0.copy()
-        K.impulses(x, a, labels, kint, alpha, beta, 1.0, 0.3, off, idx, up, 0, 2)
-        K.interface_impulses(x, b, labels, kint, 1.0, 0.3, off, idx, up, 0, 2)
-        K.viscosity_impulses(x, b, labels, alpha, beta, 1.0, 0.3, off, idx, up, 0, 2)
-        np.testing.assert_array_equal(a, b)
-        assert np.abs(a - v0).max() > 0.0
-
-
 # ---------------------------------------------------------------- gravity and walls
 def test_gravity_per_fluid_and_walls():
     v = np.zeros((2, 2))

@@ -42,8 +42,6 @@ def impulse_calls(x, labels, nb, f=FLUIDS):
         ("cohesion_impulses", (0.4, 1.0, 0.05)),
         ("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
         ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05)),
-        ("impulses", (labels, f["kint"], f["alpha"], f["beta"], 1.0, 0.05)),
-        ("impulses_single", (0.4, 0.3, 0.2, 1.0, 0.05)),
     ]
 
 

@@ -152,8 +152,6 @@ def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene):
     pass without the extra pairs does not (they matter)."""
     d = scene(make_scene, 3).model_dump(mode="json")
     d["simulation"]["neighbour_skin"] = 0.05  # thin: pairs the lists lack are common
-    for f in d["fluids"]:  # the interface pass alone (with viscosity, the fused pass's result
-        f["viscosity"] = f["quadratic_viscosity"] = 0.0  # depends on the order of the pairs)
     sc = make_scene(d)
     ref = DDRSolver(build_arrays(sc))
     for _ in range(60):

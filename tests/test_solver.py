@@ -117,7 +117,7 @@ def test_pair_terms_conserve_momentum(make_scene):
                     "spacing": 0.6, "velocity": [-0.1, 0.0, 0.05]}],
     })
     solver = DDRSolver(build_arrays(sc))
-    assert {"impulses", "relax"} <= set(solver.active_terms)  # interface and viscosity
+    assert {"interface", "viscosity", "relax"} <= set(solver.active_terms)
     assert "gravity" not in solver.active_terms
     p0 = solver.v.sum(axis=0)
     for _ in range(25):
@@ -148,10 +148,6 @@ def test_plan_has_only_the_terms_a_scene_needs(make_scene, base2d):
         "predict", "relax", "walls", "velocity"]
     assert "viscosity" in _plan(make_scene, b(base2d), fluids__0__quadratic_viscosity=0.1)
     assert "interface" in _plan(make_scene, b(base2d), ddr__interface_strength=0.1)
-    # both: one pass, each pair's interface impulse then its viscosity impulse
-    both = _plan(make_scene, b(base2d), ddr__interface_strength=0.1,
-                 fluids__0__quadratic_viscosity=0.1)
-    assert "impulses" in both and not {"interface", "viscosity"} & set(both)
     two = b(base2d)
     two["fluids"].append({"name": "oil", "rest_density": 2.0})
     two["blocks"].append({"fluid": "oil", "min": [5.0, 1.0], "max": [7.0, 3.0], "spacing": 0.4})
@@ -167,14 +163,13 @@ def test_plan_picks_one_fluid_kernels(make_scene, base2d):
     base2d["fluids"][0]["viscosity"] = 0.2
     solver = DDRSolver(build_arrays(make_scene(base2d)))
     detail = {p.name: p.detail for p in solver.plan}
-    assert "one fluid" in detail["relax"] and "cohesion" in detail["impulses"]
-    assert "alpha=0.2" in detail["impulses"] and detail["gravity"] == "uniform"
+    assert "one fluid" in detail["relax"] and "cohesion" in detail["interface"]
+    assert "alpha=0.2" in detail["viscosity"] and detail["gravity"] == "uniform"
     base2d["fluids"].append({"name": "oil", "rest_density": 2.0, "viscosity": 0.2})
     base2d["blocks"].append({"fluid": "oil", "min": [5.0, 1.0], "max": [7.0, 3.0]})
     solver = DDRSolver(build_arrays(make_scene(base2d)))
     detail = {p.name: p.detail for p in solver.plan}
     assert "multi-fluid" in detail["relax"] and "per fluid" in detail["gravity"]
-    assert "per-fluid viscosity" in detail["impulses"]
     assert "multi-fluid" in solver.describe()
 
 

@@ -1,15 +1,14 @@
 """The multi-fluid double density relaxation solver (Sakamoto et al., on Clavet et al. 2005).
 
 :class:`DDRSolver` assembles a *plan*: the list of passes this scene needs, each bound to the
-kernel variant that fits it. Physics a scene does not use is not in the plan (no interface
-impulse when every k_interface is 0, no viscosity impulse when every alpha and beta is 0, no
-gravity pass without gravity, the one-fluid kernels with no label reads when there is one
-fluid). One step
+kernel variant that fits it. Physics a scene does not use is not in the plan (no interface pass
+when every k_interface is 0, no viscosity pass when every alpha and beta is 0, no gravity pass
+without gravity, the one-fluid kernels with no label reads when there is one fluid). One step
 runs the plan in order, which is METHOD.md section 1:
 
     1 gravity      v += dt g_L                 (rest-density scaling, Sakamoto sec. 4.1)
-    2 impulses     per pair in turn: interface, eqs. (5)-(6), then viscosity, eqs. (7)-(8)
-                   (one pass; a scene with only one of them runs "interface" or "viscosity")
+    2 interface    pair impulses, eqs. (5)-(6)
+      viscosity    pair impulses, eqs. (7)-(8)
     3 predict      x_prev = x, x += dt v
     4 relax        double density relaxation, eqs. (1)-(4)
     5 obstacles    project out of [[obstacles]] (friction, restitution), if there are any
@@ -176,21 +175,7 @@ class DDRSolver(PlanSolver):
                 else "refresh lists (skin)"
             plan.append(Pass("neighbours", detail + "; rows cut to h",
                              lambda: self._refresh(patch=True, near=True)))
-        if use_interface and use_viscosity:  # both impulses, each pair in turn (METHOD.md 1.2)
-            if one:
-                k0, al, be = (float(kint[0, 0]), float(a.viscosity[0]),
-                              float(a.quadratic_viscosity[0]))
-                plan.append(self._pairs(
-                    "impulses", f"per pair: cohesion, eq. (5), k={k0:g}, then viscosity, "
-                    f"eqs. (7)-(8), alpha={al:g} beta={be:g}",
-                    P.impulses_single, P.impulses_single_slabs, (x, v, k0, al, be, h, dt),
-                    upper=True))
-            else:
-                plan.append(self._pairs(
-                    "impulses", "per pair: interface, eqs. (5)-(6), then per-fluid viscosity, "
-                    "eqs. (7)-(8)", P.impulses, P.impulses_slabs,
-                    (x, v, lab, kint, a.viscosity, a.quadratic_viscosity, h, dt), upper=True))
-        elif use_interface:
+        if use_interface:
             if one:
                 k0 = float(kint[0, 0])
                 plan.append(self._pairs("interface", f"cohesion, eq. (5), k={k0:g}",
@@ -200,7 +185,7 @@ class DDRSolver(PlanSolver):
                 plan.append(self._pairs("interface", "attract like / repel unlike, eqs. (5)-(6)",
                                         P.interface_impulses, P.interface_impulses_slabs,
                                         (x, v, lab, kint, h, dt), upper=True))
-        elif use_viscosity:
+        if use_viscosity:
             if one:
                 al, be = float(a.viscosity[0]), float(a.quadratic_viscosity[0])
                 plan.append(self._pairs("viscosity", f"eqs. (7)-(8), alpha={al:g} beta={be:g}",

@@ -311,94 +311,6 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
                 v[j, a] += imp
 
 
-# Both impulses of METHOD.md step 2 in one pass: "applied to each pair (i, j) once, in
-# sequence, each seeing the velocities already updated by earlier pairs". Each pair gets its
-# interface impulse and then its viscosity impulse, the latter on the velocities the former
-# just changed; the formulas are those of the two passes above, operation for operation, so on
-# a single pair the result is bit for bit that of interface_impulses then viscosity_impulses.
-# One sweep reads each pair's positions and velocities once instead of twice (on three_fluids
-# at 89k, 2 threads: 0.78x the time of the two passes, cut included).
-@kernel
-def impulses(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
-    """Interface then viscosity impulse on each pair in turn, Sakamoto eqs. (5)-(8).
-
-    kint (f, f); alpha, beta (f,); see :func:`interface_impulses` and
-    :func:`viscosity_impulses` for the two impulses.
-    """
-    d = x.shape[1]
-    h2 = h * h
-    rmin = _COINCIDENT * h
-    for i in range(i0, i1):
-        li = labels[i]
-        for p in range(upper[i], offsets[i + 1]):
-            j = indices[p]
-            r2 = 0.0
-            for a in range(d):
-                t = x[j, a] - x[i, a]
-                r2 += t * t
-            if r2 >= h2:
-                continue
-            r = math.sqrt(r2)
-            if r < rmin:
-                continue
-            lj = labels[j]
-            q1 = 1.0 - r / h
-            s = 1.0 if li == lj else -1.0
-            mag = 0.5 * kint[li, lj] * s * q1 * dt / r  # eqs. (5)-(6)
-            for a in range(d):
-                imp = mag * (x[j, a] - x[i, a])
-                v[i, a] += imp
-                v[j, a] -= imp
-            u = 0.0  # eqs. (7)-(8), on the velocities the interface impulse left
-            for a in range(d):
-                u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
-            sa = 0.5 * (alpha[li] + alpha[lj])
-            sb = 0.5 * (beta[li] + beta[lj])
-            ir = 1.0 / r
-            u = max(u * ir, 0.0)
-            mag = 0.5 * dt * q1 * ir * (sa + sb * u) * u
-            for a in range(d):
-                imp = mag * (x[j, a] - x[i, a])
-                v[i, a] -= imp
-                v[j, a] += imp
-
-
-@kernel
-def impulses_single(x, v, k, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
-    """One fluid: cohesion (eq. (5), strength k) then Clavet's viscosity on each pair in turn."""
-    d = x.shape[1]
-    h2 = h * h
-    rmin = _COINCIDENT * h
-    for i in range(i0, i1):
-        for p in range(upper[i], offsets[i + 1]):
-            j = indices[p]
-            r2 = 0.0
-            for a in range(d):
-                t = x[j, a] - x[i, a]
-                r2 += t * t
-            if r2 >= h2:
-                continue
-            r = math.sqrt(r2)
-            if r < rmin:
-                continue
-            q1 = 1.0 - r / h
-            mag = 0.5 * k * q1 * dt / r
-            for a in range(d):
-                imp = mag * (x[j, a] - x[i, a])
-                v[i, a] += imp
-                v[j, a] -= imp
-            u = 0.0
-            for a in range(d):
-                u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
-            ir = 1.0 / r
-            u = max(u * ir, 0.0)
-            mag = 0.5 * dt * q1 * ir * (alpha + beta * u) * u
-            for a in range(d):
-                imp = mag * (x[j, a] - x[i, a])
-                v[i, a] -= imp
-                v[j, a] += imp
-
-
 # ----------------------------------------------------------------- relaxation
 @kernel
 def _densities(x, i, h, offsets, indices, rbuf):
@@ -556,30 +468,6 @@ def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, 
                     break
                 viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
                                           slabs[s], slabs[s + 1])
-
-
-@kernel(parallel=True)
-def impulses_slabs(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks):
-    for parity in range(2):
-        for g in numba.prange(tasks.shape[1]):
-            for q in range(tasks.shape[2]):
-                s = tasks[parity, g, q]
-                if s < 0:
-                    break
-                impulses(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper,
-                         slabs[s], slabs[s + 1])
-
-
-@kernel(parallel=True)
-def impulses_single_slabs(x, v, k, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks):
-    for parity in range(2):
-        for g in numba.prange(tasks.shape[1]):
-            for q in range(tasks.shape[2]):
-                s = tasks[parity, g, q]
-                if s < 0:
-                    break
-                impulses_single(x, v, k, alpha, beta, h, dt, offsets, indices, upper, slabs[s],
-                                slabs[s + 1])
 
 
 @kernel(parallel=True)

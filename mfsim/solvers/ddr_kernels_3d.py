@@ -168,92 +168,6 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
-@kernel
-def impulses(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
-    """Interface then viscosity impulse on each pair in turn, Sakamoto eqs. (5)-(8), 3D; see
-    :func:`mfsim.solvers.ddr_kernels.impulses`. v_j is read once and written once a pair."""
-    h2 = h * h
-    rmin = _COINCIDENT * h
-    for i in range(i0, i1):
-        li = labels[i]
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
-        for p in range(upper[i], offsets[i + 1]):
-            j = _U(indices[p])
-            t0 = x[j, 0] - xi0
-            t1 = x[j, 1] - xi1
-            t2 = x[j, 2] - xi2
-            r2 = t0 * t0 + t1 * t1 + t2 * t2
-            if r2 >= h2:
-                continue
-            r = math.sqrt(r2)
-            if r < rmin:
-                continue
-            lj = labels[j]
-            q1 = 1.0 - r / h
-            s = 1.0 if li == lj else -1.0
-            mag = 0.5 * kint[li, lj] * s * q1 * dt / r  # eqs. (5)-(6)
-            vi0 += mag * t0
-            vi1 += mag * t1
-            vi2 += mag * t2
-            vj0 = v[j, 0] - mag * t0
-            vj1 = v[j, 1] - mag * t1
-            vj2 = v[j, 2] - mag * t2
-            ir = 1.0 / r  # eqs. (7)-(8), on the velocities just changed
-            c = 0.5 * dt * q1 * ir
-            u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
-            sa = 0.5 * (alpha[li] + alpha[lj])
-            sb = 0.5 * (beta[li] + beta[lj])
-            mag = c * (sa + sb * u) * u
-            vi0 -= mag * t0
-            vi1 -= mag * t1
-            vi2 -= mag * t2
-            v[j, 0] = vj0 + mag * t0
-            v[j, 1] = vj1 + mag * t1
-            v[j, 2] = vj2 + mag * t2
-        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
-
-
-@kernel
-def impulses_single(x, v, k, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
-    """One fluid: cohesion then Clavet's viscosity on each pair in turn, 3D."""
-    h2 = h * h
-    rmin = _COINCIDENT * h
-    for i in range(i0, i1):
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
-        for p in range(upper[i], offsets[i + 1]):
-            j = _U(indices[p])
-            t0 = x[j, 0] - xi0
-            t1 = x[j, 1] - xi1
-            t2 = x[j, 2] - xi2
-            r2 = t0 * t0 + t1 * t1 + t2 * t2
-            if r2 >= h2:
-                continue
-            r = math.sqrt(r2)
-            if r < rmin:
-                continue
-            q1 = 1.0 - r / h
-            mag = 0.5 * k * q1 * dt / r
-            vi0 += mag * t0
-            vi1 += mag * t1
-            vi2 += mag * t2
-            vj0 = v[j, 0] - mag * t0
-            vj1 = v[j, 1] - mag * t1
-            vj2 = v[j, 2] - mag * t2
-            ir = 1.0 / r
-            c = 0.5 * dt * q1 * ir
-            u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
-            mag = c * (alpha + beta * u) * u
-            vi0 -= mag * t0
-            vi1 -= mag * t1
-            vi2 -= mag * t2
-            v[j, 0] = vj0 + mag * t0
-            v[j, 1] = vj1 + mag * t1
-            v[j, 2] = vj2 + mag * t2
-        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
-
-
 # ----------------------------------------------------------------- relaxation
 @kernel
 def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf,
@@ -403,30 +317,6 @@ def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, 
                     break
                 viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
                                           slabs[s], slabs[s + 1])
-
-
-@kernel(parallel=True)
-def impulses_slabs(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks):
-    for parity in range(2):
-        for g in numba.prange(tasks.shape[1]):
-            for q in range(tasks.shape[2]):
-                s = tasks[parity, g, q]
-                if s < 0:
-                    break
-                impulses(x, v, labels, kint, alpha, beta, h, dt, offsets, indices, upper,
-                         slabs[s], slabs[s + 1])
-
-
-@kernel(parallel=True)
-def impulses_single_slabs(x, v, k, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks):
-    for parity in range(2):
-        for g in numba.prange(tasks.shape[1]):
-            for q in range(tasks.shape[2]):
-                s = tasks[parity, g, q]
-                if s < 0:
-                    break
-                impulses_single(x, v, k, alpha, beta, h, dt, offsets, indices, upper, slabs[s],
-                                slabs[s + 1])
 
 
 @kernel(parallel=True)
