@@ -387,3 +387,33 @@ def test_displacements_and_movers_match_numpy():
         want = np.nonzero(out > 0.08**2)[0]
         assert k == len(want) and (n == 0 or k > 0)
         np.testing.assert_array_equal(movers[:k], want)
+
+
+def test_hits8_appends_exactly_the_scalar_tests_hits_in_order():
+    """The 8-lane vector test (mfsim.solvers.simd) against the scalar sweep's test, operation
+    for operation, on blocks with candidates exactly at the cutoff; it writes the hits only."""
+    import numba
+
+    from mfsim.solvers.simd import hits8
+
+    @numba.njit
+    def call(x, j0, lanes, xi, c2, buf, p):
+        return hits8(x, j0, lanes, xi[0], xi[1], xi[2], c2, buf, p)
+
+    rng = np.random.default_rng(8)
+    cutoff = 1.1
+    for trial in range(300):
+        x = rng.uniform(-1.5, 1.5, (24, 3))
+        xi = rng.uniform(-0.5, 0.5, 3)
+        x[rng.integers(0, 24)] = xi + np.array([cutoff, 0.0, 0.0])  # exactly at the cutoff
+        j0, lanes, p = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
+        buf = np.full(16, -1, dtype=np.int32)
+        got = call(x, j0, lanes, xi, cutoff * cutoff, buf, p)
+        want = []
+        for j in range(j0, j0 + lanes):
+            t0, t1, t2 = x[j, 0] - xi[0], x[j, 1] - xi[1], x[j, 2] - xi[2]
+            if t0 * t0 + t1 * t1 + t2 * t2 < cutoff * cutoff:
+                want.append(j)
+        assert got == len(want), trial
+        np.testing.assert_array_equal(buf[p:p + got], want)
+        assert np.all(buf[:p] == -1) and np.all(buf[p + got:] == -1)  # nothing else written

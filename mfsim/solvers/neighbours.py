@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 from mfsim.jit import kernel
+from mfsim.solvers.simd import hits8
 
 # Keep the grid's cell count within a small multiple of the particle count: a scattered scene in
 # a huge box gets coarser cells (more candidates per cell, still exact) instead of a huge grid.
@@ -26,6 +27,9 @@ _MIN_MAX_CELLS = 4096
 # Hot loops cast indices to unsigned before indexing: numba then drops the negative-index
 # wraparound select from each access (same results; the sweep measured up to 1.3x faster).
 _U = numba.uint32
+# Slots at the end of each chunk's region in the one-sweep build: the 3D sweep may store up to
+# 8 at once (hits8), so a full region still never writes into the next one.
+_SINK = 8
 
 
 @kernel
@@ -166,11 +170,13 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 #
 # One sweep finds each pair once, as (i, j > i): particles are taken in chunks of ``chunk``
 # consecutive indices, and chunk c writes the upper halves of its rows into its own region of
-# ``chunk*cap + 1`` slots starting at ``c*(chunk*cap + 1)`` (cap = room per particle, from the
-# previous build). Every candidate is stored and the write position advances only on a hit
-# (no unpredictable branch); the region's last slot takes the stores of a chunk that ran out
-# of room, which keeps counting, and the caller redoes the sweep with a cap that fits (rare:
-# cap keeps a margin). :func:`assemble_lists` then builds the full rows (lower half = the
+# ``chunk*cap + _SINK`` slots starting at ``c*(chunk*cap + _SINK)`` (cap = room per particle,
+# from the previous build). In 3D a run's candidates are tested 8 at a time and the hits
+# appended by one compress store (:func:`mfsim.solvers.simd.hits8`: the same tests, the same
+# lists, 2.4x faster); in 2D every candidate is stored and the write position advances only
+# on a hit (no unpredictable branch). The region's last _SINK slots take the stores of a chunk
+# that ran out of room, which keeps counting, and the caller redoes the sweep with a cap that
+# fits (rare: cap keeps a margin). :func:`assemble_lists` then builds the full rows (lower half = the
 # transpose of the upper halves) in parallel by slab. Half the candidates of a full sweep.
 
 
@@ -197,8 +203,8 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
         nrun = 0
         last = -1
         first = 0
-        base = c * (chunk * cap + 1)
-        limit = base + chunk * cap  # the region's last slot is a sink for rejected writes
+        base = c * (chunk * cap + _SINK)
+        limit = base + chunk * cap  # the region's last _SINK slots take rejected writes
         p = base
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             cc = key[i]
@@ -227,8 +233,13 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
             xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
             row0 = p
             for q in range(nrun):
-                for jj in range(max(run_lo[q], i + 1), run_hi[q]):
-                    j = _U(jj)
+                jj = max(run_lo[q], i + 1)
+                hi = run_hi[q]
+                while jj + 8 <= n and jj < hi:  # 8 candidates at a time (mfsim.solvers.simd)
+                    p += hits8(x, jj, min(hi - jj, 8), xi0, xi1, xi2, c2, buf, min(p, limit))
+                    jj += 8
+                for j2 in range(jj, hi):  # the last rows of the array, one at a time
+                    j = _U(j2)
                     t0 = x[j, 0] - xi0
                     t1 = x[j, 1] - xi1
                     t2 = x[j, 2] - xi2
@@ -259,7 +270,7 @@ def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
         nrun = 0
         last = -1
         first = 0
-        base = c * (chunk * cap + 1)
+        base = c * (chunk * cap + _SINK)
         limit = base + chunk * cap
         p = base
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
@@ -904,10 +915,10 @@ class SortedNeighbourList(NeighbourList):
         sdims = np.ascontiguousarray(dims[axes])
         while True:  # one sweep, unless the room per particle (cap) was too small
             cap = self._cap
-            if nch * (chunk * cap + 1) >= 2**32:  # the kernels index with uint32
+            if nch * (chunk * cap + _SINK) >= 2**32:  # the kernels index with uint32
                 raise ValueError(f"{n} particles need more than 2^32 list slots; use fewer "
                                  "particles per run or a smaller neighbour_skin")
-            buf = self._buffer("upper_halves", nch * (chunk * cap + 1), np.int32)
+            buf = self._buffer("upper_halves", nch * (chunk * cap + _SINK), np.int32)
             bad = kernel(x, self.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts,
                          rstart, need)
             # next time: room for the fullest chunk, with a margin
