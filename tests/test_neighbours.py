@@ -417,3 +417,35 @@ def test_hits8_appends_exactly_the_scalar_tests_hits_in_order():
         assert got == len(want), trial
         np.testing.assert_array_equal(buf[p:p + got], want)
         assert np.all(buf[:p] == -1) and np.all(buf[p + got:] == -1)  # nothing else written
+
+
+def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take():
+    """The gathered 8-lane cut (mfsim.solvers.simd) against the scalar cut's test: entries at
+    exactly h are dropped, a NaN distance is kept (the kernels skip only r2 >= h2)."""
+    import numba
+
+    from mfsim.solvers.simd import near8
+
+    @numba.njit
+    def call(x, indices, p, lanes, xi, h2, out, q):
+        return near8(x, indices, p, lanes, xi[0], xi[1], xi[2], h2, out, q)
+
+    rng = np.random.default_rng(9)
+    for trial in range(300):
+        x = rng.uniform(-1.2, 1.2, (40, 3))
+        xi = rng.uniform(-0.3, 0.3, 3)
+        x[rng.integers(0, 40)] = xi + np.array([0.0, 1.0, 0.0])  # exactly at h = 1
+        if trial % 5 == 0:
+            x[rng.integers(0, 40), 2] = np.nan
+        indices = rng.integers(0, 40, 24).astype(np.int32)
+        p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
+        out = np.full(16, -1, dtype=np.int32)
+        got = call(x, indices, p, lanes, xi, 1.0, out, q)
+        want = []
+        for j in indices[p:p + lanes]:
+            t0, t1, t2 = x[j, 0] - xi[0], x[j, 1] - xi[1], x[j, 2] - xi[2]
+            if not (t0 * t0 + t1 * t1 + t2 * t2 >= 1.0):
+                want.append(j)
+        assert got == len(want), trial
+        np.testing.assert_array_equal(out[q:q + got], want)
+        assert np.all(out[:q] == -1) and np.all(out[q + got:] == -1)

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from mfsim.jit import kernel
-from mfsim.solvers.simd import hits8
+from mfsim.solvers.simd import hits8, near8
 
 # Keep the grid's cell count within a small multiple of the particle count: a scattered scene in
 # a huge box gets coarser cells (more candidates per cell, still exact) instead of a huge grid.
@@ -434,12 +434,18 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
     """
     n, d = x.shape
     h2 = h * h
+    m = indices.shape[0]
     ends[0] = 0
     for i in numba.prange(n):
         q = upper[i]
         if d == 3:
             xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-            for p in range(upper[i], offsets[i + 1]):
+            p0 = upper[i]
+            e = offsets[i + 1]
+            while p0 < e and p0 + 8 <= m:  # 8 entries at a time (mfsim.solvers.simd)
+                q += near8(x, indices, p0, min(e - p0, 8), xi0, xi1, xi2, h2, out, q)
+                p0 += 8
+            for p in range(p0, e):  # the array's last entries, one at a time
                 j = indices[p]
                 ju = _U(j)
                 t0 = x[ju, 0] - xi0

@@ -1,16 +1,17 @@
-"""Explicit 8-lane vector code for the neighbour sweep, written as LLVM IR (numba intrinsic).
+"""Explicit 8-lane vector code for the neighbour lists, written as LLVM IR (numba intrinsics).
 
-LLVM does not vectorize the sweep's candidate loop by itself: each hit is appended to the
-row (a compress), and the runs of candidates are short (about 6 particles). :func:`hits8`
-tests 8 consecutive candidates at once and appends the hits with one masked compress store;
-LLVM lowers the 8-lane vectors to what the CPU has (one AVX-512 register, two AVX2 ones, or
-scalar code where there is no vector unit), so the kernels stay portable.
+LLVM does not vectorize the list-building loops by itself: each hit is appended to a row (a
+compress), and the loops are short (about 6 candidates a run in the sweep, 18 entries an upper
+row in the cut). :func:`hits8` (the sweep: 8 consecutive candidates) and :func:`near8` (the
+cut to h: 8 listed entries, gathered) test 8 at once and append the hits with one masked
+compress store. LLVM lowers the 8-lane vectors to what the CPU has (one AVX-512 register, two
+AVX2 ones, or scalar code where there is no vector unit), so the kernels stay portable.
 
 Results are the scalar code's, bit for bit: the same IEEE operations in the same order per
-lane (``((t0*t0) + (t1*t1)) + (t2*t2) < c2``, no fast-math flags, so no FMA contraction), and
-the compress store keeps the hits in ascending order. On three_fluids at 89k (2 threads, same
-input, same lists) the 3D sweep ran 7.1 against 16.7 ms (median of 20), 2.4x; at 963k 86
-against 147 ms.
+lane (``((t0*t0) + (t1*t1)) + (t2*t2)``, no fast-math flags, so no FMA contraction), the same
+comparison, and the compress store keeps the hits in order. On three_fluids at 89k (2 threads,
+same input, same lists, medians): the 3D sweep 7.1 against 16.7 ms (at 963k 86 against 147),
+the cut 1.32 against 2.45 ms.
 """
 
 from __future__ import annotations
@@ -78,6 +79,65 @@ def hits8(typingctx, x, j0, lanes, xi0, xi1, xi2, c2, buf, p):
         j = builder.add(_splat(builder, builder.trunc(j0v, _I32), _V8I32), lane)
         dest = builder.gep(bary.data, [pv], inbounds=True)
         mod = builder.module
+        store = cgutils.get_or_insert_function(
+            mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _V8I1]),
+            "llvm.masked.compressstore.v8i32")
+        builder.call(store, [j, dest, keep])
+        popcount = cgutils.get_or_insert_function(mod, ir.FunctionType(_I8, [_I8]),
+                                                  "llvm.ctpop.i8")
+        return builder.zext(builder.call(popcount, [builder.bitcast(keep, _I8)]), _I64)
+
+    return sig, codegen
+
+
+_V8I64 = ir.VectorType(_I64, 8)
+
+
+@intrinsic
+def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
+    """Append to ``out[q:]`` the j of ``indices[p : p + lanes]`` with
+    ``not (|x_j - x_i|^2 >= h2)`` (the pair kernels' skip, negated), in order; return how many.
+
+    x (n, 3) C-contiguous float64; indices, out int32 with ``p + 8 <= len(indices)`` (the 8
+    indices are read as one block; the lanes past ``lanes`` are not gathered nor kept); at most
+    the 8 slots of out from q are written (the hits, then nothing).
+    """
+    if not (isinstance(x, types.Array) and x.ndim == 2 and x.layout == "C"
+            and x.dtype == types.float64 and all(
+                isinstance(a, types.Array) and a.ndim == 1 and a.dtype == types.int32
+                for a in (indices, out))):
+        return None
+    sig = types.int64(x, indices, types.int64, types.int64, types.float64, types.float64,
+                      types.float64, types.float64, out, types.int64)
+
+    def codegen(context, builder, signature, args):
+        xa, ia, pv, lanes_v, a0, a1, a2, h2v, oa, qv = args
+        xary = context.make_array(signature.args[0])(context, builder, xa)
+        iary = context.make_array(signature.args[1])(context, builder, ia)
+        oary = context.make_array(signature.args[8])(context, builder, oa)
+        src = builder.gep(iary.data, [pv], inbounds=True)
+        j = builder.load(builder.bitcast(src, _V8I32.as_pointer()), align=4)
+        lane = ir.Constant(_V8I32, list(range(8)))
+        live = builder.icmp_signed("<", lane, _splat(builder, builder.trunc(lanes_v, _I32),
+                                                     _V8I32))
+        # addresses of x[j, c]: data + 8 (3 j + c), as a vector of pointers for the gathers
+        row = builder.mul(builder.zext(j, _V8I64), _splat(builder, ir.Constant(_I64, 24),
+                                                          _V8I64))
+        addr = builder.add(_splat(builder, builder.ptrtoint(xary.data, _I64), _V8I64), row)
+        mod = builder.module
+        vptr = ir.VectorType(xary.data.type, 8)
+        gather = cgutils.get_or_insert_function(
+            mod, ir.FunctionType(_V8D, [vptr, _I32, _V8I1, _V8D]), "llvm.masked.gather.v8f64.v8p0")
+        t = []
+        for c, xi in enumerate((a0, a1, a2)):
+            at = builder.add(addr, _splat(builder, ir.Constant(_I64, 8 * c), _V8I64))
+            comp = builder.call(gather, [builder.inttoptr(at, vptr), ir.Constant(_I32, 8), live,
+                                         ir.Constant(_V8D, ir.Undefined)])
+            t.append(builder.fsub(comp, _splat(builder, xi, _V8D)))
+        r2 = builder.fadd(builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])),
+                          builder.fmul(t[2], t[2]))
+        keep = builder.and_(builder.fcmp_unordered("<", r2, _splat(builder, h2v, _V8D)), live)
+        dest = builder.gep(oary.data, [qv], inbounds=True)
         store = cgutils.get_or_insert_function(
             mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _V8I1]),
             "llvm.masked.compressstore.v8i32")
