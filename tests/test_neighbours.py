@@ -406,6 +406,8 @@ def test_hits8_appends_exactly_the_scalar_tests_hits_in_order():
         x = rng.uniform(-1.5, 1.5, (24, 3))
         xi = rng.uniform(-0.5, 0.5, 3)
         x[rng.integers(0, 24)] = xi + np.array([cutoff, 0.0, 0.0])  # exactly at the cutoff
+        if trial % 5 == 0:
+            x[rng.integers(0, 24), 1] = np.nan  # never a hit (the scalar r2 < c2 is False)
         j0, lanes, p = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
         buf = np.full(16, -1, dtype=np.int32)
         got = call(x, j0, lanes, xi, cutoff * cutoff, buf, p)
@@ -449,3 +451,30 @@ def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take():
         assert got == len(want), trial
         np.testing.assert_array_equal(out[q:q + got], want)
         assert np.all(out[:q] == -1) and np.all(out[q + got:] == -1)
+
+
+
+def test_sweep_regions_never_write_past_their_sink():
+    """A sweep with too little room per particle (cap 1) overflows every chunk: it must report
+    them all and write nothing past the last region's _SINK slots (hits8 stores 8 at once)."""
+    from mfsim.solvers import neighbours as N
+
+    rng = np.random.default_rng(10)
+    x = rng.uniform(0.0, 3.0, (700, 3))
+    nb = N.SortedNeighbourList(1.0, 0.1)
+    nb.refresh(x)  # sorts x in place; the grid of that build
+    start, sdims, lo, axes = nb._grid
+    n, chunk, cap = len(x), 64, 1
+    nch = (n + chunk - 1) // chunk
+    r = nb.cells_per_cutoff
+    reach = N.run_reach(3, r, nb.cell, nb.cutoff)
+    key = np.empty(n, dtype=np.int64)
+    N.cell_sort(x, lo, nb.cell, sdims[np.argsort(axes)], axes, np.empty(n, np.int64), key,
+                np.empty_like(start), np.empty(n, np.int64))
+    size = nch * (chunk * cap + N._SINK)
+    buf = np.full(size + 64, -5, dtype=np.int32)
+    counts, rstart, need = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(nch, np.int64)
+    bad = N.sorted_upper_3d(x, nb.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts,
+                            rstart, need)
+    assert bad == nch and np.all(need > chunk * cap)
+    assert np.all(buf[size:] == -5)

@@ -208,3 +208,10 @@ def test_state_check_finds_the_first_bad_and_outside_particle_and_the_fastest():
     assert (bad, out, fastest) == (3900, 2600, 1234)
     s = (v**2).sum(axis=1)
     assert ke == pytest.approx(0.5 * np.nansum(s), rel=1e-12)
+    v[4800] = v[1234]  # the same top speed later on: the first keeps it
+    v[1900, 1] = np.inf  # non-finite in an earlier block, twice in one block
+    v[1910, 0] = np.nan
+    x[700, 0] = 2.0  # outside, earlier still
+    x[710, 0] = -1.0
+    ke, bad, out, vmax2, fastest = state_check(x, v, lo, hi)
+    assert (bad, out, fastest) == (1900, 700, 1234)

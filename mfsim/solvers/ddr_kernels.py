@@ -502,7 +502,9 @@ def state_check(x, v, lo, hi):
     kinetic energy sum 0.5 |v|^2 (unit particle mass); the first particle index with a
     non-finite position or velocity, and the first outside [lo, hi] (-1 for none); the largest
     |v|^2 and the (first) particle that has it. In parallel over 64 fixed blocks of particles,
-    combined in block order, so the result does not depend on the thread count.
+    combined in block order, so the result does not depend on the thread count (the indices
+    and the maximum are those of a serial loop; the energy is summed by block, which changes
+    its last bits, not the guards' verdicts).
     """
     n, d = x.shape
     nb = 64

@@ -188,7 +188,7 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
     dims (3,): cells per sorted axis (axis 2 fastest); reach (2r+1, 2r+1): how many cells
     along the fastest axis the run at offset (a0, a1) spans each way (-1: none; see
     :func:`run_reach`). Fills counts (n,) row lengths, rstart (n,) where each row starts in
-    buf, need (nchunks,) each chunk's total; rows of chunk c start at c*(chunk*cap + 1) in buf.
+    buf, need (nchunks,) each chunk's total; rows of chunk c start at c*(chunk*cap + _SINK) in buf.
     Returns the number of chunks that did not fit. Consecutive particles of one cell share its
     runs (worked out once per cell; empty runs dropped); a run is clipped to j > i.
     """
@@ -430,7 +430,9 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
     test (so they take exactly the pairs they took from the full rows), written to
     ``out[upper[i]:ends[i+1]]``: out is like indices, ends (n+1,) with ends[0] = 0, so that
     (ends, out, upper) is a list the impulse kernels take in place of (offsets, indices,
-    upper). In parallel by row; branch-free (every entry stored, the end advanced on a hit).
+    upper). In parallel by row; in 3D 8 entries at a time, the hits appended by one compress
+    store (:func:`mfsim.solvers.simd.near8`), else branch-free (every entry stored, the end
+    advanced on a hit).
     """
     n, d = x.shape
     h2 = h * h

@@ -12,6 +12,11 @@ lane (``((t0*t0) + (t1*t1)) + (t2*t2)``, no fast-math flags, so no FMA contracti
 comparison, and the compress store keeps the hits in order. On three_fluids at 89k (2 threads,
 same input, same lists, medians): the 3D sweep 7.1 against 16.7 ms (at 963k 86 against 147),
 the cut 1.32 against 2.45 ms.
+
+Numba caches the kernels that call these per *their* source file (neighbours.py): after
+editing this module, clear the ``__pycache__`` ``*.nbi``/``*.nbc`` files or use a fresh
+``NUMBA_CACHE_DIR``, or the old compiled code loads. The intrinsic names are LLVM's spelling
+with opaque pointers (``v8p0``), which the llvmlite of numba 0.68 (LLVM 22) uses.
 """
 
 from __future__ import annotations
@@ -51,7 +56,7 @@ def hits8(typingctx, x, j0, lanes, xi0, xi1, xi2, c2, buf, p):
     """
     if not (isinstance(x, types.Array) and x.ndim == 2 and x.layout == "C"
             and x.dtype == types.float64 and isinstance(buf, types.Array) and buf.ndim == 1
-            and buf.dtype == types.int32):
+            and buf.layout == "C" and buf.dtype == types.int32):
         return None
     sig = types.int64(x, types.int64, types.int64, types.float64, types.float64,
                       types.float64, types.float64, buf, types.int64)
@@ -104,8 +109,8 @@ def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
     """
     if not (isinstance(x, types.Array) and x.ndim == 2 and x.layout == "C"
             and x.dtype == types.float64 and all(
-                isinstance(a, types.Array) and a.ndim == 1 and a.dtype == types.int32
-                for a in (indices, out))):
+                isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C"
+                and a.dtype == types.int32 for a in (indices, out))):
         return None
     sig = types.int64(x, indices, types.int64, types.int64, types.float64, types.float64,
                       types.float64, types.float64, out, types.int64)
@@ -132,7 +137,7 @@ def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
         for c, xi in enumerate((a0, a1, a2)):
             at = builder.add(addr, _splat(builder, ir.Constant(_I64, 8 * c), _V8I64))
             comp = builder.call(gather, [builder.inttoptr(at, vptr), ir.Constant(_I32, 8), live,
-                                         ir.Constant(_V8D, ir.Undefined)])
+                                         ir.Constant(_V8D, None)])  # dead lanes: 0.0
             t.append(builder.fsub(comp, _splat(builder, xi, _V8D)))
         r2 = builder.fadd(builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])),
                           builder.fmul(t[2], t[2]))
