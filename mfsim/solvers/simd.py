@@ -35,6 +35,7 @@ _V8D = ir.VectorType(_DBL, 8)
 _V24D = ir.VectorType(_DBL, 24)
 _V8I32 = ir.VectorType(_I32, 8)
 _V8I1 = ir.VectorType(_I1, 8)
+_V8I64 = ir.VectorType(_I64, 8)
 
 
 def _splat(builder, value, vty):
@@ -43,6 +44,31 @@ def _splat(builder, value, vty):
     one = builder.insert_element(undef, value, ir.Constant(_I32, 0))
     return builder.shuffle_vector(one, undef,
                                   ir.Constant(ir.VectorType(_I32, vty.count), [0] * vty.count))
+
+
+def _r2(builder, comps, xi):
+    """|x_j - x_i|^2 per lane, in the scalar code's order: ((t0*t0) + (t1*t1)) + (t2*t2)."""
+    t = [builder.fsub(c, _splat(builder, v, _V8D)) for c, v in zip(comps, xi)]
+    return builder.fadd(builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])),
+                        builder.fmul(t[2], t[2]))
+
+
+def _live(builder, lanes):
+    """Lanes 0 .. lanes-1 of 8 (lanes: i64, 0..8)."""
+    lane = ir.Constant(_V8I32, list(range(8)))
+    return builder.icmp_signed("<", lane, _splat(builder, builder.trunc(lanes, _I32), _V8I32))
+
+
+def _append(builder, j, dest, keep):
+    """Store the lanes of j (<8 x i32>) where keep, packed and in order, from dest; return
+    how many (i64)."""
+    mod = builder.module
+    store = cgutils.get_or_insert_function(
+        mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _V8I1]),
+        "llvm.masked.compressstore.v8i32")
+    builder.call(store, [j, dest, keep])
+    popcount = cgutils.get_or_insert_function(mod, ir.FunctionType(_I8, [_I8]), "llvm.ctpop.i8")
+    return builder.zext(builder.call(popcount, [builder.bitcast(keep, _I8)]), _I64)
 
 
 @intrinsic
@@ -69,33 +95,18 @@ def hits8(typingctx, x, j0, lanes, xi0, xi1, xi2, c2, buf, p):
         row = builder.gep(xary.data, [builder.mul(j0v, ir.Constant(_I64, 3))], inbounds=True)
         block = builder.load(builder.bitcast(row, _V24D.as_pointer()), align=8)
         undef = ir.Constant(_V24D, ir.Undefined)
-        t = []
-        for c, xi in enumerate((a0, a1, a2)):
-            comp = builder.shuffle_vector(block, undef,
-                                          ir.Constant(_V8I32, [3 * k + c for k in range(8)]))
-            t.append(builder.fsub(comp, _splat(builder, xi, _V8D)))
-        r2 = builder.fadd(builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])),
-                          builder.fmul(t[2], t[2]))
-        hit = builder.fcmp_ordered("<", r2, _splat(builder, c2v, _V8D))
-        lane = ir.Constant(_V8I32, list(range(8)))
-        live = builder.icmp_signed("<", lane, _splat(builder, builder.trunc(lanes_v, _I32),
-                                                     _V8I32))
-        keep = builder.and_(hit, live)
-        j = builder.add(_splat(builder, builder.trunc(j0v, _I32), _V8I32), lane)
+        comps = [builder.shuffle_vector(block, undef,
+                                        ir.Constant(_V8I32, [3 * k + c for k in range(8)]))
+                 for c in range(3)]
+        hit = builder.fcmp_ordered("<", _r2(builder, comps, (a0, a1, a2)),
+                                   _splat(builder, c2v, _V8D))
+        j = builder.add(_splat(builder, builder.trunc(j0v, _I32), _V8I32),
+                        ir.Constant(_V8I32, list(range(8))))
         dest = builder.gep(bary.data, [pv], inbounds=True)
-        mod = builder.module
-        store = cgutils.get_or_insert_function(
-            mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _V8I1]),
-            "llvm.masked.compressstore.v8i32")
-        builder.call(store, [j, dest, keep])
-        popcount = cgutils.get_or_insert_function(mod, ir.FunctionType(_I8, [_I8]),
-                                                  "llvm.ctpop.i8")
-        return builder.zext(builder.call(popcount, [builder.bitcast(keep, _I8)]), _I64)
+        return _append(builder, j, dest, builder.and_(hit, _live(builder, lanes_v)))
 
     return sig, codegen
 
-
-_V8I64 = ir.VectorType(_I64, 8)
 
 
 @intrinsic
@@ -122,33 +133,24 @@ def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
         oary = context.make_array(signature.args[8])(context, builder, oa)
         src = builder.gep(iary.data, [pv], inbounds=True)
         j = builder.load(builder.bitcast(src, _V8I32.as_pointer()), align=4)
-        lane = ir.Constant(_V8I32, list(range(8)))
-        live = builder.icmp_signed("<", lane, _splat(builder, builder.trunc(lanes_v, _I32),
-                                                     _V8I32))
+        live = _live(builder, lanes_v)
         # addresses of x[j, c]: data + 8 (3 j + c), as a vector of pointers for the gathers
         row = builder.mul(builder.zext(j, _V8I64), _splat(builder, ir.Constant(_I64, 24),
                                                           _V8I64))
         addr = builder.add(_splat(builder, builder.ptrtoint(xary.data, _I64), _V8I64), row)
-        mod = builder.module
         vptr = ir.VectorType(xary.data.type, 8)
         gather = cgutils.get_or_insert_function(
-            mod, ir.FunctionType(_V8D, [vptr, _I32, _V8I1, _V8D]), "llvm.masked.gather.v8f64.v8p0")
-        t = []
-        for c, xi in enumerate((a0, a1, a2)):
+            builder.module, ir.FunctionType(_V8D, [vptr, _I32, _V8I1, _V8D]),
+            "llvm.masked.gather.v8f64.v8p0")
+        comps = []
+        for c in range(3):
             at = builder.add(addr, _splat(builder, ir.Constant(_I64, 8 * c), _V8I64))
-            comp = builder.call(gather, [builder.inttoptr(at, vptr), ir.Constant(_I32, 8), live,
-                                         ir.Constant(_V8D, None)])  # dead lanes: 0.0
-            t.append(builder.fsub(comp, _splat(builder, xi, _V8D)))
-        r2 = builder.fadd(builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])),
-                          builder.fmul(t[2], t[2]))
-        keep = builder.and_(builder.fcmp_unordered("<", r2, _splat(builder, h2v, _V8D)), live)
+            comps.append(builder.call(gather, [builder.inttoptr(at, vptr), ir.Constant(_I32, 8),
+                                               live, ir.Constant(_V8D, None)]))  # dead: 0.0
+        # the kernels skip r2 >= h2: keep "not (r2 >= h2)", i.e. unordered or less
+        keep = builder.fcmp_unordered("<", _r2(builder, comps, (a0, a1, a2)),
+                                      _splat(builder, h2v, _V8D))
         dest = builder.gep(oary.data, [qv], inbounds=True)
-        store = cgutils.get_or_insert_function(
-            mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _V8I1]),
-            "llvm.masked.compressstore.v8i32")
-        builder.call(store, [j, dest, keep])
-        popcount = cgutils.get_or_insert_function(mod, ir.FunctionType(_I8, [_I8]),
-                                                  "llvm.ctpop.i8")
-        return builder.zext(builder.call(popcount, [builder.bitcast(keep, _I8)]), _I64)
+        return _append(builder, j, dest, builder.and_(keep, live))
 
     return sig, codegen
