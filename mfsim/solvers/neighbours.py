@@ -176,8 +176,9 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 # lists, 2.4x faster); in 2D every candidate is stored and the write position advances only
 # on a hit (no unpredictable branch). The region's last _SINK slots take the stores of a chunk
 # that ran out of room, which keeps counting, and the caller redoes the sweep with a cap that
-# fits (rare: cap keeps a margin). :func:`assemble_lists` then builds the full rows (lower half = the
-# transpose of the upper halves) in parallel by slab. Half the candidates of a full sweep.
+# fits (rare: cap keeps a margin). :func:`assemble_lists` then builds the full rows (lower
+# half = the transpose of the upper halves) in parallel by slab. Half the candidates of a full
+# sweep.
 
 
 @kernel(parallel=True)

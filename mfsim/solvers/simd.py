@@ -108,7 +108,6 @@ def hits8(typingctx, x, j0, lanes, xi0, xi1, xi2, c2, buf, p):
     return sig, codegen
 
 
-
 @intrinsic
 def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
     """Append to ``out[q:]`` the j of ``indices[p : p + lanes]`` with
