@@ -88,3 +88,33 @@ def test_slab_drivers_equal_the_generic_ones():
         getattr(K, name + "_slabs")(a, *args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         getattr(K3, name + "_slabs")(b, *args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_two_slab_viscosity_equals_one_slab_after_the_other():
+    """The interleaved viscosity kernels (two slabs of one parity at once, for the two
+    independent chains) give exactly the two ranges run one after the other, whichever range
+    is the longer; and the slab drivers, which pair a task's slabs, equal the generic ones
+    with one task (two pairs a parity), two (a pair) and three (a pair or a slab alone)."""
+    from mfsim.solvers.neighbours import slab_schedule
+    x, v, labels, nb = scene(4, n=2400, sorted_lists=True, extent=(24.0, 3.0, 3.0))
+    s = nb.slabs
+    assert len(s) - 1 == 8
+    f = FLUIDS
+    calls = [("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
+             ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05))]
+    lists = (nb.offsets, nb.indices, nb.upper)
+    for name, args in calls:
+        for ka, kb in ((0, 2), (2, 0), (1, 3), (4, 2)):
+            a, b = v.copy(), v.copy()
+            getattr(K3, name)(x, a, *args, *lists, s[ka], s[ka + 1])
+            getattr(K3, name)(x, a, *args, *lists, s[kb], s[kb + 1])
+            getattr(K3, name + "_two")(x, b, *args, *lists, s[ka], s[ka + 1], s[kb], s[kb + 1])
+            assert np.abs(a - v).max() > 1e-3, name
+            np.testing.assert_array_equal(a, b, err_msg=f"{name} {ka} {kb}")
+        work = np.diff(nb.offsets[s])
+        for tasks in (1, 2, 3):
+            sched = slab_schedule(work, tasks)
+            a, b = v.copy(), v.copy()
+            getattr(K, name + "_slabs")(x, a, *args, *lists, s, sched)
+            getattr(K3, name + "_slabs")(x, b, *args, *lists, s, sched)
+            np.testing.assert_array_equal(a, b, err_msg=f"{name} tasks={tasks}")

@@ -97,6 +97,67 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
+# Viscosity's chain: each pair's u reads v_i as the last pair left it, and v_i's update needs
+# u, so a row is one chain of dependent arithmetic (about 40 cycles a pair), and one row after
+# another. Two slabs of one parity share no particle and no neighbour, so a task that runs
+# two of them runs them interleaved, a row of each at once, two pairs at a time: two
+# independent chains, the same operations on each particle in the same order (bit-identical
+# to running one slab and then the other). On three_fluids at 89k (2 threads, 2 slabs a
+# task, same input): 7.5 against 9.4 ms (median of 25). The interface pass and relaxation
+# have no such chain (their sums do not feed back into a pair) and gained nothing from it.
+@kernel(inline="always")
+def _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt, j, li, xi0, xi1, xi2, vi0,
+                    vi1, vi2):
+    """One pair (i, j) of eqs. (7)-(8) (i < j): v_j changes in memory, v_i's new components
+    are returned. j unsigned; a pair beyond h or coincident changes nothing."""
+    t0 = x[j, 0] - xi0
+    t1 = x[j, 1] - xi1
+    t2 = x[j, 2] - xi2
+    r2 = t0 * t0 + t1 * t1 + t2 * t2
+    if r2 >= h2:
+        return vi0, vi1, vi2
+    r = math.sqrt(r2)
+    if r < rmin:
+        return vi0, vi1, vi2
+    vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
+    ir = 1.0 / r
+    c = 0.5 * dt * (1.0 - r / h) * ir  # off the chain through v_i
+    # receding pairs (u <= 0) get u = 0, so mag = 0: no branch on u
+    u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
+    lj = labels[j]
+    sa = 0.5 * (alpha[li] + alpha[lj])
+    sb = 0.5 * (beta[li] + beta[lj])
+    mag = c * (sa + sb * u) * u
+    v[j, 0] = vj0 + mag * t0
+    v[j, 1] = vj1 + mag * t1
+    v[j, 2] = vj2 + mag * t2
+    return vi0 - mag * t0, vi1 - mag * t1, vi2 - mag * t2
+
+
+@kernel(inline="always")
+def _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt, j, xi0, xi1, xi2, vi0, vi1,
+                           vi2):
+    """:func:`_viscosity_pair` with one fluid's alpha and beta (Clavet 2005 Algorithm 5)."""
+    t0 = x[j, 0] - xi0
+    t1 = x[j, 1] - xi1
+    t2 = x[j, 2] - xi2
+    r2 = t0 * t0 + t1 * t1 + t2 * t2
+    if r2 >= h2:
+        return vi0, vi1, vi2
+    r = math.sqrt(r2)
+    if r < rmin:
+        return vi0, vi1, vi2
+    vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
+    ir = 1.0 / r
+    c = 0.5 * dt * (1.0 - r / h) * ir
+    u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
+    mag = c * (alpha + beta * u) * u
+    v[j, 0] = vj0 + mag * t0
+    v[j, 1] = vj1 + mag * t1
+    v[j, 2] = vj2 + mag * t2
+    return vi0 - mag * t0, vi1 - mag * t1, vi2 - mag * t2
+
+
 @kernel
 def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, i0, i1):
     """Per-fluid viscosity, Sakamoto eqs. (7)-(8), 3D."""
@@ -107,32 +168,49 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
         for p in range(upper[i], offsets[i + 1]):
-            j = _U(indices[p])
-            t0 = x[j, 0] - xi0
-            t1 = x[j, 1] - xi1
-            t2 = x[j, 2] - xi2
-            r2 = t0 * t0 + t1 * t1 + t2 * t2
-            if r2 >= h2:
-                continue
-            r = math.sqrt(r2)
-            if r < rmin:
-                continue
-            vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
-            ir = 1.0 / r
-            c = 0.5 * dt * (1.0 - r / h) * ir  # off the chain through v_i
-            # receding pairs (u <= 0) get u = 0, so mag = 0: no branch on u
-            u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
-            lj = labels[j]
-            sa = 0.5 * (alpha[li] + alpha[lj])
-            sb = 0.5 * (beta[li] + beta[lj])
-            mag = c * (sa + sb * u) * u
-            vi0 -= mag * t0
-            vi1 -= mag * t1
-            vi2 -= mag * t2
-            v[j, 0] = vj0 + mag * t0
-            v[j, 1] = vj1 + mag * t1
-            v[j, 2] = vj2 + mag * t2
+            vi0, vi1, vi2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
+                                            _U(indices[p]), li, xi0, xi1, xi2, vi0, vi1, vi2)
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@kernel
+def viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, a0, a1,
+                           b0, b1):
+    """:func:`viscosity_impulses` over rows [a0, a1) and [b0, b1), which must share no
+    particle and no neighbour (two slabs of one parity), interleaved: the k-th row of each at
+    once, their pairs two at a time, the longer row's rest and then the longer range's rest
+    alone. Bit-identical to the two ranges one after the other."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    ia, ib = a0, b0
+    while ia < a1 and ib < b1:
+        la, lb = labels[ia], labels[ib]
+        xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
+        xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
+        va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
+        vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
+        pa, ea = upper[ia], offsets[ia + 1]
+        pb, eb = upper[ib], offsets[ib + 1]
+        m = min(ea - pa, eb - pb)
+        for q in range(m):
+            va0, va1, va2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
+                                            _U(indices[pa + q]), la, xa0, xa1, xa2, va0, va1,
+                                            va2)
+            vb0, vb1, vb2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
+                                            _U(indices[pb + q]), lb, xb0, xb1, xb2, vb0, vb1,
+                                            vb2)
+        for p in range(pa + m, ea):
+            va0, va1, va2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
+                                            _U(indices[p]), la, xa0, xa1, xa2, va0, va1, va2)
+        for p in range(pb + m, eb):
+            vb0, vb1, vb2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
+                                            _U(indices[p]), lb, xb0, xb1, xb2, vb0, vb1, vb2)
+        v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
+        v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
+        ia += 1
+        ib += 1
+    viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ia, a1)
+    viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ib, b1)
 
 
 @kernel
@@ -144,28 +222,49 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
         for p in range(upper[i], offsets[i + 1]):
-            j = _U(indices[p])
-            t0 = x[j, 0] - xi0
-            t1 = x[j, 1] - xi1
-            t2 = x[j, 2] - xi2
-            r2 = t0 * t0 + t1 * t1 + t2 * t2
-            if r2 >= h2:
-                continue
-            r = math.sqrt(r2)
-            if r < rmin:
-                continue
-            vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
-            ir = 1.0 / r
-            c = 0.5 * dt * (1.0 - r / h) * ir
-            u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
-            mag = c * (alpha + beta * u) * u
-            vi0 -= mag * t0
-            vi1 -= mag * t1
-            vi2 -= mag * t2
-            v[j, 0] = vj0 + mag * t0
-            v[j, 1] = vj1 + mag * t1
-            v[j, 2] = vj2 + mag * t2
+            vi0, vi1, vi2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
+                                                   _U(indices[p]), xi0, xi1, xi2, vi0, vi1,
+                                                   vi2)
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@kernel
+def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, upper, a0, a1,
+                                  b0, b1):
+    """:func:`viscosity_impulses_single` over two independent ranges, interleaved as in
+    :func:`viscosity_impulses_two`."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    ia, ib = a0, b0
+    while ia < a1 and ib < b1:
+        xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
+        xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
+        va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
+        vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
+        pa, ea = upper[ia], offsets[ia + 1]
+        pb, eb = upper[ib], offsets[ib + 1]
+        m = min(ea - pa, eb - pb)
+        for q in range(m):
+            va0, va1, va2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
+                                                   _U(indices[pa + q]), xa0, xa1, xa2, va0,
+                                                   va1, va2)
+            vb0, vb1, vb2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
+                                                   _U(indices[pb + q]), xb0, xb1, xb2, vb0,
+                                                   vb1, vb2)
+        for p in range(pa + m, ea):
+            va0, va1, va2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
+                                                   _U(indices[p]), xa0, xa1, xa2, va0, va1,
+                                                   va2)
+        for p in range(pb + m, eb):
+            vb0, vb1, vb2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
+                                                   _U(indices[p]), xb0, xb1, xb2, vb0, vb1,
+                                                   vb2)
+        v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
+        v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
+        ia += 1
+        ib += 1
+    viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ia, a1)
+    viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ib, b1)
 
 
 # ----------------------------------------------------------------- relaxation
@@ -293,30 +392,46 @@ def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, task
                 cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1])
 
 
+# Viscosity: a task's slabs two at a time, interleaved (see viscosity_impulses_two); an odd
+# one alone.
 @kernel(parallel=True)
 def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs,
                              tasks):
+    width = tasks.shape[2]
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
-            for q in range(tasks.shape[2]):
+            for q in range(0, width, 2):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper,
-                                   slabs[s], slabs[s + 1])
+                s2 = tasks[parity, g, q + 1] if q + 1 < width else -1
+                if s2 < 0:
+                    viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices,
+                                       upper, slabs[s], slabs[s + 1])
+                else:
+                    viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices,
+                                           upper, slabs[s], slabs[s + 1], slabs[s2],
+                                           slabs[s2 + 1])
 
 
 @kernel(parallel=True)
 def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs,
                                     tasks):
+    width = tasks.shape[2]
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
-            for q in range(tasks.shape[2]):
+            for q in range(0, width, 2):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
-                                          slabs[s], slabs[s + 1])
+                s2 = tasks[parity, g, q + 1] if q + 1 < width else -1
+                if s2 < 0:
+                    viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
+                                              slabs[s], slabs[s + 1])
+                else:
+                    viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices,
+                                                  upper, slabs[s], slabs[s + 1], slabs[s2],
+                                                  slabs[s2 + 1])
 
 
 @kernel(parallel=True)
