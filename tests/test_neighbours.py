@@ -366,9 +366,18 @@ def test_permute_state_permutes_every_array_like_fancy_indexing():
     v, xp = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
     labels, ids = rng.integers(0, 3, n).astype(np.int32), np.arange(n, dtype=np.int64)
     want = [a[perm].copy() for a in (v, xp, labels, ids)]
+    v0 = v.copy()
     permute_state(perm, v, xp, labels, ids, np.empty_like(v), np.empty_like(xp),
-                  np.empty_like(labels), np.empty_like(ids))
+                  np.empty_like(labels), np.empty_like(ids), True)
     for got, w in zip((v, xp, labels, ids), want):
+        np.testing.assert_array_equal(got, w)
+    # with_v False: v (dead before relaxation) stays as it is, the rest is permuted again
+    want = [a[perm].copy() for a in (xp, labels, ids)]
+    v1 = v0.copy()
+    permute_state(perm, v0, xp, labels, ids, np.empty_like(v), np.empty_like(xp),
+                  np.empty_like(labels), np.empty_like(ids), False)
+    np.testing.assert_array_equal(v0, v1)
+    for got, w in zip((xp, labels, ids), want):
         np.testing.assert_array_equal(got, w)
 
 
@@ -380,7 +389,13 @@ def test_displacements_and_movers_match_numpy():
         x_ref = rng.normal(size=(n, 3))
         x = x_ref + rng.normal(0.0, 0.05, (n, 3))
         out, movers = np.empty(n), np.full(n, -7, dtype=np.int64)
-        m, k = displacements_sq(x, x_ref, out, 0.08**2, movers)
+        lo, hi = np.full(3, 9.0), np.full(3, 9.0)
+        m, k = displacements_sq(x, x_ref, out, 0.08**2, movers, lo, hi)
+        if n:  # the bounds, as bounds() gives them
+            np.testing.assert_array_equal(lo, x.min(axis=0))
+            np.testing.assert_array_equal(hi, x.max(axis=0))
+        else:
+            assert np.all(lo == 9.0) and np.all(hi == 9.0)
         d2 = ((x - x_ref) ** 2).sum(axis=1)
         np.testing.assert_allclose(out, d2, rtol=1e-15)
         assert m == (d2.max() if n else 0.0)

@@ -100,19 +100,20 @@ class DDRSolver(PlanSolver):
         self.plan: list[Pass] = self._make_plan()
 
     # -- neighbours and particle order --------------------------------------------------
-    def _refresh(self, patch: bool = False, near: bool = False) -> None:
+    def _refresh(self, patch: bool = False, near: bool = False, v_live: bool = True) -> None:
         """Rebuild the lists if needed; in parallel order also re-sort the particles. With
         ``patch`` (before the impulse passes) a few movers get their missing pairs instead of
         a rebuild (:meth:`SortedNeighbourList.refresh`); with ``near`` the upper halves are
         then cut to the pairs within h, which the impulse passes take
-        (:meth:`NeighbourList.cut_near`: they move no particle, so these pairs hold for them)."""
+        (:meth:`NeighbourList.cut_near`: they move no particle, so these pairs hold for them).
+        ``v_live`` False: v is not re-sorted (before relaxation: step 6 overwrites it)."""
         nb, na = self.neighbours, self.n_active
         if isinstance(nb, SortedNeighbourList):
             perm = nb.refresh(self.x[:na], patch=patch)  # permutes x itself
             if perm is not None:
                 permute_state(perm, self.v[:na], self.x_prev[:na], self.labels[:na],
                               self.ids[:na], self._tmp_rows[:na], self._tmp_rows2[:na],
-                              self._tmp_labels[:na], self._tmp_ints[:na])
+                              self._tmp_labels[:na], self._tmp_ints[:na], v_live)
         else:
             nb.refresh(self.x[:na])
         if near:
@@ -154,7 +155,9 @@ class DDRSolver(PlanSolver):
         # or the dimension-generic reference kernels
         P = K3 if a.d == 3 else K
         plan: list[Pass] = []
-        refresh = Pass("neighbours", "refresh lists (skin)", self._refresh)
+        # before relaxation v is dead (step 6 sets it from x and x_prev): not re-sorted
+        refresh = Pass("neighbours", "refresh lists (skin)",
+                       lambda: self._refresh(v_live=False))
 
         # 1. gravity
         if np.any(a.gravity != 0.0):

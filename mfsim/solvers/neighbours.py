@@ -480,33 +480,59 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
 
 
 @kernel(parallel=True)
-def displacements_sq(x, x_ref, out, move2, movers):
+def displacements_sq(x, x_ref, out, move2, movers, lo, hi):
     """out[i] = |x_i - x_ref_i|^2 for (n, d) arrays; returns the largest (0 when n = 0) and
     how many exceed move2 (the movers), whose indices (ascending) go to movers[:count] (n,).
+    lo, hi (d,) get the per-axis min and max of x (what :func:`bounds` gives; untouched when
+    n = 0): a build right after needs them, and this pass reads x anyway.
 
-    All in parallel over 64 fixed blocks of rows (the max and the count are exact, and each
-    block writes its movers at its own offset, so nothing depends on the thread count)."""
+    All in parallel over 64 fixed blocks of rows (the max, the count and the bounds are
+    exact, and each block writes its movers at its own offset, so nothing depends on the
+    thread count)."""
     n, d = x.shape
     nb = 64
     bmax = np.zeros(nb)
     bcount = np.zeros(nb + 1, dtype=np.int64)
+    plo = np.empty((nb, d))
+    phi = np.empty((nb, d))
     for b in numba.prange(nb):
         m = 0.0
         k = 0
-        for i in range(b * n // nb, (b + 1) * n // nb):
+        i0 = b * n // nb
+        i1 = (b + 1) * n // nb
+        if i1 > i0:
+            for a in range(d):
+                plo[b, a] = x[i0, a]
+                phi[b, a] = x[i0, a]
+        for i in range(i0, i1):
             s = 0.0
             for a in range(d):
-                t = x[i, a] - x_ref[i, a]
+                c = x[i, a]
+                t = c - x_ref[i, a]
                 s += t * t
+                if c < plo[b, a]:  # as in bounds
+                    plo[b, a] = c
+                elif c > phi[b, a]:
+                    phi[b, a] = c
             out[i] = s
             m = max(m, s)
             k += s > move2
         bmax[b] = m
         bcount[b + 1] = k
     m = 0.0
+    first = True
     for b in range(nb):
         m = max(m, bmax[b])
         bcount[b + 1] += bcount[b]
+        if (b + 1) * n // nb > b * n // nb:  # a block with rows
+            for a in range(d):
+                if first:
+                    lo[a] = plo[b, a]
+                    hi[a] = phi[b, a]
+                else:
+                    lo[a] = min(lo[a], plo[b, a])
+                    hi[a] = max(hi[a], phi[b, a])
+            first = False
     if bcount[nb] > 0:
         for b in numba.prange(nb):
             k = bcount[b]
@@ -734,36 +760,57 @@ def permute_ints(a, perm, tmp):
 
 
 @kernel(parallel=True)
-def permute_state(perm, v, x_prev, labels, ids, tmp_v, tmp_x, tmp_labels, tmp_ids):
+def permute_rows_ref(a, perm, tmp, ref):
+    """:func:`permute_rows`, and ref (n, d) = the permuted a (the lists' reference positions),
+    in the same pass."""
+    n, d = a.shape
+    for i in numba.prange(n):
+        for b in range(d):
+            tmp[i, b] = a[_U(perm[i]), b]
+    for i in numba.prange(n):
+        for b in range(d):
+            a[i, b] = tmp[i, b]
+            ref[i, b] = tmp[i, b]
+
+
+@kernel(parallel=True)
+def permute_state(perm, v, x_prev, labels, ids, tmp_v, tmp_x, tmp_labels, tmp_ids, with_v):
     """v, x_prev (n, d) and labels, ids (n,) all permuted by perm at once (``a[:] = a[perm]``),
     through the tmp_* arrays of the same shapes: one pass over perm instead of four (the
-    particles' other state at a re-sort; x is permuted by the list build itself)."""
-    n, d = v.shape
+    particles' other state at a re-sort; x is permuted by the list build itself). With
+    ``with_v`` False v is left as it is (its contents are dead: before relaxation, whose
+    step ends by overwriting v)."""
+    n, d = x_prev.shape
     for i in numba.prange(n):
         k = _U(perm[i])
         for b in range(d):
-            tmp_v[i, b] = v[k, b]
             tmp_x[i, b] = x_prev[k, b]
+        if with_v:
+            for b in range(d):
+                tmp_v[i, b] = v[k, b]
         tmp_labels[i] = labels[k]
         tmp_ids[i] = ids[k]
     for i in numba.prange(n):
         for b in range(d):
-            v[i, b] = tmp_v[i, b]
             x_prev[i, b] = tmp_x[i, b]
+        if with_v:
+            for b in range(d):
+                v[i, b] = tmp_v[i, b]
         labels[i] = tmp_labels[i]
         ids[i] = tmp_ids[i]
 
 
-def grid_for(x: np.ndarray, cutoff: float) -> tuple[np.ndarray, float, np.ndarray]:
+def grid_for(x: np.ndarray, cutoff: float, box: tuple | None = None
+             ) -> tuple[np.ndarray, float, np.ndarray]:
     """Grid origin (d,), cell size and cells per axis (d,) covering the points ``x`` (n, d).
 
     The cell is at least ``cutoff``; it grows when the bounding box would need more than
-    ``max(8 n, 4096)`` cells.
+    ``max(8 n, 4096)`` cells. box: x's (lo, hi) when the caller has them (:func:`bounds`).
     """
     n, d = x.shape
     if n == 0:
         return np.zeros(d), max(cutoff, 1.0), np.ones(d, dtype=np.int64)
-    lo, hi = bounds(np.ascontiguousarray(x, dtype=np.float64))
+    lo, hi = box if box is not None else bounds(np.ascontiguousarray(x, dtype=np.float64))
     extent = hi - lo
     cell = float(cutoff)
     limit = max(_MAX_CELLS_PER_PARTICLE * n, _MIN_MAX_CELLS)
@@ -791,6 +838,7 @@ class NeighbourList:
         self._x_ref: np.ndarray | None = None
         self._disp2 = np.empty(0)  # squared displacements since the build (scratch)
         self._movers = np.empty(0, dtype=np.int64)  # who moved past half the skin (scratch)
+        self._box = (np.empty(0), np.empty(0))  # x's bounds, from the last _displacements
         self.builds = 0
         # the upper halves cut to the pairs within h for the impulse passes (see cut_near)
         self.near_ends = np.zeros(1, dtype=np.int64)
@@ -833,11 +881,13 @@ class NeighbourList:
         """Squared displacements since the build into ``self._disp2`` (n,) and the indices of
         the movers (beyond move2) into ``self._movers[:count]``, reused scratch; returns the
         largest and the count."""
-        n = x.shape[0]
+        n, d = x.shape
         if self._disp2.shape[0] != n:
             self._disp2 = np.empty(n)
             self._movers = np.empty(n, dtype=np.int64)
-        return displacements_sq(x, self._x_ref, self._disp2, move2, self._movers)
+        if self._box[0].shape[0] != d:
+            self._box = (np.empty(d), np.empty(d))
+        return displacements_sq(x, self._x_ref, self._disp2, move2, self._movers, *self._box)
 
 
 def brute_force_pairs(x: np.ndarray, cutoff: float) -> list[list[int]]:
@@ -891,10 +941,11 @@ class SortedNeighbourList(NeighbourList):
             self._buffers[name] = buf
         return buf
 
-    def build_sorted(self, x: np.ndarray) -> np.ndarray:
-        """Sort x (n, d) by cell in place, build lists and slabs; return the permutation."""
+    def build_sorted(self, x: np.ndarray, box: tuple | None = None) -> np.ndarray:
+        """Sort x (n, d) by cell in place, build lists and slabs; return the permutation.
+        box: x's (lo, hi) bounds when known (from the displacement check)."""
         n, d = x.shape
-        lo, cell, dims = grid_for(x, self.cutoff / self.cells_per_cutoff)
+        lo, cell, dims = grid_for(x, self.cutoff / self.cells_per_cutoff, box)
         r = int(np.ceil(self.cutoff / cell - 1e-12))  # stencil half-width in cells (or less)
         reach = run_reach(d, r, cell, self.cutoff)
         axes = np.argsort(-dims, kind="stable").astype(np.int64)
@@ -905,7 +956,9 @@ class SortedNeighbourList(NeighbourList):
         cell_sort(x, lo, cell, dims, axes, perm, key, start, self._buffer("scratch", n, np.int64))
         if self._tmp is None or self._tmp.shape != x.shape:
             self._tmp = np.empty_like(x)
-        permute_rows(x, perm, self._tmp)
+        if self._x_ref is None or self._x_ref.shape != x.shape:
+            self._x_ref = np.empty_like(x)
+        permute_rows_ref(x, perm, self._tmp, self._x_ref)  # x_ref: the sorted x
         if self.offsets.shape[0] != n + 1:
             self.offsets = np.zeros(n + 1, dtype=np.int64)
         if self.upper.shape[0] != n:
@@ -955,9 +1008,6 @@ class SortedNeighbourList(NeighbourList):
         assemble_lists(buf, counts, rstart, self.slabs, self.offsets, self.upper, self.indices,
                        self._buffer("fill", n, np.int64)[:n])
         self.tasks = slab_schedule(np.diff(self.offsets[self.slabs]), numba.get_num_threads())
-        if self._x_ref is None or self._x_ref.shape != x.shape:
-            self._x_ref = np.empty_like(x)
-        self._x_ref[...] = x
         self.cell = cell
         self._grid = (start, sdims, lo, axes)
         self.n_extra = 0
@@ -1015,9 +1065,9 @@ class SortedNeighbourList(NeighbourList):
         if m2 <= move2:
             return None
         if not patch or m2 > (self.patch_max_move * self.h) ** 2:
-            return self.build_sorted(x)
+            return self.build_sorted(x, self._box)
         if movers > self.patch_max_fraction * n:
-            return self.build_sorted(x)
+            return self.build_sorted(x, self._box)
         start, sdims, lo, axes = self._grid  # type: ignore[misc]
         mv = self._movers[:movers]
         found = self._buffer("found", movers, np.int64)[:movers]
