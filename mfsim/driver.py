@@ -323,9 +323,11 @@ def _frames_at(step: int, steps: int, every: int) -> int:
     return step // every + 1
 
 
-def _frame_arrays(solver):
+def _frame_arrays(solver, dtype=None):
+    """(x, v, labels) in seeding order; x and v of float type dtype where the solver
+    re-orders anyway (the writer converts the rest)."""
     if hasattr(solver, "frame_arrays"):
-        return solver.frame_arrays()
+        return solver.frame_arrays(dtype)
     return solver.x, solver.v, solver.labels
 
 
@@ -462,7 +464,7 @@ def run_scene(
                     last_ck = step
 
             if not resuming:
-                x, v, lab = _frame_arrays(solver)
+                x, v, lab = _frame_arrays(solver, writer.dtype)
                 writer.write_frame(0, 0.0, x, v, lab,
                                    active=solver.active_mask() if store_active else None)
                 checkpoint(0)
@@ -521,7 +523,7 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
             guard.check(*_active_state(solver), s)
             t_out = time.perf_counter()
             if frame_index(s, steps, every) is not None:
-                x, v, lab = _frame_arrays(solver)
+                x, v, lab = _frame_arrays(solver, writer.dtype)
                 writer.write_frame(s, solver.time, x, v, lab,
                                    active=solver.active_mask() if store_active else None)
                 now = time.perf_counter()

@@ -381,6 +381,28 @@ def test_permute_state_permutes_every_array_like_fancy_indexing():
         np.testing.assert_array_equal(got, w)
 
 
+def test_seeding_order_inverts_the_permutation_and_rounds_like_astype():
+    """Frames go out in seeding order: row ids[i] of the result is row i of the state, with
+    float32 frames rounded as numpy's astype rounds (one pass, no inverse permutation)."""
+    from mfsim.solvers.neighbours import seeding_order
+
+    rng = np.random.default_rng(8)
+    n = 1000
+    ids = rng.permutation(n)
+    x, v = rng.normal(size=(n, 3)) * 1e3, rng.normal(size=(n, 3))
+    labels = rng.integers(0, 3, n).astype(np.int32)
+    inv = np.empty(n, dtype=np.int64)
+    inv[ids] = np.arange(n)
+    for dt in (None, np.float32):
+        got = seeding_order(ids, x, v, labels, dt)
+        want = [x[inv], v[inv], labels[inv]]
+        if dt is not None:
+            want = [want[0].astype(dt), want[1].astype(dt), want[2]]
+        for g, w in zip(got, want):
+            assert g.dtype == w.dtype
+            np.testing.assert_array_equal(g, w)
+
+
 def test_displacements_and_movers_match_numpy():
     from mfsim.solvers.neighbours import displacements_sq
 

@@ -62,6 +62,7 @@ from mfsim.solvers.neighbours import (
     NeighbourList,
     SortedNeighbourList,
     permute_state,
+    seeding_order,
 )
 
 
@@ -254,13 +255,14 @@ class DDRSolver(PlanSolver):
         kernels = "3D pair kernels" if self.arrays.d == 3 else "generic pair kernels"
         return f"{self.order} order, {kernels}"
 
-    def frame_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, v, labels) in seeding order, for output (copies when particles were re-sorted)."""
+    def frame_arrays(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, v, labels) in seeding order, for output: the state arrays themselves while the
+        order is the seeding order (sequential, nobody left), else new arrays, with x and v of
+        float type ``dtype`` (default float64; float32 frames get theirs rounded in the same
+        pass)."""
         if self.order == "sequential" and self.n_active == self.arrays.n:
             return self.x, self.v, self.labels
-        inv = np.empty_like(self.ids)
-        inv[self.ids] = np.arange(self.ids.shape[0])
-        return self.x[inv], self.v[inv], self.labels[inv]
+        return seeding_order(self.ids, self.x, self.v, self.labels, dtype)
 
     def state(self) -> dict:
         """Everything needed to continue this run bit for bit (copies), in the current order:

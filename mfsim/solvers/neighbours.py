@@ -800,6 +800,31 @@ def permute_state(perm, v, x_prev, labels, ids, tmp_v, tmp_x, tmp_labels, tmp_id
         ids[i] = tmp_ids[i]
 
 
+@kernel(parallel=True)
+def unpermute_state(ids, x, v, labels, out_x, out_v, out_labels):
+    """The state back in seeding order: ``out[ids[i]] = a[i]`` for x, v (n, d) and labels
+    (n,), in parallel (ids is a permutation: no two rows land on one). The out arrays may be
+    of another float type (float32 frames): each value is rounded as numpy's astype rounds
+    it, in the same pass."""
+    n, d = x.shape
+    for i in numba.prange(n):
+        k = _U(ids[i])
+        for b in range(d):
+            out_x[k, b] = x[i, b]
+            out_v[k, b] = v[i, b]
+        out_labels[k] = labels[i]
+
+
+def seeding_order(ids: np.ndarray, x: np.ndarray, v: np.ndarray, labels: np.ndarray,
+                  dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, v, labels) (n, d), (n, d), (n,) in seeding order (row ``ids[i]`` = row i), new
+    arrays, x and v of float type dtype (default float64); see :func:`unpermute_state`."""
+    dt = np.dtype(np.float64 if dtype is None else dtype)
+    out = (np.empty(x.shape, dt), np.empty(v.shape, dt), np.empty_like(labels))
+    unpermute_state(ids, x, v, labels, *out)
+    return out
+
+
 def grid_for(x: np.ndarray, cutoff: float, box: tuple | None = None
              ) -> tuple[np.ndarray, float, np.ndarray]:
     """Grid origin (d,), cell size and cells per axis (d,) covering the points ``x`` (n, d).

@@ -35,7 +35,7 @@ from mfsim.solvers import outflow as O
 from mfsim.solvers import sph_kernels as K
 from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.ddr_kernels import apply_gravity_uniform, state_check
-from mfsim.solvers.neighbours import NeighbourList
+from mfsim.solvers.neighbours import NeighbourList, seeding_order
 
 
 class SPHSolver(PlanSolver):
@@ -169,13 +169,12 @@ class SPHSolver(PlanSolver):
     def _summary(self) -> str:
         return f"MSKG05 SPH, {self.arrays.n_fluids} fluid(s)"
 
-    def frame_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, v, labels) in seeding order (copies once particles have left; else the arrays)."""
+    def frame_arrays(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, v, labels) in seeding order (new arrays, x and v of float type dtype, once
+        particles have left; else the arrays)."""
         if self.n_active == self.arrays.n:  # nobody left: still in seeding order
             return self.x, self.v, self.labels
-        inv = np.empty_like(self.ids)
-        inv[self.ids] = np.arange(self.ids.shape[0])
-        return self.x[inv], self.v[inv], self.labels[inv]
+        return seeding_order(self.ids, self.x, self.v, self.labels, dtype)
 
     def momentum(self) -> np.ndarray:
         """Total momentum sum_i m_i v_i over the active particles, (d,)."""
