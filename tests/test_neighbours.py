@@ -106,13 +106,13 @@ def test_sorted_build_redoes_a_sweep_that_ran_out_of_room(d):
     assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle
 
 
-@pytest.mark.parametrize("r", [2, 3])
+@pytest.mark.parametrize("r", [1, 2, 3])
 @pytest.mark.parametrize("d", [2, 3])
 def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d, r):
     """Runs reach only as far as the cutoff sphere can touch from the cell; points on a lattice
     of the cell size (every point on a cell boundary, many pairs a hair inside the cutoff along
-    diagonals) are where a wrong trim would drop a pair. Cells of a half (the default) and a
-    third of the cutoff."""
+    diagonals) are where a wrong trim would drop a pair. Cells of the cutoff (the 3D default),
+    a half (the 2D default) and a third of it."""
     from mfsim.solvers.neighbours import SortedNeighbourList
 
     cutoff = 1.2
@@ -144,7 +144,7 @@ def test_sorted_lists_on_a_coarsened_grid_are_exact(d):
     x = np.concatenate([rng.uniform(0, 1, (60, d)), rng.uniform(0, 1, (60, d)) + 1e4])
     nb = SortedNeighbourList(h=0.25, skin=0.05)
     nb.refresh(x)
-    assert nb.cell > nb.cutoff / nb.cells_per_cutoff  # coarsened
+    assert nb.cell > nb.cutoff / nb.cells_per(d)  # coarsened
     assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == \
         brute_force_pairs(x, 0.3)
     for y in (np.zeros((1, d)), np.full((5, d), 0.5) + 1e-3 * np.arange(5)[:, None]):
@@ -183,7 +183,11 @@ def test_patched_lists_give_every_pair_once(d):
     # pairs just beyond the cutoff whose ends both move 0.17 towards each other (a pair of
     # movers: reported once, by the end that moved further)
     r = np.sqrt(((x[:, None, :] - x[None, :, :]) ** 2).sum(-1))
-    far = [(i, j) for i, j in zip(*np.nonzero((r > 1.2) & (r < 1.3))) if i < j][:15]
+    far, used = [], set()  # 15 such pairs with no particle in two (each move is its own)
+    for i, j in zip(*np.nonzero((r > 1.2) & (r < 1.3))):
+        if i < j and i not in used and j not in used and len(far) < 15:
+            far.append((i, j))
+            used.update((i, j))
     assert len(far) == 15
     for i, j in far:
         u = (x[j] - x[i]) / r[i, j]
@@ -239,6 +243,7 @@ def test_patch_scans_as_far_as_the_movers_reach(d):
     pair[:, 0] = 0.59, 2.44
     x = np.concatenate([pair, filler])
     nb = SortedNeighbourList(h=1.0, skin=0.2)
+    nb.cells_per_cutoff = 2  # the geometry above is laid out on cells of half the cutoff
     nb.refresh(x)
     assert nb.cell == pytest.approx(0.6)
     y = nb._x_ref.copy()
@@ -503,7 +508,7 @@ def test_sweep_regions_never_write_past_their_sink():
     start, sdims, lo, axes = nb._grid
     n, chunk, cap = len(x), 64, 1
     nch = (n + chunk - 1) // chunk
-    r = nb.cells_per_cutoff
+    r = nb.cells_per(3)
     reach = N.run_reach(3, r, nb.cell, nb.cutoff)
     key = np.empty(n, dtype=np.int64)
     N.cell_sort(x, lo, nb.cell, sdims[np.argsort(axes)], axes, np.empty(n, np.int64), key,

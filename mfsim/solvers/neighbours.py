@@ -160,13 +160,17 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 # The sorted-list kernels walk, for particle i, the rows of stencil cells along the fastest
 # axis: up to (2r+1) (2D) or (2r+1)^2 (3D) rows, each a run of consecutive cells, i.e. one
 # contiguous range of cell-sorted particles. Cells are 1/r of the cutoff (``cells_per_cutoff``,
-# default r = 2), and each run reaches only as far along the fastest axis as the cutoff sphere
-# can touch from anywhere in the cell (:func:`run_reach`, worked out per cell, not per
-# particle). Finer cells give fewer candidates but more, shorter runs, each with its own
-# set-up and loop exit: on three_fluids at 89k (about 1 particle per cell at r = 2) r = 2
-# measured 1.26x faster a step than r = 3 and 1.07x faster than r = 1, and 1.2x at 1.5x the
-# density. Consecutive particles of one cell share its runs. Runs come in increasing cell
-# index, so rows come out sorted by j.
+# by default r = 1 in 3D and 2 in 2D), and each run reaches only as far along the fastest
+# axis as the cutoff sphere can touch from anywhere in the cell (:func:`run_reach`, worked
+# out per cell, not per particle). Finer cells give fewer candidates but more, shorter runs,
+# each with its own set-up and loop exit. With the scalar sweep, on three_fluids at 89k
+# (about 1 particle per cell at r = 2), r = 2 measured 1.26x faster a step than r = 3 and
+# 1.07x faster than r = 1. The 3D sweep tests 8 candidates at once (hits8), which favours
+# fewer, longer runs: in session 8, 2 threads, 100 steps after step 60, three rounds, r = 1
+# took 68.5-72.0 ms a step against 73.3-76.6 for r = 2 (the host was slow then), the
+# neighbour pass 26-28 against 30-33 ms, the pair passes within 0.5 ms. 2D keeps r = 2 (its
+# sweep is scalar; not re-measured). Consecutive particles of one cell share its runs. Runs
+# come in increasing cell index, so rows come out sorted by j.
 #
 # One sweep finds each pair once, as (i, j > i): particles are taken in chunks of ``chunk``
 # consecutive indices, and chunk c writes the upper halves of its rows into its own region of
@@ -943,7 +947,8 @@ class SortedNeighbourList(NeighbourList):
         self._tmp: np.ndarray | None = None
         self._buffers: dict[str, np.ndarray] = {}
         self.cell = self.cutoff
-        self.cells_per_cutoff = 2  # r: grid cells are cutoff / r (see the note above the sweep)
+        # r: grid cells are cutoff / r; None: 1 in 3D, 2 in 2D (see the note above the sweep)
+        self.cells_per_cutoff: int | None = None
         self.chunk = 256  # particles per chunk of the one-sweep build (the unit of threads)
         self._cap = 16  # room per particle in a chunk's region; adapts after each build
         self.overflows = 0  # sweeps redone because a chunk did not fit (diagnostics)
@@ -958,6 +963,11 @@ class SortedNeighbourList(NeighbourList):
         self._grid: tuple | None = None  # (start, sorted dims, lo, axes) of the last build
         self._patch_cap = 4  # room per mover for its missing pairs; grows when short
 
+    def cells_per(self, d: int) -> int:
+        """r, the grid cells per cutoff of a d-dimensional build (``cells_per_cutoff``, or the
+        default of d: 1 in 3D, 2 in 2D); a scattered scene's grid may coarsen below it."""
+        return self.cells_per_cutoff or (1 if d == 3 else 2)
+
     def _buffer(self, name: str, size: int, dtype) -> np.ndarray:
         """A reusable work array of at least ``size`` entries (grown by a quarter when short)."""
         buf = self._buffers.get(name)
@@ -970,7 +980,7 @@ class SortedNeighbourList(NeighbourList):
         """Sort x (n, d) by cell in place, build lists and slabs; return the permutation.
         box: x's (lo, hi) bounds when known (from the displacement check)."""
         n, d = x.shape
-        lo, cell, dims = grid_for(x, self.cutoff / self.cells_per_cutoff, box)
+        lo, cell, dims = grid_for(x, self.cutoff / self.cells_per(d), box)
         r = int(np.ceil(self.cutoff / cell - 1e-12))  # stencil half-width in cells (or less)
         reach = run_reach(d, r, cell, self.cutoff)
         axes = np.argsort(-dims, kind="stable").astype(np.int64)
