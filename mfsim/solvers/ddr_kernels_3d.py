@@ -100,11 +100,14 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
 # Viscosity's chain: each pair's u reads v_i as the last pair left it, and v_i's update needs
 # u, so a row is one chain of dependent arithmetic (about 40 cycles a pair), and one row after
 # another. Two slabs of one parity share no particle and no neighbour, so a task that runs
-# two of them runs them interleaved, a row of each at once, two pairs at a time: two
-# independent chains, the same operations on each particle in the same order (bit-identical
-# to running one slab and then the other). On three_fluids at 89k (2 threads, 2 slabs a
-# task, same input): 7.5 against 9.4 ms (median of 25). The interface pass and relaxation
-# have no such chain (their sums do not feed back into a pair) and gained nothing from it.
+# two of them runs them as two interleaved streams, one pair of each per turn, each stream
+# walking its own rows in order: two independent chains, the same operations on each
+# particle in the same order (bit-identical to running one slab and then the other). On
+# three_fluids at 89k (2 threads, 2 slabs a task, same input, medians of 25): 9.4 ms with one
+# stream, 7.5 with the k-th rows of the two slabs paired (the longer row's rest alone), 6.9
+# (7.7 for that pairing in the same run) with the streams free of each other's row ends. The
+# interface pass and relaxation have no such chain (their sums do not feed back into a pair)
+# and gained nothing from pairing rows.
 @kernel(inline="always")
 def _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt, j, li, xi0, xi1, xi2, vi0,
                     vi1, vi2):
@@ -177,40 +180,65 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
 def viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, a0, a1,
                            b0, b1):
     """:func:`viscosity_impulses` over rows [a0, a1) and [b0, b1), which must share no
-    particle and no neighbour (two slabs of one parity), interleaved: the k-th row of each at
-    once, their pairs two at a time, the longer row's rest and then the longer range's rest
+    particle and no neighbour (two slabs of one parity), interleaved: two streams, each
+    walking its own rows in order, one pair of each per turn (a stream at the end of a row
+    stores v_i and takes its next row in that turn), until one range ends; the other's rest
     alone. Bit-identical to the two ranges one after the other."""
     h2 = h * h
     rmin = _COINCIDENT * h
     ia, ib = a0, b0
-    while ia < a1 and ib < b1:
-        la, lb = labels[ia], labels[ib]
-        xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
-        xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
-        va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
-        vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
-        pa, ea = upper[ia], offsets[ia + 1]
-        pb, eb = upper[ib], offsets[ib + 1]
-        m = min(ea - pa, eb - pb)
-        for q in range(m):
+    if ia >= a1 or ib >= b1:
+        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, a0, a1)
+        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, b0, b1)
+        return
+    la, lb = labels[ia], labels[ib]
+    xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
+    xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
+    va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
+    vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
+    pa, ea = upper[ia], offsets[ia + 1]
+    pb, eb = upper[ib], offsets[ib + 1]
+    while True:
+        if pa < ea:
             va0, va1, va2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[pa + q]), la, xa0, xa1, xa2, va0, va1,
-                                            va2)
+                                            _U(indices[pa]), la, xa0, xa1, xa2, va0, va1, va2)
+            pa += 1
+        else:  # row ia done: its v_i, then the next row (v_i read after the row's writes)
+            v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
+            ia += 1
+            if ia == a1:
+                break
+            la = labels[ia]
+            xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
+            va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
+            pa, ea = upper[ia], offsets[ia + 1]
+        if pb < eb:
             vb0, vb1, vb2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[pb + q]), lb, xb0, xb1, xb2, vb0, vb1,
-                                            vb2)
-        for p in range(pa + m, ea):
+                                            _U(indices[pb]), lb, xb0, xb1, xb2, vb0, vb1, vb2)
+            pb += 1
+        else:
+            v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
+            ib += 1
+            if ib == b1:
+                break
+            lb = labels[ib]
+            xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
+            vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
+            pb, eb = upper[ib], offsets[ib + 1]
+    if ia < a1:  # range b ended: the rest of row ia, then a's other rows
+        for p in range(pa, ea):
             va0, va1, va2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
                                             _U(indices[p]), la, xa0, xa1, xa2, va0, va1, va2)
-        for p in range(pb + m, eb):
+        v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
+        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ia + 1,
+                           a1)
+    else:  # range a ended (b may have a row in progress)
+        for p in range(pb, eb):
             vb0, vb1, vb2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
                                             _U(indices[p]), lb, xb0, xb1, xb2, vb0, vb1, vb2)
-        v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
         v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
-        ia += 1
-        ib += 1
-    viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ia, a1)
-    viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ib, b1)
+        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ib + 1,
+                           b1)
 
 
 @kernel
@@ -236,35 +264,59 @@ def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, up
     h2 = h * h
     rmin = _COINCIDENT * h
     ia, ib = a0, b0
-    while ia < a1 and ib < b1:
-        xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
-        xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
-        va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
-        vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
-        pa, ea = upper[ia], offsets[ia + 1]
-        pb, eb = upper[ib], offsets[ib + 1]
-        m = min(ea - pa, eb - pb)
-        for q in range(m):
+    if ia >= a1 or ib >= b1:
+        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, a0, a1)
+        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, b0, b1)
+        return
+    xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
+    xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
+    va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
+    vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
+    pa, ea = upper[ia], offsets[ia + 1]
+    pb, eb = upper[ib], offsets[ib + 1]
+    while True:
+        if pa < ea:
             va0, va1, va2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[pa + q]), xa0, xa1, xa2, va0,
-                                                   va1, va2)
+                                                   _U(indices[pa]), xa0, xa1, xa2, va0, va1,
+                                                   va2)
+            pa += 1
+        else:
+            v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
+            ia += 1
+            if ia == a1:
+                break
+            xa0, xa1, xa2 = x[ia, 0], x[ia, 1], x[ia, 2]
+            va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
+            pa, ea = upper[ia], offsets[ia + 1]
+        if pb < eb:
             vb0, vb1, vb2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[pb + q]), xb0, xb1, xb2, vb0,
-                                                   vb1, vb2)
-        for p in range(pa + m, ea):
+                                                   _U(indices[pb]), xb0, xb1, xb2, vb0, vb1,
+                                                   vb2)
+            pb += 1
+        else:
+            v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
+            ib += 1
+            if ib == b1:
+                break
+            xb0, xb1, xb2 = x[ib, 0], x[ib, 1], x[ib, 2]
+            vb0, vb1, vb2 = v[ib, 0], v[ib, 1], v[ib, 2]
+            pb, eb = upper[ib], offsets[ib + 1]
+    if ia < a1:
+        for p in range(pa, ea):
             va0, va1, va2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
                                                    _U(indices[p]), xa0, xa1, xa2, va0, va1,
                                                    va2)
-        for p in range(pb + m, eb):
+        v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
+        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ia + 1,
+                                  a1)
+    else:
+        for p in range(pb, eb):
             vb0, vb1, vb2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
                                                    _U(indices[p]), xb0, xb1, xb2, vb0, vb1,
                                                    vb2)
-        v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
         v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
-        ia += 1
-        ib += 1
-    viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ia, a1)
-    viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ib, b1)
+        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ib + 1,
+                                  b1)
 
 
 # ----------------------------------------------------------------- relaxation
