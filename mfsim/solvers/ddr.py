@@ -312,5 +312,6 @@ class DDRSolver(PlanSolver):
         for call in self._warm:
             call()
         K.state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
-        self.frame_arrays()
+        for dt in (np.float64, np.float32):  # frames in seeding order, either precision
+            seeding_order(self.ids, self.x, self.v, self.labels, dt)
         self.set_state(saved)
