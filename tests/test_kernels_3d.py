@@ -103,14 +103,27 @@ def test_two_slab_viscosity_equals_one_slab_after_the_other():
     calls = [("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
              ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05))]
     lists = (nb.offsets, nb.indices, nb.upper)
+    zero = [i for i in range(s[2], s[3]) if nb.upper[i] == nb.offsets[i + 1]]  # rows, no pair
+    assert zero
+    # whole slabs (either one longer), an empty range, a one-row range, a range that starts
+    # on a row without pairs, and a short range against a whole slab (a long tail)
+    ranges = [((s[0], s[1]), (s[2], s[3])), ((s[2], s[3]), (s[0], s[1])),
+              ((s[1], s[2]), (s[3], s[4])), ((s[4], s[5]), (s[2], s[3])),
+              ((s[0], s[0]), (s[2], s[3])), ((s[0], s[1]), (s[2], s[2])),
+              ((s[0], s[0] + 1), (s[2], s[3])), ((zero[0], s[3]), (s[4], s[4] + 5)),
+              ((s[4], s[4] + 40), (s[0], s[1]))]
     for name, args in calls:
-        for ka, kb in ((0, 2), (2, 0), (1, 3), (4, 2)):
+        for (a0, a1), (b0, b1) in ranges:
             a, b = v.copy(), v.copy()
-            getattr(K3, name)(x, a, *args, *lists, s[ka], s[ka + 1])
-            getattr(K3, name)(x, a, *args, *lists, s[kb], s[kb + 1])
-            getattr(K3, name + "_two")(x, b, *args, *lists, s[ka], s[ka + 1], s[kb], s[kb + 1])
-            assert np.abs(a - v).max() > 1e-3, name
-            np.testing.assert_array_equal(a, b, err_msg=f"{name} {ka} {kb}")
+            getattr(K3, name)(x, a, *args, *lists, a0, a1)
+            getattr(K3, name)(x, a, *args, *lists, b0, b1)
+            getattr(K3, name + "_two")(x, b, *args, *lists, a0, a1, b0, b1)
+            np.testing.assert_array_equal(a, b, err_msg=f"{name} {a0}:{a1} {b0}:{b1}")
+            for r0, r1 in ((a0, a1), (b0, b1)):  # each range did something (if it has pairs)
+                if r1 - r0 > 1:
+                    near = nb.indices[nb.upper[r0]:nb.offsets[r1]]
+                    moved = np.abs(b[r0:r1] - v[r0:r1]).max() + np.abs(b[near] - v[near]).max()
+                    assert moved > 1e-6, f"{name} {r0}:{r1}"
         work = np.diff(nb.offsets[s])
         for tasks in (1, 2, 3):
             sched = slab_schedule(work, tasks)

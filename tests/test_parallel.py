@@ -338,3 +338,20 @@ def test_one_three_and_four_threads_give_bit_identical_frames(make_scene):
     assert {k: v[2] for k, v in out.items()} == {"1": 1, "3": 3, "4": 4}  # lanes per parity
     assert out["4"][1] >= 8  # slabs: each parity has 4 or more, so 4 lanes all get work
     assert out["1"][0] == out["3"][0] == out["4"][0]
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_velocities_left_unsorted_before_relaxation_change_nothing(d, make_scene):
+    """The refresh before relaxation does not re-sort v (dead there: the velocity pass sets it
+    from x and x_prev). The same steps with v re-sorted give the same frames bit for bit, and
+    the lists were rebuilt there (so the shortcut was taken)."""
+    a = build_arrays(scene(make_scene, d))
+    plain, resorted = DDRSolver(a), DDRSolver(a)
+    k = [i for i, p in enumerate(resorted.plan) if p.name == "neighbours"][-1]
+    resorted.plan[k].run = lambda: resorted._refresh(v_live=True)
+    for _ in range(12):
+        plain.step()
+        resorted.step()
+    assert plain.neighbours.builds > 2
+    for u, w in zip(plain.frame_arrays(), resorted.frame_arrays()):
+        np.testing.assert_array_equal(u, w)

@@ -156,7 +156,9 @@ class DDRSolver(PlanSolver):
         # or the dimension-generic reference kernels
         P = K3 if a.d == 3 else K
         plan: list[Pass] = []
-        # before relaxation v is dead (step 6 sets it from x and x_prev): not re-sorted
+        # before relaxation v is dead (step 6 sets it from x and x_prev): not re-sorted. A pass
+        # between this refresh and the velocity pass must not read v (test_parallel checks
+        # that frames are the same as with v re-sorted)
         refresh = Pass("neighbours", "refresh lists (skin)",
                        lambda: self._refresh(v_live=False))
 
@@ -312,6 +314,7 @@ class DDRSolver(PlanSolver):
         for call in self._warm:
             call()
         K.state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
-        for dt in (np.float64, np.float32):  # frames in seeding order, either precision
-            seeding_order(self.ids, self.x, self.v, self.labels, dt)
+        if self.order == "parallel" or self.arrays.has_open_sides:  # frames re-ordered
+            for dt in (np.float64, np.float32):  # either precision
+                seeding_order(self.ids, self.x, self.v, self.labels, dt)
         self.set_state(saved)

@@ -260,7 +260,8 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
 def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, upper, a0, a1,
                                   b0, b1):
     """:func:`viscosity_impulses_single` over two independent ranges, interleaved as in
-    :func:`viscosity_impulses_two`."""
+    :func:`viscosity_impulses_two`: the same loop line for line with the one-fluid pair (keep
+    the two in step; both are checked against the ranges run one after the other)."""
     h2 = h * h
     rmin = _COINCIDENT * h
     ia, ib = a0, b0

@@ -834,7 +834,8 @@ def grid_for(x: np.ndarray, cutoff: float, box: tuple | None = None
     """Grid origin (d,), cell size and cells per axis (d,) covering the points ``x`` (n, d).
 
     The cell is at least ``cutoff``; it grows when the bounding box would need more than
-    ``max(8 n, 4096)`` cells. box: x's (lo, hi) when the caller has them (:func:`bounds`).
+    ``max(8 n, 4096)`` cells. box: the (lo, hi) of exactly this x (what :func:`bounds` gives),
+    when the caller has them; a box that does not cover x would put particles out of the grid.
     """
     n, d = x.shape
     if n == 0:
@@ -846,7 +847,8 @@ def grid_for(x: np.ndarray, cutoff: float, box: tuple | None = None
     while True:
         dims = np.floor(extent / cell).astype(np.int64) + 1
         if float(np.prod(dims.astype(np.float64))) <= limit:
-            return lo.astype(np.float64), cell, dims
+            # a copy: lo may be the caller's box, which the next displacement check overwrites
+            return np.array(lo, dtype=np.float64, copy=True), cell, dims
         cell *= 1.5
 
 

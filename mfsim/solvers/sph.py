@@ -219,6 +219,7 @@ class SPHSolver(PlanSolver):
             O.warm_up_kernels(self.arrays.d)
         self.step()
         state_check(self.x, self.v, self.arrays.domain_min, self.arrays.domain_max)
-        for dt in (np.float64, np.float32):  # frames once particles have left
-            seeding_order(self.ids, self.x, self.v, self.labels, dt)
+        if self.arrays.has_open_sides:  # frames are re-ordered once particles have left
+            for dt in (np.float64, np.float32):
+                seeding_order(self.ids, self.x, self.v, self.labels, dt)
         self.set_state(saved)
