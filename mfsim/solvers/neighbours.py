@@ -176,7 +176,7 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 # consecutive indices, and chunk c writes the upper halves of its rows into its own region of
 # ``chunk*cap + _SINK`` slots starting at ``c*(chunk*cap + _SINK)`` (cap = room per particle,
 # from the previous build). In 3D a run's candidates are tested 8 at a time and the hits
-# appended by one compress store (:func:`mfsim.solvers.simd.hits8`: the same tests, the same
+# appended in one masked store (:func:`mfsim.solvers.simd.hits8`: the same tests, the same
 # lists, 2.4x faster); in 2D every candidate is stored and the write position advances only
 # on a hit (no unpredictable branch). The region's last _SINK slots take the stores of a chunk
 # that ran out of room, which keeps counting, and the caller redoes the sweep with a cap that
@@ -435,7 +435,7 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
     test (so they take exactly the pairs they took from the full rows), written to
     ``out[upper[i]:ends[i+1]]``: out is like indices, ends (n+1,) with ends[0] = 0, so that
     (ends, out, upper) is a list the impulse kernels take in place of (offsets, indices,
-    upper). In parallel by row; in 3D 8 entries at a time, the hits appended by one compress
+    upper). In parallel by row; in 3D 8 entries at a time, the hits appended by one masked
     store (:func:`mfsim.solvers.simd.near8`), else branch-free (every entry stored, the end
     advanced on a hit).
     """

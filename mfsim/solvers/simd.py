@@ -3,15 +3,24 @@
 LLVM does not vectorize the list-building loops by itself: each hit is appended to a row (a
 compress), and the loops are short (about 6 candidates a run in the sweep, 18 entries an upper
 row in the cut). :func:`hits8` (the sweep: 8 consecutive candidates) and :func:`near8` (the
-cut to h: 8 listed entries, gathered) test 8 at once and append the hits with one masked
-compress store. LLVM lowers the 8-lane vectors to what the CPU has (one AVX-512 register, two
-AVX2 ones, or scalar code where there is no vector unit), so the kernels stay portable.
+cut to h: 8 listed entries, loaded lane by lane) test 8 at once and append the hits in one go:
+packed in a register (``llvm.experimental.vector.compress``), then one store masked to the
+first ``count`` lanes. LLVM lowers the 8-lane vectors to what the CPU has (one AVX-512
+register, two AVX2 ones, or scalar code where there is no vector unit), so the kernels stay
+portable.
 
 Results are the scalar code's, bit for bit: the same IEEE operations in the same order per
 lane (``((t0*t0) + (t1*t1)) + (t2*t2)``, no fast-math flags, so no FMA contraction), the same
-comparison, and the compress store keeps the hits in order. On three_fluids at 89k (2 threads,
-same input, same lists, medians): the 3D sweep 7.1 against 16.7 ms (at 963k 86 against 147),
-the cut 1.32 against 2.45 ms.
+comparison, and the packing keeps the hits in order. On three_fluids at 89k (2 threads, same
+input, same lists, medians), on the host of sessions 6-8: the 3D sweep 7.1 against 16.7 ms (at 963k
+86 against 147), the cut 1.32 against 2.45 ms.
+
+Session 9's host is an AMD EPYC Zen 4 (``znver4``), where two forms that were fast before are
+slow: a compress *to memory* (``llvm.masked.compressstore``, ``vpcompressd m32{k}``) runs as
+microcode, and the 8-lane gathers (``llvm.masked.gather``) are slower than scalar loads.
+There, at 89k on two threads, the whole neighbour pass took 38 ms a step with the compress
+store and 17 ms with the register compress and masked store, and the cut 2.8 ms with gathers,
+1.9 ms with lane-by-lane loads and 2.4 ms as scalar code.
 
 Numba caches the kernels that call these per *their* source file (neighbours.py): after
 editing this module, clear the ``__pycache__`` ``*.nbi``/``*.nbc`` files or use a fresh
@@ -35,7 +44,6 @@ _V8D = ir.VectorType(_DBL, 8)
 _V24D = ir.VectorType(_DBL, 24)
 _V8I32 = ir.VectorType(_I32, 8)
 _V8I1 = ir.VectorType(_I1, 8)
-_V8I64 = ir.VectorType(_I64, 8)
 
 
 def _splat(builder, value, vty):
@@ -61,14 +69,24 @@ def _live(builder, lanes):
 
 def _append(builder, j, dest, keep):
     """Store the lanes of j (<8 x i32>) where keep, packed and in order, from dest; return
-    how many (i64)."""
+    how many (i64).
+
+    Packed in a register, then stored under a mask of the first ``count`` lanes: the same
+    slots written as a compress store, but AMD Zen 4 runs a compress *to memory* (``vpcompressd
+    m32{k}``) as slow microcode, where the register form and the masked store are fast.
+    """
     mod = builder.module
-    store = cgutils.get_or_insert_function(
-        mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _V8I1]),
-        "llvm.masked.compressstore.v8i32")
-    builder.call(store, [j, dest, keep])
+    compress = cgutils.get_or_insert_function(
+        mod, ir.FunctionType(_V8I32, [_V8I32, _V8I1, _V8I32]),
+        "llvm.experimental.vector.compress.v8i32")
+    packed = builder.call(compress, [j, keep, ir.Constant(_V8I32, ir.Undefined)])
     popcount = cgutils.get_or_insert_function(mod, ir.FunctionType(_I8, [_I8]), "llvm.ctpop.i8")
-    return builder.zext(builder.call(popcount, [builder.bitcast(keep, _I8)]), _I64)
+    count = builder.zext(builder.call(popcount, [builder.bitcast(keep, _I8)]), _I64)
+    store = cgutils.get_or_insert_function(
+        mod, ir.FunctionType(ir.VoidType(), [_V8I32, dest.type, _I32, _V8I1]),
+        "llvm.masked.store.v8i32.p0")
+    builder.call(store, [packed, dest, ir.Constant(_I32, 4), _live(builder, count)])
+    return count
 
 
 @intrinsic
@@ -114,7 +132,7 @@ def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
     ``not (|x_j - x_i|^2 >= h2)`` (the pair kernels' skip, negated), in order; return how many.
 
     x (n, 3) C-contiguous float64; indices, out int32 with ``p + 8 <= len(indices)`` (the 8
-    indices are read as one block; the lanes past ``lanes`` are not gathered nor kept); at most
+    indices are read as one block; the lanes past ``lanes`` read row 0 and are not kept); at most
     the 8 slots of out from q are written (the hits, then nothing).
     """
     if not (isinstance(x, types.Array) and x.ndim == 2 and x.layout == "C"
@@ -133,19 +151,21 @@ def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
         src = builder.gep(iary.data, [pv], inbounds=True)
         j = builder.load(builder.bitcast(src, _V8I32.as_pointer()), align=4)
         live = _live(builder, lanes_v)
-        # addresses of x[j, c]: data + 8 (3 j + c), as a vector of pointers for the gathers
-        row = builder.mul(builder.zext(j, _V8I64), _splat(builder, ir.Constant(_I64, 24),
-                                                          _V8I64))
-        addr = builder.add(_splat(builder, builder.ptrtoint(xary.data, _I64), _V8I64), row)
-        vptr = ir.VectorType(xary.data.type, 8)
-        gather = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(_V8D, [vptr, _I32, _V8I1, _V8D]),
-            "llvm.masked.gather.v8f64.v8p0")
-        comps = []
-        for c in range(3):
-            at = builder.add(addr, _splat(builder, ir.Constant(_I64, 8 * c), _V8I64))
-            comps.append(builder.call(gather, [builder.inttoptr(at, vptr), ir.Constant(_I32, 8),
-                                               live, ir.Constant(_V8D, None)]))  # dead: 0.0
+        # x[j, c] lane by lane (scalar loads into the vectors), not by masked gathers: on AMD
+        # Zen 4 the 8-lane gathers are slower than this, and slower even than the scalar cut
+        # (see the module's docstring). A dead lane reads row 0 (valid: the row being cut has
+        # an entry) and is not kept.
+        comps = [ir.Constant(_V8D, None)] * 3
+        for k in range(8):
+            lane = ir.Constant(_I32, k)
+            jk = builder.select(builder.extract_element(live, lane),
+                                builder.zext(builder.extract_element(j, lane), _I64),
+                                ir.Constant(_I64, 0))
+            row = builder.mul(jk, ir.Constant(_I64, 3))
+            for c in range(3):
+                at = builder.gep(xary.data, [builder.add(row, ir.Constant(_I64, c))],
+                                 inbounds=True)
+                comps[c] = builder.insert_element(comps[c], builder.load(at, align=8), lane)
         # the kernels skip r2 >= h2: keep "not (r2 >= h2)", i.e. unordered or less
         keep = builder.fcmp_unordered("<", _r2(builder, comps, (a0, a1, a2)),
                                       _splat(builder, h2v, _V8D))
