@@ -35,27 +35,29 @@ FLUIDS = dict(rho0=np.array([4.0, 2.5, 1.0]), kt=np.array([1.0, 0.7, 1.3]),
               alpha=np.array([0.2, 0.4, 0.1]), beta=np.array([0.1, 0.3, 0.0]))
 
 
-def impulse_calls(x, labels, nb, f=FLUIDS):
+def impulse_calls(x, labels, nb, f=FLUIDS, h=1.0):
     """(name, args before the lists) of every impulse kernel."""
     return [
-        ("interface_impulses", (labels, f["kint"], 1.0, 0.05)),
-        ("cohesion_impulses", (0.4, 1.0, 0.05)),
-        ("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
-        ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05)),
+        ("interface_impulses", (labels, f["kint"], h, 0.05)),
+        ("cohesion_impulses", (0.4, h, 0.05)),
+        ("viscosity_impulses", (labels, f["alpha"], f["beta"], h, 0.05)),
+        ("viscosity_impulses_single", (0.3, 0.2, h, 0.05)),
     ]
 
 
-def relax_calls(labels, f=FLUIDS):
+def relax_calls(labels, f=FLUIDS, h=1.0):
     return [
-        ("relax_multi", (labels, f["rho0"], f["kt"], 0.3, 0.6, 1.0, 0.2)),
-        ("relax_single", (4.0, 0.3, 0.6, 1.0, 0.2)),
+        ("relax_multi", (labels, f["rho0"], f["kt"], 0.3, 0.6, h, 0.2)),
+        ("relax_single", (4.0, 0.3, 0.6, h, 0.2)),
     ]
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_impulses_equal_the_generic_kernels(seed):
+# h = 0.7: not a power of two, so r * (1/h) differs from r / h in the last bit for some r:
+# both forms must take the same one
+@pytest.mark.parametrize("seed,h", [(0, 1.0), (1, 1.0), (2, 0.7)])
+def test_impulses_equal_the_generic_kernels(seed, h):
     x, v, labels, nb = scene(seed)
-    for name, args in impulse_calls(x, labels, nb):
+    for name, args in impulse_calls(x, labels, nb, h=h):
         a, b = v.copy(), v.copy()
         getattr(K, name)(x, a, *args, nb.offsets, nb.indices, nb.upper, 0, len(x))
         getattr(K3, name)(x, b, *args, nb.offsets, nb.indices, nb.upper, 0, len(x))
@@ -63,10 +65,10 @@ def test_impulses_equal_the_generic_kernels(seed):
         np.testing.assert_array_equal(a, b, err_msg=name)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_relaxation_equals_the_generic_kernels(seed):
+@pytest.mark.parametrize("seed,h", [(0, 1.0), (1, 1.0), (2, 0.7)])
+def test_relaxation_equals_the_generic_kernels(seed, h):
     x, _, labels, nb = scene(seed)
-    for name, args in relax_calls(labels):
+    for name, args in relax_calls(labels, h=h):
         a, b = x.copy(), x.copy()
         getattr(K, name)(a, *args, nb.offsets, nb.indices, 0, len(x))
         getattr(K3, name)(b, *args, nb.offsets, nb.indices, 0, len(x))

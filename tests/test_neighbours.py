@@ -496,6 +496,43 @@ def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take():
 
 
 
+def test_dist8_gives_relaxations_scalar_distances_and_weights():
+    """Relaxation's 8-lane distances and weights (mfsim.solvers.simd.dist8) against the scalar
+    loop's, bit for bit: entries at exactly h (w = 0), beyond h (w clamped to 0), coincident
+    (r = 0) and NaN; the 8 slots from q are written, nothing else."""
+    import math
+
+    import numba
+
+    from mfsim.solvers.simd import dist8
+
+    @numba.njit
+    def call(x, indices, p, lanes, xi, inv_h, rbuf, wbuf, q):
+        dist8(x, indices, p, lanes, xi[0], xi[1], xi[2], inv_h, rbuf, wbuf, q)
+
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        h = [1.0, 0.7, 1.3][trial % 3]
+        x = rng.uniform(-1.5 * h, 1.5 * h, (40, 3))
+        xi = rng.uniform(-0.3, 0.3, 3)
+        x[rng.integers(0, 40)] = xi + np.array([0.0, 0.0, h])  # exactly at h
+        x[rng.integers(0, 40)] = xi  # coincident
+        if trial % 5 == 0:
+            x[rng.integers(0, 40), 0] = np.nan
+        indices = rng.integers(0, 40, 24).astype(np.int32)
+        p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
+        rbuf, wbuf = np.full(16, -7.0), np.full(16, -7.0)
+        call(x, indices, p, lanes, xi, 1.0 / h, rbuf, wbuf, q)
+        for k in range(lanes):
+            j = indices[p + k]
+            t0, t1, t2 = x[j, 0] - xi[0], x[j, 1] - xi[1], x[j, 2] - xi[2]
+            r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+            w = max(1.0 - r * (1.0 / h), 0.0)
+            np.testing.assert_array_equal([rbuf[q + k], wbuf[q + k]], [r, w], err_msg=trial)
+        assert np.all(rbuf[:q] == -7.0) and np.all(rbuf[q + 8:] == -7.0)
+        assert np.all(wbuf[:q] == -7.0) and np.all(wbuf[q + 8:] == -7.0)
+
+
 def test_sweep_regions_never_write_past_their_sink():
     """A sweep with too little room per particle (cap 1) overflows every chunk: it must report
     them all and write nothing past the last region's _SINK slots (hits8 stores 8 at once)."""

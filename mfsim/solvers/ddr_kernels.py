@@ -191,6 +191,7 @@ def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i
     """
     d = x.shape[1]
     h2 = h * h
+    inv_h = 1.0 / h  # q = r * inv_h, as in ddr_kernels_3d
     rmin = _COINCIDENT * h
     for i in range(i0, i1):
         li = labels[i]
@@ -207,7 +208,7 @@ def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i
                 continue
             lj = labels[j]
             s = 1.0 if li == lj else -1.0
-            mag = 0.5 * kint[li, lj] * s * (1.0 - r / h) * dt / r
+            mag = 0.5 * kint[li, lj] * s * (1.0 - r * inv_h) * dt / r
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])
                 v[i, a] += imp
@@ -219,6 +220,7 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
     """Sakamoto eq. (5) with one fluid: every pair attracts with strength k."""
     d = x.shape[1]
     h2 = h * h
+    inv_h = 1.0 / h  # q = r * inv_h, as in ddr_kernels_3d
     rmin = _COINCIDENT * h
     for i in range(i0, i1):
         for p in range(upper[i], offsets[i + 1]):
@@ -232,7 +234,7 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
             r = math.sqrt(r2)
             if r < rmin:
                 continue
-            mag = 0.5 * k * (1.0 - r / h) * dt / r
+            mag = 0.5 * k * (1.0 - r * inv_h) * dt / r
             for a in range(d):
                 imp = mag * (x[j, a] - x[i, a])
                 v[i, a] += imp
@@ -321,6 +323,7 @@ def _densities(x, i, h, offsets, indices, rbuf):
     """
     d = x.shape[1]
     h2 = h * h
+    inv_h = 1.0 / h  # q = r * inv_h, as in ddr_kernels_3d
     rho = 0.0
     rho_near = 0.0
     o = offsets[i]
@@ -335,7 +338,7 @@ def _densities(x, i, h, offsets, indices, rbuf):
             continue
         r = math.sqrt(r2)
         rbuf[p - o] = r
-        w = 1.0 - r / h
+        w = 1.0 - r * inv_h
         rho += w * w
         rho_near += w * w * w
     return rho, rho_near
@@ -347,6 +350,7 @@ def _displace(x, i, pressure, pressure_near, h, dt, offsets, indices, rbuf, dx):
     x_i -= D/2 summed and applied after the loop (Clavet 2005 Algorithm 2)."""
     d = x.shape[1]
     rmin = _COINCIDENT * h
+    inv_h = 1.0 / h
     half_dt2 = 0.5 * dt * dt
     o = offsets[i]
     for a in range(d):
@@ -356,7 +360,7 @@ def _displace(x, i, pressure, pressure_near, h, dt, offsets, indices, rbuf, dx):
         if r < 0.0:
             continue
         j = indices[p]
-        w = 1.0 - r / h
+        w = 1.0 - r * inv_h
         mag = half_dt2 * (pressure * w + pressure_near * w * w)
         if r < rmin:
             # coincident: no direction; separate along axis 0 by index order (deterministic)
@@ -384,6 +388,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
     """
     dx = np.empty(x.shape[1])
     rbuf = np.empty(64)
+    inv_h = 1.0 / h
     for i in range(i0, i1):
         o, row = offsets[i], offsets[i + 1] - offsets[i]
         if row > rbuf.shape[0]:
@@ -394,7 +399,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
         mix = 0.0
         for p in range(row):
             if rbuf[p] >= 0.0:
-                w = 1.0 - rbuf[p] / h
+                w = 1.0 - rbuf[p] * inv_h
                 mix += w * w * rho0[labels[indices[o + p]]]
         kt = ktension[labels[i]]
         _displace(x, i, kt * k * (rho - mix / rho), kt * k_near * rho_near, h, dt, offsets,

@@ -29,10 +29,18 @@ import numpy as np
 
 from mfsim.jit import kernel
 from mfsim.solvers.ddr_kernels import _COINCIDENT
+from mfsim.solvers.simd import dist8
 
 # Indices cast to unsigned before indexing: numba then drops the negative-index wraparound
 # select from every x[j], v[j] (same values, 1.1-1.25x faster passes measured at 89k).
 _U = numba.uint32
+
+# In the interface pass and relaxation q = r / h is computed as r * inv_h, inv_h = 1 / h
+# worked out once: a division less a pair, which on session 9's host (AMD Zen 4, one thread,
+# 89k, same input) made the interface pass 8 % and relaxation 6 % faster. The same value when
+# h is a power of two (every shipped scene has h = 1), else within an ulp of r / h; the
+# generic kernels (mfsim.solvers.ddr_kernels) do the same, so both give the same results.
+# Viscosity keeps r / h: there it is off the chain that bounds the pass (no gain measured).
 
 
 # ----------------------------------------------------------------- pair impulses
@@ -40,6 +48,7 @@ _U = numba.uint32
 def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i1):
     """Sakamoto eqs. (5)-(6), 3D; see :func:`mfsim.solvers.ddr_kernels.interface_impulses`."""
     h2 = h * h
+    inv_h = 1.0 / h
     rmin = _COINCIDENT * h
     for i in range(i0, i1):
         li = labels[i]
@@ -58,7 +67,7 @@ def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i
                 continue
             lj = labels[j]
             s = 1.0 if li == lj else -1.0
-            mag = 0.5 * kint[li, lj] * s * (1.0 - r / h) * dt / r
+            mag = 0.5 * kint[li, lj] * s * (1.0 - r * inv_h) * dt / r
             vi0 += mag * t0
             vi1 += mag * t1
             vi2 += mag * t2
@@ -72,6 +81,7 @@ def interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, i0, i
 def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
     """Sakamoto eq. (5) with one fluid, 3D."""
     h2 = h * h
+    inv_h = 1.0 / h
     rmin = _COINCIDENT * h
     for i in range(i0, i1):
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
@@ -87,7 +97,7 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
             r = math.sqrt(r2)
             if r < rmin:
                 continue
-            mag = 0.5 * k * (1.0 - r / h) * dt / r
+            mag = 0.5 * k * (1.0 - r * inv_h) * dt / r
             vi0 += mag * t0
             vi1 += mag * t1
             vi2 += mag * t2
@@ -358,33 +368,49 @@ def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, ind
     x[i, 2] = xi2 + d2
 
 
+@kernel(inline="always")
+def _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf):
+    """r and w = max(1 - r/h, 0) of row [o, e) of i into rbuf, wbuf[: e - o] (each with 8
+    slots to spare): 8 entries at a time (:func:`mfsim.solvers.simd.dist8`, the same values),
+    the last entries of indices (m of them) one at a time. The sums over them stay scalar and
+    in order, so the densities are the entry-by-entry loop's, bit for bit."""
+    p0 = o
+    while p0 < e and p0 + 8 <= m:
+        dist8(x, indices, p0, min(e - p0, 8), xi0, xi1, xi2, inv_h, rbuf, wbuf, p0 - o)
+        p0 += 8
+    for p in range(p0, e):
+        j = _U(indices[p])
+        t0 = x[j, 0] - xi0
+        t1 = x[j, 1] - xi1
+        t2 = x[j, 2] - xi2
+        r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        rbuf[_U(p - o)] = r
+        wbuf[_U(p - o)] = max(1.0 - r * inv_h, 0.0)
+
+
 @kernel
 def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i0, i1):
     """Multi-fluid double density relaxation, Sakamoto eqs. (1)-(4), 3D; see
     :func:`mfsim.solvers.ddr_kernels.relax_multi`."""
     rbuf = np.empty(64)
     wbuf = np.empty(64)
+    inv_h = 1.0 / h
+    m = indices.shape[0]
     for i in range(i0, i1):
         o, e = offsets[i], offsets[i + 1]
-        if e - o > rbuf.shape[0]:
-            rbuf = np.empty(2 * (e - o))
-            wbuf = np.empty(2 * (e - o))
+        if e - o + 8 > rbuf.shape[0]:  # dist8 writes 8 slots at a time
+            rbuf = np.empty(2 * (e - o) + 8)
+            wbuf = np.empty(2 * (e - o) + 8)
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf)
         rho = 0.0
         rho_near = 0.0
         mix = 0.0
         for p in range(o, e):  # eqs. (1)-(2) and the rest-density sum of eq. (3)
-            j = _U(indices[p])
-            t0 = x[j, 0] - xi0
-            t1 = x[j, 1] - xi1
-            t2 = x[j, 2] - xi2
-            r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-            w = max(1.0 - r / h, 0.0)
-            rbuf[_U(p - o)] = r
-            wbuf[_U(p - o)] = w
+            w = wbuf[_U(p - o)]
             rho += w * w
             rho_near += w * w * w
-            mix += w * w * rho0[labels[j]]
+            mix += w * w * rho0[labels[_U(indices[p])]]
         if rho == 0.0:
             continue
         kt = ktension[labels[i]]
@@ -397,23 +423,19 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
     """Clavet 2005 Algorithm 2 (doubleDensityRelaxation), one fluid, 3D."""
     rbuf = np.empty(64)
     wbuf = np.empty(64)
+    inv_h = 1.0 / h
+    m = indices.shape[0]
     for i in range(i0, i1):
         o, e = offsets[i], offsets[i + 1]
-        if e - o > rbuf.shape[0]:
-            rbuf = np.empty(2 * (e - o))
-            wbuf = np.empty(2 * (e - o))
+        if e - o + 8 > rbuf.shape[0]:  # dist8 writes 8 slots at a time
+            rbuf = np.empty(2 * (e - o) + 8)
+            wbuf = np.empty(2 * (e - o) + 8)
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf)
         rho = 0.0
         rho_near = 0.0
         for p in range(o, e):  # eqs. (1)-(2)
-            j = _U(indices[p])
-            t0 = x[j, 0] - xi0
-            t1 = x[j, 1] - xi1
-            t2 = x[j, 2] - xi2
-            r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-            w = max(1.0 - r / h, 0.0)
-            rbuf[_U(p - o)] = r
-            wbuf[_U(p - o)] = w
+            w = wbuf[_U(p - o)]
             rho += w * w
             rho_near += w * w * w
         _displace_row(x, i, xi0, xi1, xi2, k * (rho - rho0), k_near * rho_near, h, dt, o, e,

@@ -67,6 +67,26 @@ def _live(builder, lanes):
     return builder.icmp_signed("<", lane, _splat(builder, builder.trunc(lanes, _I32), _V8I32))
 
 
+def _rows8(builder, data, j, live):
+    """The 3 components of x[j] for the 8 lanes of j (<8 x i32>), as three <8 x double>; a
+    dead lane (not live) reads row 0 (valid whenever x has a row).
+
+    Loaded lane by lane (scalar loads into the vectors), not by masked gathers: on AMD Zen 4
+    the 8-lane gathers are slower than this, and slower even than scalar code (see the
+    module's docstring)."""
+    comps = [ir.Constant(_V8D, None)] * 3
+    for k in range(8):
+        lane = ir.Constant(_I32, k)
+        jk = builder.select(builder.extract_element(live, lane),
+                            builder.zext(builder.extract_element(j, lane), _I64),
+                            ir.Constant(_I64, 0))
+        row = builder.mul(jk, ir.Constant(_I64, 3))
+        for c in range(3):
+            at = builder.gep(data, [builder.add(row, ir.Constant(_I64, c))], inbounds=True)
+            comps[c] = builder.insert_element(comps[c], builder.load(at, align=8), lane)
+    return comps
+
+
 def _append(builder, j, dest, keep):
     """Store the lanes of j (<8 x i32>) where keep, packed and in order, from dest; return
     how many (i64).
@@ -151,25 +171,57 @@ def near8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
         src = builder.gep(iary.data, [pv], inbounds=True)
         j = builder.load(builder.bitcast(src, _V8I32.as_pointer()), align=4)
         live = _live(builder, lanes_v)
-        # x[j, c] lane by lane (scalar loads into the vectors), not by masked gathers: on AMD
-        # Zen 4 the 8-lane gathers are slower than this, and slower even than the scalar cut
-        # (see the module's docstring). A dead lane reads row 0 (valid: the row being cut has
-        # an entry) and is not kept.
-        comps = [ir.Constant(_V8D, None)] * 3
-        for k in range(8):
-            lane = ir.Constant(_I32, k)
-            jk = builder.select(builder.extract_element(live, lane),
-                                builder.zext(builder.extract_element(j, lane), _I64),
-                                ir.Constant(_I64, 0))
-            row = builder.mul(jk, ir.Constant(_I64, 3))
-            for c in range(3):
-                at = builder.gep(xary.data, [builder.add(row, ir.Constant(_I64, c))],
-                                 inbounds=True)
-                comps[c] = builder.insert_element(comps[c], builder.load(at, align=8), lane)
+        comps = _rows8(builder, xary.data, j, live)
         # the kernels skip r2 >= h2: keep "not (r2 >= h2)", i.e. unordered or less
         keep = builder.fcmp_unordered("<", _r2(builder, comps, (a0, a1, a2)),
                                       _splat(builder, h2v, _V8D))
         dest = builder.gep(oary.data, [qv], inbounds=True)
         return _append(builder, j, dest, builder.and_(keep, live))
+
+    return sig, codegen
+
+
+@intrinsic
+def dist8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q):
+    """Relaxation's distances and weights for 8 listed entries: for k < 8, with j =
+    ``indices[p + k]``, ``rbuf[q + k] = r = sqrt(|x_j - x_i|^2)`` and ``wbuf[q + k] =
+    max(1 - r * inv_h, 0)``, the scalar code's operations lane by lane (so its values, bit for
+    bit). The division and square root units work on 8 lanes at once (the scalar square root
+    is relaxation's slowest part on AMD Zen 4).
+
+    x (n, 3) C-contiguous float64; indices int32 with ``p + 8 <= len(indices)``; rbuf, wbuf
+    float64 with ``q + 8`` slots: all 8 are written, the lanes past ``lanes`` (0..8) with
+    values of row 0 that mean nothing (the caller reads only its live entries).
+    """
+    if not (isinstance(x, types.Array) and x.ndim == 2 and x.layout == "C"
+            and x.dtype == types.float64 and isinstance(indices, types.Array)
+            and indices.ndim == 1 and indices.layout == "C" and indices.dtype == types.int32
+            and all(isinstance(b, types.Array) and b.ndim == 1 and b.layout == "C"
+                    and b.dtype == types.float64 for b in (rbuf, wbuf))):
+        return None
+    sig = types.none(x, indices, types.int64, types.int64, types.float64, types.float64,
+                     types.float64, types.float64, rbuf, wbuf, types.int64)
+
+    def codegen(context, builder, signature, args):
+        xa, ia, pv, lanes_v, a0, a1, a2, ih, ra, wa, qv = args
+        xary = context.make_array(signature.args[0])(context, builder, xa)
+        iary = context.make_array(signature.args[1])(context, builder, ia)
+        rary = context.make_array(signature.args[8])(context, builder, ra)
+        wary = context.make_array(signature.args[9])(context, builder, wa)
+        src = builder.gep(iary.data, [pv], inbounds=True)
+        j = builder.load(builder.bitcast(src, _V8I32.as_pointer()), align=4)
+        comps = _rows8(builder, xary.data, j, _live(builder, lanes_v))
+        sqrt = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_V8D, [_V8D]),
+                                              "llvm.sqrt.v8f64")
+        r = builder.call(sqrt, [_r2(builder, comps, (a0, a1, a2))])
+        one = _splat(builder, ir.Constant(_DBL, 1.0), _V8D)
+        zero = ir.Constant(_V8D, None)
+        a = builder.fsub(one, builder.fmul(r, _splat(builder, ih, _V8D)))
+        # numba's max(a, 0.0): 0.0 where 0.0 > a (ordered), else a (so NaN stays NaN)
+        w = builder.select(builder.fcmp_ordered(">", zero, a), zero, a)
+        for buf, val in ((rary, r), (wary, w)):
+            dest = builder.gep(buf.data, [qv], inbounds=True)
+            builder.store(val, builder.bitcast(dest, _V8D.as_pointer()), align=8)
+        return context.get_dummy_value()
 
     return sig, codegen
