@@ -333,27 +333,34 @@ def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, up
 # ----------------------------------------------------------------- relaxation
 @kernel
 def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf,
-                  wbuf):
+                  wbuf, mbuf):
     """Clavet's displacements over row [o, e) of i, branch-free (candidates beyond h have
     weight 0); x_j moves at once, x_i after the row (Clavet 2005 Algorithm 2). rbuf, wbuf:
-    r and w = max(1 - r/h, 0) of each entry, from the density sweep."""
+    r and w = max(1 - r/h, 0) of each entry, from the density sweep; mbuf: scratch of as
+    many slots."""
     rmin = _COINCIDENT * h
     half_dt2 = 0.5 * dt * dt
+    # each entry's mag / r first, in a loop of its own that LLVM runs on vector lanes (no
+    # chain: the same operations, so the same values); the division was the row loop's
+    # slowest step on AMD Zen 4
+    for q in range(e - o):
+        w = wbuf[_U(q)]
+        mbuf[_U(q)] = half_dt2 * (pressure * w + pressure_near * w * w) / rbuf[_U(q)]
     d0 = 0.0
     d1 = 0.0
     d2 = 0.0
     for p in range(o, e):
         r = rbuf[_U(p - o)]
-        w = wbuf[_U(p - o)]
         j = _U(indices[p])
-        mag = half_dt2 * (pressure * w + pressure_near * w * w)
         if r < rmin:
             # coincident: no direction; separate along axis 0 by index order (deterministic)
+            w = wbuf[_U(p - o)]
+            mag = half_dt2 * (pressure * w + pressure_near * w * w)
             s = 1.0 if j > i else -1.0
             x[j, 0] += s * mag
             d0 -= s * mag
             continue
-        m = mag / r
+        m = mbuf[_U(p - o)]
         dd0 = m * (x[j, 0] - xi0)
         dd1 = m * (x[j, 1] - xi1)
         dd2 = m * (x[j, 2] - xi2)
@@ -394,6 +401,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
     :func:`mfsim.solvers.ddr_kernels.relax_multi`."""
     rbuf = np.empty(64)
     wbuf = np.empty(64)
+    mbuf = np.empty(64)
     inv_h = 1.0 / h
     m = indices.shape[0]
     for i in range(i0, i1):
@@ -401,6 +409,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
         if e - o + 8 > rbuf.shape[0]:  # dist8 writes 8 slots at a time
             rbuf = np.empty(2 * (e - o) + 8)
             wbuf = np.empty(2 * (e - o) + 8)
+            mbuf = np.empty(2 * (e - o) + 8)
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf)
         rho = 0.0
@@ -415,7 +424,7 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
             continue
         kt = ktension[labels[i]]
         _displace_row(x, i, xi0, xi1, xi2, kt * k * (rho - mix / rho), kt * k_near * rho_near,
-                      h, dt, o, e, indices, rbuf, wbuf)
+                      h, dt, o, e, indices, rbuf, wbuf, mbuf)
 
 
 @kernel
@@ -423,6 +432,7 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
     """Clavet 2005 Algorithm 2 (doubleDensityRelaxation), one fluid, 3D."""
     rbuf = np.empty(64)
     wbuf = np.empty(64)
+    mbuf = np.empty(64)
     inv_h = 1.0 / h
     m = indices.shape[0]
     for i in range(i0, i1):
@@ -430,6 +440,7 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
         if e - o + 8 > rbuf.shape[0]:  # dist8 writes 8 slots at a time
             rbuf = np.empty(2 * (e - o) + 8)
             wbuf = np.empty(2 * (e - o) + 8)
+            mbuf = np.empty(2 * (e - o) + 8)
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf)
         rho = 0.0
@@ -439,7 +450,7 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
             rho += w * w
             rho_near += w * w * w
         _displace_row(x, i, xi0, xi1, xi2, k * (rho - rho0), k_near * rho_near, h, dt, o, e,
-                      indices, rbuf, wbuf)
+                      indices, rbuf, wbuf, mbuf)
 
 
 # ----------------------------------------------------------------- slab drivers (parallel)
