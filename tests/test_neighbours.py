@@ -464,8 +464,9 @@ def test_hits8_appends_exactly_the_scalar_tests_hits_in_order():
 
 
 def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take():
-    """The gathered 8-lane cut (mfsim.solvers.simd) against the scalar cut's test: entries at
-    exactly h are dropped, a NaN distance is kept (the kernels skip only r2 >= h2)."""
+    """The 8-lane cut (mfsim.solvers.simd), x[j] loaded lane by lane, against the scalar cut's
+    test: entries at exactly h are dropped, a NaN distance is kept (the kernels skip only
+    r2 >= h2). The dead lanes hold indices far outside x: they must not be read."""
     import numba
 
     from mfsim.solvers.simd import near8
@@ -483,6 +484,7 @@ def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take():
             x[rng.integers(0, 40), 2] = np.nan
         indices = rng.integers(0, 40, 24).astype(np.int32)
         p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
+        indices[p + lanes:p + 8] = 2**31 - 1  # dead lanes: read row 0 instead
         out = np.full(16, -1, dtype=np.int32)
         got = call(x, indices, p, lanes, xi, 1.0, out, q)
         want = []
@@ -498,8 +500,9 @@ def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take():
 
 def test_dist8_gives_relaxations_scalar_distances_and_weights():
     """Relaxation's 8-lane distances and weights (mfsim.solvers.simd.dist8) against the scalar
-    loop's, bit for bit: entries at exactly h (w = 0), beyond h (w clamped to 0), coincident
-    (r = 0) and NaN; the 8 slots from q are written, nothing else."""
+    loop's, bit for bit: entries at h (w = 0 or the last bits of 1 - r/h), beyond h (w clamped
+    to 0), coincident (r = 0) and NaN, each put in the live lanes; the dead lanes hold indices
+    far outside x (they must read row 0); the 8 slots from q are written, nothing else."""
     import math
 
     import numba
@@ -511,16 +514,20 @@ def test_dist8_gives_relaxations_scalar_distances_and_weights():
         dist8(x, indices, p, lanes, xi[0], xi[1], xi[2], inv_h, rbuf, wbuf, q)
 
     rng = np.random.default_rng(11)
+    seen = set()
     for trial in range(300):
         h = [1.0, 0.7, 1.3][trial % 3]
         x = rng.uniform(-1.5 * h, 1.5 * h, (40, 3))
         xi = rng.uniform(-0.3, 0.3, 3)
-        x[rng.integers(0, 40)] = xi + np.array([0.0, 0.0, h])  # exactly at h
-        x[rng.integers(0, 40)] = xi  # coincident
-        if trial % 5 == 0:
-            x[rng.integers(0, 40), 0] = np.nan
+        x[1] = xi + np.array([0.0, 0.0, h])  # at h
+        x[2] = xi  # coincident
+        x[3] = xi + np.array([2.0 * h, 0.0, 0.0])  # beyond h
+        x[4, 0] = np.nan
         indices = rng.integers(0, 40, 24).astype(np.int32)
-        p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
+        p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(1, 9)), int(rng.integers(0, 5))
+        special = rng.permutation([1, 2, 3, 4])[:lanes]
+        indices[p:p + len(special)] = special
+        indices[p + lanes:p + 8] = 2**31 - 1
         rbuf, wbuf = np.full(16, -7.0), np.full(16, -7.0)
         call(x, indices, p, lanes, xi, 1.0 / h, rbuf, wbuf, q)
         for k in range(lanes):
@@ -529,8 +536,11 @@ def test_dist8_gives_relaxations_scalar_distances_and_weights():
             r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
             w = max(1.0 - r * (1.0 / h), 0.0)
             np.testing.assert_array_equal([rbuf[q + k], wbuf[q + k]], [r, w], err_msg=trial)
+            seen.add("nan" if math.isnan(r) else "zero-r" if r == 0.0 else
+                     "clamped" if 1.0 - r * (1.0 / h) < 0.0 else "live")
         assert np.all(rbuf[:q] == -7.0) and np.all(rbuf[q + 8:] == -7.0)
         assert np.all(wbuf[:q] == -7.0) and np.all(wbuf[q + 8:] == -7.0)
+    assert seen == {"nan", "zero-r", "clamped", "live"}
 
 
 def test_sweep_regions_never_write_past_their_sink():

@@ -9,11 +9,12 @@ differs is only how the work reaches the machine:
   kernels re-read it from memory after every write to x_j or v_j, because the compiler cannot
   rule out j == i;
 * indices are cast to unsigned before use (no wraparound check per access);
-* relaxation takes each row in two branch-free sweeps (density, then displacement, which
-  reuses the density sweep's r and weight of each entry): a candidate beyond h gets weight
-  max(1 - r/h, 0) = 0 and moves nothing, where the generic kernel skips it with a branch that
-  mispredicts for about half of the candidates; and the per-fluid rest-density sum of eq. (3)
-  is gathered in the density sweep.
+* relaxation takes each row in branch-free sweeps: r and the weight max(1 - r/h, 0) of each
+  entry, 8 entries at a time (:func:`mfsim.solvers.simd.dist8`); the density sums over them,
+  scalar and in order (with the per-fluid rest-density sum of eq. (3)); each entry's
+  |D| / r, in a loop LLVM runs on vector lanes; then the displacements, in order. A candidate
+  beyond h gets weight 0 and moves nothing, where the generic kernel skips it with a branch
+  that mispredicts for about half of the candidates.
 
 Measured on 89k cell-sorted particles of three_fluids (one thread, same call, same input):
 relaxation 2.1x faster than the generic kernel (``scripts/bench_run.py`` has the whole-step
@@ -379,8 +380,9 @@ def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, ind
 def _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf):
     """r and w = max(1 - r/h, 0) of row [o, e) of i into rbuf, wbuf[: e - o] (each with 8
     slots to spare): 8 entries at a time (:func:`mfsim.solvers.simd.dist8`, the same values),
-    the last entries of indices (m of them) one at a time. The sums over them stay scalar and
-    in order, so the densities are the entry-by-entry loop's, bit for bit."""
+    entries within 8 of the end of indices (m = len(indices)) one at a time. The sums over
+    them stay scalar and in order, so the densities are the entry-by-entry loop's, bit for
+    bit."""
     p0 = o
     while p0 < e and p0 + 8 <= m:
         dist8(x, indices, p0, min(e - p0, 8), xi0, xi1, xi2, inv_h, rbuf, wbuf, p0 - o)

@@ -1,4 +1,5 @@
-"""Explicit 8-lane vector code for the neighbour lists, written as LLVM IR (numba intrinsics).
+"""Explicit 8-lane vector code, written as LLVM IR (numba intrinsics): the neighbour lists' sweep
+and cut (:func:`hits8`, :func:`near8`) and relaxation's distances (:func:`dist8`).
 
 LLVM does not vectorize the list-building loops by itself: each hit is appended to a row (a
 compress), and the loops are short (about 6 candidates a run in the sweep, 18 entries an upper
@@ -20,12 +21,17 @@ slow: a compress *to memory* (``llvm.masked.compressstore``, ``vpcompressd m32{k
 microcode, and the 8-lane gathers (``llvm.masked.gather``) are slower than scalar loads.
 There, at 89k on two threads, the whole neighbour pass took 38 ms a step with the compress
 store and 17 ms with the register compress and masked store, and the cut 2.8 ms with gathers,
-1.9 ms with lane-by-lane loads and 2.4 ms as scalar code.
+1.9 ms with lane-by-lane loads and 2.4 ms as scalar code. The scalar square root is slow
+there too: :func:`dist8` takes relaxation's (and its weights) 8 entries at a time, and the
+pass went from 17.0-18.3 to 13.6-14.8 ms a step (same values, bit for bit).
 
-Numba caches the kernels that call these per *their* source file (neighbours.py): after
-editing this module, clear the ``__pycache__`` ``*.nbi``/``*.nbc`` files or use a fresh
-``NUMBA_CACHE_DIR``, or the old compiled code loads. The intrinsic names are LLVM's spelling
-with opaque pointers (``v8p0``), which the llvmlite of numba 0.68 (LLVM 22) uses.
+Numba caches the kernels that call these per *their* source file (neighbours.py,
+ddr_kernels_3d.py): after editing this module, clear the ``__pycache__`` ``*.nbi``/``*.nbc``
+files or use a fresh ``NUMBA_CACHE_DIR``, or the old compiled code loads. The intrinsic names
+are LLVM's spelling with opaque pointers (``.p0``), which the llvmlite of numba 0.68 (LLVM 22)
+uses. The masked store is called in its older form, with the alignment as an ``i32`` operand,
+which LLVM still reads (it upgrades the call to the current form); the tests would fail to
+compile if it stopped.
 """
 
 from __future__ import annotations
@@ -186,8 +192,8 @@ def dist8(typingctx, x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q):
     """Relaxation's distances and weights for 8 listed entries: for k < 8, with j =
     ``indices[p + k]``, ``rbuf[q + k] = r = sqrt(|x_j - x_i|^2)`` and ``wbuf[q + k] =
     max(1 - r * inv_h, 0)``, the scalar code's operations lane by lane (so its values, bit for
-    bit). The division and square root units work on 8 lanes at once (the scalar square root
-    is relaxation's slowest part on AMD Zen 4).
+    bit). The square root works on 8 lanes at once (the scalar one is relaxation's slowest
+    step on AMD Zen 4).
 
     x (n, 3) C-contiguous float64; indices int32 with ``p + 8 <= len(indices)``; rbuf, wbuf
     float64 with ``q + 8`` slots: all 8 are written, the lanes past ``lanes`` (0..8) with
