@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from mfsim.scene.calibrate import lattice_density
+from mfsim.scene.calibrate import lattice_density, lattice_sums, rest_density_at_rest, spacing_at_rest
 from mfsim.validation import cases as C
 from mfsim.validation import measure as M
 from mfsim.validation.sim import simulate
-from mfsim.validation.units import UnitMap, lattice_sums, rest_density_at_rest, spacing_at_rest
+from mfsim.validation.units import UnitMap
 
 NAMES = ["hydrostatic_two", "hydrostatic_three", "droplet_2d", "droplet_3d", "dam_break_2d",
          "rayleigh_taylor_2d", "bubble_rise_2d"]

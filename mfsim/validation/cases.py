@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mfsim.scene.calibrate import spacing_at_rest
 from mfsim.validation import measure as M
 from mfsim.validation.sim import Run, simulate
-from mfsim.validation.units import spacing_at_rest
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs" / "validation"
@@ -265,7 +265,7 @@ def perturb_interface(arrays, data: dict, y0: float, amp: float, wavelength: flo
 
 def atwood_g(data: dict, heavy: int, light: int) -> float:
     """A g = (n_h g_h - n_l g_l) / (n_h + n_l): number densities from the at-rest spacings,
-    gravities scaled by rest density when the scene says so (mfsim.validation.units)."""
+    gravities scaled by rest density when the scene says so (mfsim.scene.calibrate)."""
     sim, ddr = data["simulation"], data["ddr"]
     d, h = sim["dimensions"], sim.get("kernel_radius", 1.0)
     rho0 = np.array([f["rest_density"] for f in data["fluids"]])

@@ -15,11 +15,13 @@ sum_j q h (P (1 - q) + P_near (1 - q)^2) = 0, i.e.
 
     k (rho0 - rho) S1 = k_near rho_near S2,   S1 = sum_j q (1 - q),  S2 = sum_j q (1 - q)^2
 
-    rho0 = rho + (k_near / k) rho_near S2 / S1                     (:func:`rest_density_at_rest`)
+    rho0 = rho + (k_near / k) rho_near S2 / S1
 
-with rho, rho_near the lattice's sums of (1 - q)^2 and (1 - q)^3. Checked in the tests: a free
-block seeded this way keeps its area (volume) to about 1-2 % while a square rounds off; seeded
-at rest_density = lattice sum it expands.
+with rho, rho_near the lattice's sums of (1 - q)^2 and (1 - q)^3, computed by
+:func:`mfsim.scene.calibrate.lattice_sums`, :func:`~mfsim.scene.calibrate.rest_density_at_rest`
+and :func:`~mfsim.scene.calibrate.spacing_at_rest`. Checked in the tests: a free block seeded
+this way keeps its area (volume) to about 1-2 % while a square rounds off; seeded at
+rest_density = lattice sum it expands.
 
 Physical units
 --------------
@@ -38,11 +40,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import numpy as np
-
-
-from mfsim.scene.calibrate import lattice_sums, rest_density_at_rest, spacing_at_rest  # noqa: E402,F401
 
 
 @dataclass
