@@ -231,12 +231,10 @@ main()
 
 
 @pytest.mark.parametrize("sig,code", [("SIGINT", 130), ("SIGTERM", 143)])
-def test_sigint_sigterm_checkpoint_and_say_how_to_resume(tmp_path, base2d, sig, code):
-    from test_config import _toml
-
+def test_sigint_sigterm_checkpoint_and_say_how_to_resume(tmp_path, base2d, sig, code, toml_text):
     d = _scene(base2d)
     scene = tmp_path / "s.toml"
-    scene.write_text(_toml(d))
+    scene.write_text(toml_text(d))
     ref, out = tmp_path / "ref.h5", tmp_path / "i.h5"
     run_scene(scene_from_dict(d), ref, progress=False)
     p = subprocess.run([sys.executable, "-c", _SIGNAL_SCRIPT, str(scene), str(out), sig],

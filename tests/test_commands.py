@@ -72,12 +72,10 @@ def test_preview_writes_a_png(run_file, tmp_path):
     assert r.exit_code == 2 and "needs 3D" in r.output
 
 
-def test_run_verbose_reports_pass_split_and_threads_option(tmp_path, base2d):
-    from test_config import _toml
-
+def test_run_verbose_reports_pass_split_and_threads_option(tmp_path, base2d, toml_text):
     base2d["simulation"]["steps"] = 4
     scene = tmp_path / "s.toml"
-    scene.write_text(_toml(base2d))
+    scene.write_text(toml_text(base2d))
     out = tmp_path / "o.h5"
     import numba
 

@@ -190,9 +190,9 @@ def test_cli_subprocess_exit_code_and_no_traceback(tmp_path):
     assert not out.exists()
 
 
-def test_cli_runs_a_scene(tmp_path, base2d):
+def test_cli_runs_a_scene(tmp_path, base2d, toml_text):
     base2d["simulation"]["steps"] = 6
-    scene = write(tmp_path, _toml(base2d))
+    scene = write(tmp_path, toml_text(base2d))
     out = tmp_path / "o.h5"
     r = CliRunner().invoke(main, ["run", str(scene), "-o", str(out)])
     assert r.exit_code == 0, r.output
@@ -203,24 +203,6 @@ def test_cli_runs_a_scene(tmp_path, base2d):
     r = CliRunner().invoke(main, ["run", str(scene), "-o", str(out), "-q", "--overwrite"])
     assert r.exit_code == 0 and r.output == ""
 
-
-def _toml(d: dict) -> str:
-    """Tiny TOML writer for the test scenes (tables, arrays of tables, scalars, lists)."""
-    import json
-
-    def val(v):
-        return json.dumps(v)
-
-    lines = []
-    for key, table in d.items():
-        if isinstance(table, list):
-            for item in table:
-                lines.append(f"[[{key}]]")
-                lines += [f"{k} = {val(v)}" for k, v in item.items()]
-        else:
-            lines.append(f"[{key}]")
-            lines += [f"{k} = {val(v)}" for k, v in table.items()]
-    return "\n".join(lines) + "\n"
 
 
 def test_readme_reference_scene_is_valid():

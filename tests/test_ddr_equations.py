@@ -55,7 +55,7 @@ def test_two_particles_mixture_pressure_by_hand():
     assert x[1, 0] - x[0, 0] < 0.5
 
 
-def test_three_particles_per_label_sums():
+def test_three_particles_per_label_sums(relax_oracle):
     """Eq. (1)-(3) with three labels: rho_i^L summed per label, then the weighted rest density.
 
     Particle 0 at the origin, 1 (fluid 1) at (0.5, 0), 2 (fluid 2) at (0, 0.6); 1 and 2 are
@@ -81,52 +81,20 @@ def test_three_particles_per_label_sums():
     off, idx, _ = lists(x)
     xs = x.copy()
     K.relax_multi(xs, labels, rho0, kt, k, kn, 1.0, 1.0, off, idx, 0, len(x))
-    ref = sakamoto_relax_oracle(x.copy(), labels, rho0, kt, k, kn, 1.0, 1.0)
+    ref = relax_oracle(x.copy(), labels, rho0, kt, k, kn, 1.0, 1.0)
     np.testing.assert_allclose(xs, ref, rtol=0, atol=1e-14)
 
     # the first particle's pushes alone, from the oracle run stopped after i = 0
-    first = sakamoto_relax_oracle(x.copy(), labels, rho0, kt, k, kn, 1.0, 1.0, stop_after=1)
+    first = relax_oracle(x.copy(), labels, rho0, kt, k, kn, 1.0, 1.0, stop_after=1)
     assert first[1, 0] == pytest.approx(0.5 + d1, abs=1e-14)
     assert first[2, 1] == pytest.approx(0.6 + d2, abs=1e-14)
     assert first[0, 0] == pytest.approx(-d1, abs=1e-14)
     assert first[0, 1] == pytest.approx(-d2, abs=1e-14)
 
 
-def sakamoto_relax_oracle(x, labels, rho0, kt, k, kn, h, dt, stop_after=None):
-    """Plain implementation of METHOD.md section 2: per-label sums, brute-force neighbours."""
-    n, d = x.shape
-    for i in range(n if stop_after is None else stop_after):
-        rho_l = {}
-        rho_near = 0.0
-        for j in range(n):
-            if j == i:
-                continue
-            r = math.dist(x[i], x[j])
-            if r < h:
-                q = r / h
-                rho_l[labels[j]] = rho_l.get(labels[j], 0.0) + (1 - q) ** 2  # eq. (1)
-                rho_near += (1 - q) ** 3
-        rho = sum(rho_l.values())  # eq. (2)
-        if rho == 0.0:
-            continue
-        p = kt[labels[i]] * k * (rho - sum(rl * rho0[lab] for lab, rl in rho_l.items()) / rho)
-        pn = kt[labels[i]] * kn * rho_near  # eq. (4)
-        dx = np.zeros(d)
-        for j in range(n):
-            if j == i:
-                continue
-            r = math.dist(x[i], x[j])
-            if r < h:
-                q = r / h
-                D = dt * dt * (p * (1 - q) + pn * (1 - q) ** 2) * (x[j] - x[i]) / r
-                x[j] += D / 2
-                dx -= D / 2
-        x[i] += dx
-    return x
-
 
 @pytest.mark.parametrize("d", [2, 3])
-def test_multi_fluid_relaxation_matches_oracle(d):
+def test_multi_fluid_relaxation_matches_oracle(d, relax_oracle):
     rng = np.random.default_rng(10 + d)
     n = 70
     x = rng.uniform(0, 2.2, size=(n, d))
@@ -136,7 +104,7 @@ def test_multi_fluid_relaxation_matches_oracle(d):
     off, idx, _ = lists(x)
     got = x.copy()
     K.relax_multi(got, labels, rho0, kt, 0.3, 0.6, 1.0, 0.2, off, idx, 0, n)
-    ref = sakamoto_relax_oracle(x.copy(), labels, rho0, kt, 0.3, 0.6, 1.0, 0.2)
+    ref = relax_oracle(x.copy(), labels, rho0, kt, 0.3, 0.6, 1.0, 0.2)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
     assert np.abs(got - x).max() > 1e-4  # the case does move particles
 

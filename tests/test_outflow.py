@@ -322,11 +322,9 @@ def test_state_round_trip_at_every_step_while_particles_leave(case):
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads")
-def test_one_and_two_threads_bit_identical_with_outflow():
-    from test_parallel import scene as parallel_scene
-
-    def make(make_scene):
-        sc = parallel_scene(make_scene, 3).model_dump(mode="json")
+def test_one_and_two_threads_bit_identical_with_outflow(two_fluid_scene):
+    def make():
+        sc = two_fluid_scene(3).model_dump(mode="json")
         sc["domain"]["open"] = ["x_max", "y_max"]
         return scene_from_dict(sc)
 
@@ -334,7 +332,7 @@ def test_one_and_two_threads_bit_identical_with_outflow():
     for threads in (1, 2):
         numba.set_num_threads(threads)
         try:
-            solver = make_solver(build_arrays(make(scene_from_dict)), "ddr")
+            solver = make_solver(build_arrays(make()), "ddr")
             out = []
             for _ in range(30):
                 solver.step()
@@ -399,9 +397,7 @@ def test_extract_ignores_particles_that_left(tmp_path):
     assert 0.3 < len(x1) / len(x0) < 0.7
 
 
-def test_xdmf_info_preview_and_api_see_active(tmp_path):
-    from test_xdmf import read_xdmf
-
+def test_xdmf_info_preview_and_api_see_active(tmp_path, read_xdmf):
     from mfsim.io.xdmf import write_xdmf
 
     run = tmp_path / "blobs.h5"

@@ -9,7 +9,6 @@ import pytest
 from mfsim.scene import build_arrays
 from mfsim.solvers import DDRSolver
 from mfsim.solvers import ddr_kernels as K
-from test_ddr_equations import sakamoto_relax_oracle
 
 
 def slab_order(slabs):
@@ -19,12 +18,12 @@ def slab_order(slabs):
             for i in range(slabs[s], slabs[s + 1])]
 
 
-def relax_in_order(x, labels, rho0, kt, k, kn, h, dt, order):
-    """The relaxation oracle, visiting particles in a given order (brute-force neighbours)."""
+def relax_in_order(oracle, x, labels, rho0, kt, k, kn, h, dt, order):
+    """The relaxation oracle (conftest's relax_oracle), visiting particles in a given order."""
     perm = np.asarray(order)
     inv = np.empty_like(perm)
     inv[perm] = np.arange(len(perm))
-    xs = sakamoto_relax_oracle(x[perm].copy(), labels[perm], rho0, kt, k, kn, h, dt)
+    xs = oracle(x[perm].copy(), labels[perm], rho0, kt, k, kn, h, dt)
     return xs[inv]
 
 
@@ -46,27 +45,10 @@ def viscosity_in_order(x, v, labels, alpha, beta, h, dt, order):
     return v
 
 
-def scene(make_scene, d, order="parallel"):
-    return make_scene({
-        "simulation": {"dimensions": d, "dt": 0.2, "gravity": [0.0, -0.05] + [0.0] * (d - 2),
-                       "order": order, "seed": 2,
-                       # the slab test moves particles up to 0.09 h off the positions the
-                       # lists were built on: within half of this skin
-                       "neighbour_skin": 0.25},
-        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.3},
-        "domain": {"min": [0.0] * d, "max": [8.0, 6.0, 3.0][:d]},
-        "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.1},
-                   {"name": "b", "rest_density": 2.0, "viscosity": 0.2, "tension": 0.8}],
-        "blocks": [{"fluid": "a", "min": [0.0] * d, "max": [8.0, 3.0, 3.0][:d],
-                    "spacing": [0.37, 0.5][d - 2], "jitter": 0.2, "velocity": [0.1] * d},
-                   {"fluid": "b", "shape": "sphere", "center": [4.0, 1.5, 1.5][:d], "radius": 1.0,
-                    "spacing": [0.45, 0.55][d - 2]}],
-    })
-
 
 @pytest.mark.parametrize("d", [2, 3])
-def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, make_scene):
-    solver = DDRSolver(build_arrays(scene(make_scene, d)))
+def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, two_fluid_scene, relax_oracle):
+    solver = DDRSolver(build_arrays(two_fluid_scene(d)))
     a = solver.arrays
     solver._refresh()  # sorts the particles and builds lists and slabs
     nb = solver.neighbours
@@ -84,17 +66,17 @@ def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, make_scene):
     got = x.copy()
     K.relax_multi_slabs(got, lab, a.rest_density, a.tension, a.stiffness, a.near_stiffness, a.h,
                         a.dt, nb.offsets, nb.indices, nb.slabs, nb.tasks)
-    ref = relax_in_order(x.copy(), lab, a.rest_density, a.tension, a.stiffness,
+    ref = relax_in_order(relax_oracle, x.copy(), lab, a.rest_density, a.tension, a.stiffness,
                          a.near_stiffness, a.h, a.dt, order)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
     assert np.abs(got - x).max() > 1e-4
 
 
-def patching_solver(make_scene, skin=0.02):
+def patching_solver(make_scene, two_fluid_scene, skin=0.02):
     """The 3D scene with a thin skin and patches allowed for any number of movers: patches
     that find missing pairs happen every few steps (with the default skin and limits they are
     rare in a scene this small and calm)."""
-    d = scene(make_scene, 3).model_dump(mode="json")
+    d = two_fluid_scene(3).model_dump(mode="json")
     d["simulation"]["neighbour_skin"] = skin
     solver = DDRSolver(build_arrays(make_scene(d)))
     solver.neighbours.patch_max_fraction = 1.0
@@ -103,13 +85,13 @@ def patching_solver(make_scene, skin=0.02):
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two threads")
 @pytest.mark.parametrize("patching", [False, True])
-def test_one_and_two_threads_give_bit_identical_frames(make_scene, patching):
+def test_one_and_two_threads_give_bit_identical_frames(make_scene, patching, two_fluid_scene):
     frames, solvers = {}, {}
     for threads in (1, 2):
         numba.set_num_threads(threads)
         try:
-            solver = (patching_solver(make_scene) if patching
-                      else DDRSolver(build_arrays(scene(make_scene, 3))))
+            solver = (patching_solver(make_scene, two_fluid_scene) if patching
+                      else DDRSolver(build_arrays(two_fluid_scene(3))))
             out = []
             for _ in range(30):
                 solver.step()
@@ -123,10 +105,10 @@ def test_one_and_two_threads_give_bit_identical_frames(make_scene, patching):
         assert solvers[2].neighbours.patched_pairs > 20
 
 
-def test_resume_is_bit_identical_across_patches_with_missing_pairs(make_scene):
+def test_resume_is_bit_identical_across_patches_with_missing_pairs(make_scene, two_fluid_scene):
     """A checkpoint taken just before a step whose impulse passes take patched pairs: a fresh
     solver restored from it gives the uninterrupted run's next five steps bit for bit."""
-    ref = patching_solver(make_scene)
+    ref = patching_solver(make_scene, two_fluid_scene)
     states, frames, found = {}, {}, []
     for k in range(1, 31):
         states[k - 1] = ref.state()
@@ -137,7 +119,7 @@ def test_resume_is_bit_identical_across_patches_with_missing_pairs(make_scene):
             found.append(k)
     assert len(found) >= 3
     for k in [f for f in found if f + 4 <= 30][:3]:
-        solver = patching_solver(make_scene)
+        solver = patching_solver(make_scene, two_fluid_scene)
         solver.set_state(states[k - 1])
         for j in range(5):
             solver.step()
@@ -145,12 +127,12 @@ def test_resume_is_bit_identical_across_patches_with_missing_pairs(make_scene):
                 assert np.array_equal(u, w), (k, j)
 
 
-def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene):
+def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene, two_fluid_scene):
     """Before the impulse passes, a few particles past half the skin get their missing pairs
     (a patch) instead of a rebuild. The interface impulses do not depend on the order of the
     pairs, so the patched pass and the pass over freshly rebuilt lists agree to rounding; the
     pass without the extra pairs does not (they matter)."""
-    d = scene(make_scene, 3).model_dump(mode="json")
+    d = two_fluid_scene(3).model_dump(mode="json")
     d["simulation"]["neighbour_skin"] = 0.05  # thin: pairs the lists lack are common
     sc = make_scene(d)
     ref = DDRSolver(build_arrays(sc))
@@ -187,8 +169,8 @@ def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene):
     assert np.abs(v_lists[inv] - want).max() > 1e-6
 
 
-def test_frames_are_in_seeding_order(make_scene):
-    solver = DDRSolver(build_arrays(scene(make_scene, 2)))
+def test_frames_are_in_seeding_order(two_fluid_scene):
+    solver = DDRSolver(build_arrays(two_fluid_scene(2)))
     labels0 = solver.labels.copy()
     for _ in range(5):
         solver.step()
@@ -269,12 +251,12 @@ def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
 
 
 @pytest.mark.parametrize("patching", [False, True])
-def test_impulse_passes_on_cut_rows_equal_full_rows(make_scene, patching):
+def test_impulse_passes_on_cut_rows_equal_full_rows(make_scene, patching, two_fluid_scene):
     """The solver's own steps (slab drivers, patched pairs) with the impulse passes on rows cut
     to h give the frames they give on the full rows, bit for bit."""
     def run(cut):
-        solver = (patching_solver(make_scene) if patching
-                  else DDRSolver(build_arrays(scene(make_scene, 3))))
+        solver = (patching_solver(make_scene, two_fluid_scene) if patching
+                  else DDRSolver(build_arrays(two_fluid_scene(3))))
         nb = solver.neighbours
         if not cut:  # the "cut" rows are the full rows: what the passes took before the cut
             def full_rows(x):
@@ -317,7 +299,7 @@ print(json.dumps(out))
 """
 
 
-def test_one_three_and_four_threads_give_bit_identical_frames(make_scene):
+def test_one_three_and_four_threads_give_bit_identical_frames(two_fluid_scene):
     """Frames do not depend on the thread count beyond the two this machine has: a subprocess
     with NUMBA_NUM_THREADS=4 (oversubscribed is fine) steps a scene long enough for 8 slabs
     at 1, 3 and 4 threads, where the slab schedule gives 1, 3 and 4 lanes (3 leaves a lane
@@ -327,7 +309,7 @@ def test_one_three_and_four_threads_give_bit_identical_frames(make_scene):
     import subprocess
     import sys
 
-    d = scene(make_scene, 3).model_dump(mode="json")
+    d = two_fluid_scene(3).model_dump(mode="json")
     d["domain"]["max"] = [24.0, 6.0, 3.0]
     d["blocks"][0]["max"] = [24.0, 3.0, 3.0]
     env = dict(os.environ, NUMBA_NUM_THREADS="4")  # NUMBA_CACHE_DIR: the session's, shared
@@ -341,11 +323,11 @@ def test_one_three_and_four_threads_give_bit_identical_frames(make_scene):
 
 
 @pytest.mark.parametrize("d", [2, 3])
-def test_velocities_left_unsorted_before_relaxation_change_nothing(d, make_scene):
+def test_velocities_left_unsorted_before_relaxation_change_nothing(d, two_fluid_scene):
     """The refresh before relaxation does not re-sort v (dead there: the velocity pass sets it
     from x and x_prev). The same steps with v re-sorted give the same frames bit for bit, and
     the lists were rebuilt there (so the shortcut was taken)."""
-    a = build_arrays(scene(make_scene, d))
+    a = build_arrays(two_fluid_scene(d))
     plain, resorted = DDRSolver(a), DDRSolver(a)
     k = [i for i, p in enumerate(resorted.plan) if p.name == "neighbours"][-1]
     resorted.plan[k].run = lambda: resorted._refresh(v_live=True)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import copy
 import shutil
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import h5py
@@ -56,67 +55,6 @@ def run2(tmp_path_factory) -> Path:
     return _run(tmp_path_factory, BASE_2D, "two.h5")
 
 
-# ---------------------------------------------------------------------------------------------
-# an independent reader of the XDMF subset in question
-# ---------------------------------------------------------------------------------------------
-
-_NUMPY = {("Float", "4"): "f4", ("Float", "8"): "f8", ("UChar", "1"): "u1",
-          ("Char", "1"): "i1", ("Int", "4"): "i4", ("Int", "8"): "i8", ("UInt", "4"): "u4"}
-
-
-def _data_item(item: ET.Element, folder: Path, files: dict) -> np.ndarray:
-    dims = [int(x) for x in item.get("Dimensions").split()]
-    if item.get("ItemType") == "HyperSlab":
-        sel_item, src_item = list(item)
-        sel = _data_item(sel_item, folder, files).astype(np.int64).reshape(3, -1)
-        src = _data_item(src_item, folder, files)
-        index = tuple(slice(s, s + st * c, st) for s, st, c in zip(*sel))
-        return src[index].reshape(dims)
-    kind = item.get("NumberType", item.get("DataType", "Float"))
-    dtype = np.dtype(_NUMPY[(kind, item.get("Precision", "4"))])
-    fmt = item.get("Format", "XML")
-    if fmt == "XML":
-        return np.array(item.text.split(), dtype=dtype).reshape(dims)
-    assert fmt == "HDF", fmt
-    file, dataset = item.text.strip().split(":", 1)
-    full = folder / file
-    if full not in files:
-        files[full] = h5py.File(full, "r")
-    data = files[full][dataset][()]
-    assert data.dtype == dtype, (data.dtype, dtype)
-    assert list(data.shape) == dims
-    return data
-
-
-def read_xdmf(path: Path) -> list[dict]:
-    """[{time, points (n, d), velocity, label}] of the temporal collection, in file order."""
-    root = ET.parse(path).getroot()
-    assert root.tag == "Xdmf"
-    collection = root.find("Domain/Grid")
-    assert collection.get("GridType") == "Collection"
-    assert collection.get("CollectionType") == "Temporal"
-    files: dict = {}
-    out = []
-    try:
-        for grid in collection.findall("Grid"):
-            frame = {"time": float(grid.find("Time").get("Value")), "name": grid.get("Name")}
-            topo = grid.find("Topology")
-            assert topo.get("TopologyType") == "Polyvertex"
-            geo = grid.find("Geometry")
-            pts = _data_item(geo.find("DataItem"), path.parent, files)
-            assert pts.shape[1] == len(geo.get("GeometryType"))  # "XY" or "XYZ"
-            assert int(topo.get("NumberOfElements")) == pts.shape[0]
-            frame["points"] = pts
-            for attr in grid.findall("Attribute"):
-                assert attr.get("Center") == "Node"
-                frame[attr.get("Name")] = _data_item(attr.find("DataItem"), path.parent, files)
-            out.append(frame)
-    finally:
-        for f in files.values():
-            f.close()
-    return out
-
-
 def _h5(path: Path):
     with h5py.File(path, "r") as f:
         g = f["frames"]
@@ -128,7 +66,7 @@ def _h5(path: Path):
 
 
 @pytest.mark.parametrize("which", ["run2", "run3"])
-def test_xdmf_gives_the_frames_h5py_reads(which, request):
+def test_xdmf_gives_the_frames_h5py_reads(which, request, read_xdmf):
     h5 = request.getfixturevalue(which)
     xdmf = write_xdmf(h5)
     assert xdmf == h5.with_suffix(".xdmf") and xdmf.exists()
@@ -149,7 +87,7 @@ def test_xdmf_gives_the_frames_h5py_reads(which, request):
     assert str(h5.parent) not in text  # relative reference
 
 
-def test_only_complete_frames_are_listed(run3, tmp_path):
+def test_only_complete_frames_are_listed(run3, tmp_path, read_xdmf):
     h5 = tmp_path / "partial.h5"
     shutil.copy(run3, h5)
     with h5py.File(h5, "r+") as f:
@@ -160,7 +98,7 @@ def test_only_complete_frames_are_listed(run3, tmp_path):
     assert np.array_equal(frames[1]["points"], pos[1])
 
 
-def test_pair_moves_together_and_other_folders_get_relative_paths(run2, tmp_path):
+def test_pair_moves_together_and_other_folders_get_relative_paths(run2, tmp_path, read_xdmf):
     folder = tmp_path / "moved"
     folder.mkdir()
     h5 = folder / "run.h5"
@@ -178,7 +116,7 @@ def test_pair_moves_together_and_other_folders_get_relative_paths(run2, tmp_path
     assert np.array_equal(read_xdmf(other)[0]["points"], _h5(run2)[2][0])
 
 
-def test_write_is_atomic_and_reads_an_open_writer_handle(run3, tmp_path):
+def test_write_is_atomic_and_reads_an_open_writer_handle(run3, tmp_path, read_xdmf):
     h5 = tmp_path / "w.h5"
     shutil.copy(run3, h5)
     x = h5.with_suffix(".xdmf")
@@ -189,7 +127,7 @@ def test_write_is_atomic_and_reads_an_open_writer_handle(run3, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["w.h5", "w.xdmf"]  # no temp left
 
 
-def test_version_1_files_are_indexed_by_their_frame_groups(tmp_path):
+def test_version_1_files_are_indexed_by_their_frame_groups(tmp_path, read_xdmf):
     h5 = tmp_path / "v1.h5"
     rng = np.random.default_rng(1)
     frames = [(rng.random((7, 3)).astype("f4"), rng.random((7, 3)).astype("f4"),
@@ -221,7 +159,7 @@ def test_bad_input_is_one_line(tmp_path):
     assert h5py.File(foreign, "r")["x"][()] == 1
 
 
-def test_xdmf_command(run2, tmp_path):
+def test_xdmf_command(run2, tmp_path, read_xdmf):
     out = tmp_path / "c.xdmf"
     r = CliRunner().invoke(xdmf_command, [str(run2), "-o", str(out)])
     assert r.exit_code == 0, r.output
