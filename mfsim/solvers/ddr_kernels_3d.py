@@ -15,10 +15,6 @@ differs is only how the work reaches the machine:
   |D| / r, in a loop LLVM runs on vector lanes; then the displacements, in order. A candidate
   beyond h gets weight 0 and moves nothing, where the generic kernel skips it with a branch
   that mispredicts for about half of the candidates.
-
-Measured on 89k cell-sorted particles of three_fluids (one thread, same call, same input):
-relaxation 2.1x faster than the generic kernel (``scripts/bench_run.py`` has the whole-step
-figures).
 """
 
 from __future__ import annotations
@@ -33,15 +29,14 @@ from mfsim.solvers.ddr_kernels import _COINCIDENT
 from mfsim.solvers.simd import dist8
 
 # Indices cast to unsigned before indexing: numba then drops the negative-index wraparound
-# select from every x[j], v[j] (same values, 1.1-1.25x faster passes measured at 89k).
+# select from every x[j], v[j] (same values, faster passes).
 _U = numba.uint32
 
 # In the interface pass and relaxation q = r / h is computed as r * inv_h, inv_h = 1 / h
-# worked out once: a division less a pair, which on session 9's host (AMD Zen 4, one thread,
-# 89k, same input) made the interface pass 8 % and relaxation 6 % faster. The same value when
+# worked out once: a division less a pair. The same value when
 # h is a power of two (every shipped scene has h = 1), else within an ulp of r / h; the
 # generic kernels (mfsim.solvers.ddr_kernels) do the same, so both give the same results.
-# Viscosity keeps r / h: there it is off the chain that bounds the pass (no gain measured).
+# Viscosity keeps r / h: there it is off the chain that bounds the pass.
 
 
 # ----------------------------------------------------------------- pair impulses
@@ -113,12 +108,10 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
 # another. Two slabs of one parity share no particle and no neighbour, so a task that runs
 # two of them runs them as two interleaved streams, one pair of each per turn, each stream
 # walking its own rows in order: two independent chains, the same operations on each
-# particle in the same order (bit-identical to running one slab and then the other). On
-# three_fluids at 89k (2 threads, 2 slabs a task, same input, medians of 25): 9.4 ms with one
-# stream, 7.5 with the k-th rows of the two slabs paired (the longer row's rest alone), 6.9
-# (7.7 for that pairing in the same run) with the streams free of each other's row ends. The
-# interface pass and relaxation have no such chain (their sums do not feed back into a pair)
-# and gained nothing from pairing rows.
+# particle in the same order (bit-identical to running one slab and then the other). The
+# streams run free of each other's row ends, which beat pairing the k-th rows of the two slabs.
+# The interface pass and relaxation have no such chain (their sums do not feed back into a
+# pair) and gain nothing from pairing rows.
 @kernel(inline="always")
 def _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt, j, li, xi0, xi1, xi2, vi0,
                     vi1, vi2):

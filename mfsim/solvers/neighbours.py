@@ -25,7 +25,7 @@ from mfsim.solvers.simd import hits8, near8
 _MAX_CELLS_PER_PARTICLE = 8
 _MIN_MAX_CELLS = 4096
 # Hot loops cast indices to unsigned before indexing: numba then drops the negative-index
-# wraparound select from each access (same results; the sweep measured up to 1.3x faster).
+# wraparound select from each access (same results, a faster sweep).
 _U = numba.uint32
 # Slots at the end of each chunk's region in the one-sweep build: the 3D sweep may store up to
 # 8 at once (hits8), so a full region still never writes into the next one.
@@ -163,22 +163,18 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 # by default r = 1 in 3D and 2 in 2D), and each run reaches only as far along the fastest
 # axis as the cutoff sphere can touch from anywhere in the cell (:func:`run_reach`, worked
 # out per cell, not per particle). Finer cells give fewer candidates but more, shorter runs,
-# each with its own set-up and loop exit. With the scalar sweep, on three_fluids at 89k
-# (about 1 particle per cell at r = 2), r = 2 measured 1.26x faster a step than r = 3 and
-# 1.07x faster than r = 1. The 3D sweep tests 8 candidates at once (hits8), which favours
-# fewer, longer runs: in session 8, 2 threads, 100 steps after step 60, three rounds, r = 1
-# took 68.5-72.0 ms a step against 73.3-76.6 for r = 2 (the host was slow then), the
-# neighbour pass 26-28 against 30-33 ms, the pair passes within 0.5 ms. 2D keeps r = 2 (its
-# sweep is scalar; not re-measured). Consecutive particles of one cell share its runs. Runs
-# come in increasing cell index, so rows come out sorted by j.
+# each with its own set-up and loop exit. A scalar sweep (2D) is fastest at r = 2 (about 1
+# particle per cell); the 3D sweep tests 8 candidates at once (hits8), which favours fewer,
+# longer runs: r = 1. Consecutive particles of one cell share its runs. Runs come in
+# increasing cell index, so rows come out sorted by j.
 #
 # One sweep finds each pair once, as (i, j > i): particles are taken in chunks of ``chunk``
 # consecutive indices, and chunk c writes the upper halves of its rows into its own region of
 # ``chunk*cap + _SINK`` slots starting at ``c*(chunk*cap + _SINK)`` (cap = room per particle,
 # from the previous build). In 3D a run's candidates are tested 8 at a time and the hits
-# appended in one masked store (:func:`mfsim.solvers.simd.hits8`: the same tests, the same
-# lists, 2.4x faster); in 2D every candidate is stored and the write position advances only
-# on a hit (no unpredictable branch). The region's last _SINK slots take the stores of a chunk
+# appended in one go (:func:`mfsim.solvers.simd.hits8`: the same tests, the same lists); in
+# 2D every candidate is stored and the write position advances only on a hit (no
+# unpredictable branch). The region's last _SINK slots take the stores of a chunk
 # that ran out of room, which keeps counting, and the caller redoes the sweep with a cap that
 # fits (rare: cap keeps a margin). :func:`assemble_lists` then builds the full rows (lower
 # half = the transpose of the upper halves) in parallel by slab. Half the candidates of a full
@@ -374,8 +370,8 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
     m = slabs.shape[0] - 1
     # Rows are sorted, so the entries of row i that fall in slab k are a tail (i in the slab
     # before) or a head (i in slab k): found with one test for most rows (:func:`_head_end`,
-    # :func:`_tail_start`), then walked without a test per entry (the same rows; at 89k the
-    # assembly's median time fell 7-14 % on one and two threads).
+    # :func:`_tail_start`), then walked without a test per entry (the same rows, no branch
+    # per entry).
     for k in numba.prange(m):  # lower-half lengths, into fill
         j0, j1 = slabs[k], slabs[k + 1]
         for j in range(j0, j1):
@@ -418,9 +414,8 @@ def assemble_lists(buf, counts, rstart, slabs, offsets, upper, indices, fill):
 # positions at the start of the step. Before them each listed upper half is cut, once, to its
 # entries closer than h (:func:`near_upper`), and they run over the cut rows: they then skip
 # no entry. About a quarter of the listed entries lie beyond h (the skin), and the branch that
-# skipped them mispredicted often: on three_fluids at 89k (step 100, one thread, same input,
-# same results) the interface pass ran 1.65x and viscosity 1.3x faster on cut rows; in the
-# step, on two threads, the cut costs about 40 % of what they save. Relaxation keeps the full
+# skipped them mispredicted often: the cut costs less than it saves the two passes (same
+# pairs, same order, same results). Relaxation keeps the full
 # rows: it moves particles as it goes, so a pair beyond h at its start can come within h
 # during the pass.
 
@@ -435,9 +430,8 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
     test (so they take exactly the pairs they took from the full rows), written to
     ``out[upper[i]:ends[i+1]]``: out is like indices, ends (n+1,) with ends[0] = 0, so that
     (ends, out, upper) is a list the impulse kernels take in place of (offsets, indices,
-    upper). In parallel by row; in 3D 8 entries at a time, the hits appended by one masked
-    store (:func:`mfsim.solvers.simd.near8`), else branch-free (every entry stored, the end
-    advanced on a hit).
+    upper). In parallel by row; in 3D 8 entries at a time (:func:`mfsim.solvers.simd.near8`),
+    else branch-free (every entry stored, the end advanced on a hit).
     """
     n, d = x.shape
     h2 = h * h
@@ -473,9 +467,8 @@ def near_upper(x, h, offsets, indices, upper, out, ends):
 
 
 # Repairing a list for the impulse passes instead of rebuilding it. Relaxation and the walls
-# move some particles more than half the skin (on the benchmark's three_fluids at 89k before
-# session 6, gravity not scaled: 0.1-1.7 % of them in the calm first 60 steps, up to 14 % and
-# by up to 2.3 h in the splash after), which would force a second full build in every step.
+# move some particles more than half the skin (a few per cent of them in a calm step, more in
+# a splash), which would force a second full build in every step.
 # A pair now closer than h that the list lacks has |x_ref_i - x_ref_j| >= cutoff, so
 # d_i + d_j > skin with d = |x - x_ref|: at least one of the two is a *mover*
 # (d > skin / 2). :func:`patch_pairs` scans, in the grid of the last build (which holds every
@@ -668,8 +661,7 @@ def slab_edges(work: np.ndarray, thick: int) -> np.ndarray:
 
 @kernel
 def _slab_cuts(work, p, thick):
-    """The cuts of :func:`slab_edges` for p slabs (compiled: a Python loop cost 0.4 ms a
-    build)."""
+    """The cuts of :func:`slab_edges` for p slabs (compiled: it runs at every build)."""
     n_layers = work.shape[0]
     cum = np.zeros(n_layers + 1)
     for i in range(n_layers):
@@ -1074,11 +1066,9 @@ class SortedNeighbourList(NeighbourList):
         raise TypeError("SortedNeighbourList rebuilds through refresh(), which re-sorts")
 
     # a patch is tried while movers are at most this fraction of the particles and have moved
-    # at most this many h; beyond that a build is cheaper (or the scan too wide). On the
-    # benchmark's three_fluids at 89k before session 6 (gravity not scaled), steps 80-140 (a
-    # splash: up to 14 % movers, moves up to 2.3 h), a patch cost about 0.9 us a mover and a
-    # build 0.5 us a particle; 1/16 and h/2 rebuilt 1.5 times a step there, 1/4 and 2 h 1.07
-    # times
+    # at most this many h; beyond that a build is cheaper (or the scan too wide). A patch
+    # costs about twice as much a mover as a build a particle, so it pays up to a quarter of
+    # movers; tighter limits rebuilt far more often in a splash
     patch_max_fraction = 0.25
     patch_max_move = 2.0
 
