@@ -1,4 +1,4 @@
-"""The numba flags of every mfsim kernel, in one place.
+"""The numba flags of every mfsim kernel, in one place, and the choice of vector code.
 
 Kernels are decorated with :func:`kernel` (``@kernel``, ``@kernel(parallel=True)``,
 ``@kernel(inline="always")``); nothing else in mfsim calls ``numba.njit``, so a flag changes here
@@ -14,28 +14,123 @@ the kernel's own source file only: after changing a flag here, clear the ``__pyc
   gives 0; no kernel divides by a value that can be 0: cell counts, chunk and thread counts
   are at least 1). The kernels skip coincident pairs themselves, and the run's guards
   (:mod:`mfsim.solvers.guards`) report non-finite state with its step and particles, which an
-  exception from inside a kernel could not. Same results bit
-  for bit; on three_fluids at 89k a step measured 4-9 % faster on two threads (relaxation 8 %).
+  exception from inside a kernel could not. Same results bit for bit, and a faster step.
 - No ``fastmath``: it lets LLVM contract ``a * b + c`` into FMAs and reorder sums, which
   changes results (the tests compare orders and thread counts bit for bit).
 
 A parallel kernel is its own module-level function, never a serial twin built from the same
 Python function: with ``cache=True`` the two would share a cache entry.
+
+Vector code
+-----------
+:mod:`mfsim.solvers.simd` has three inner loops in three forms, the *vector paths*, which give
+the same results bit for bit: ``"8"`` (8-lane LLVM IR, for CPUs with AVX-512), ``"4"`` (4-lane
+IR and a scalar cut, for AVX2) and ``"0"`` (plain numba). :func:`vector_path` picks one per
+process, the first time a kernel is compiled or loaded from the cache:
+
+- the environment variable ``MFSIM_SIMD``: ``0`` for the plain code, ``4`` or ``8`` for that
+  path on any CPU, unset (or ``auto``) to choose by the CPU numba compiles for (its host, or
+  ``NUMBA_CPU_NAME`` / ``NUMBA_CPU_FEATURES``): ``8`` with AVX-512 (``avx512f``), ``4`` with
+  AVX2, else ``0``;
+- a vector path is then probed (:func:`mfsim.solvers.simd.probe`: its helpers compiled and run
+  on a small case against the plain ones); if they fail to compile (the IR spells intrinsics
+  as one LLVM version names them) or disagree, a warning says so once and the plain path runs.
+  A crash inside LLVM cannot be caught: ``MFSIM_SIMD=0`` never builds the IR at all.
+
+The kernels that call the helpers are compiled for the chosen path, and numba's cache keys
+only on a kernel's own source file, bytecode and target CPU: so every kernel made by
+:func:`kernel` caches under a key that also holds the path (:class:`_PathCache`). Runs with
+different paths share a cache folder without loading each other's builds; each path compiles
+once.
 """
 
 from __future__ import annotations
 
+import os
+import warnings
+
 import numba
+from numba.core.caching import FunctionCache
 
 FLAGS: dict = {"cache": True, "error_model": "numpy"}
 
+PATHS = ("8", "4", "0")
+_path: str | None = None
 
-def kernel(fn=None, **extra):
+
+def _target_features() -> str:
+    """The CPU features numba compiles for, as LLVM spells them (``+avx2,-avx512f,...``): its
+    ``NUMBA_CPU_FEATURES``, else the host's unless ``NUMBA_CPU_NAME`` names another CPU (whose
+    features are not known here: "")."""
+    from numba.core import config
+
+    if config.CPU_FEATURES:
+        return config.CPU_FEATURES
+    if config.CPU_NAME and config.CPU_NAME != "host":
+        return ""
+    import llvmlite.binding as ll
+
+    return ll.get_host_cpu_features().flatten()
+
+
+def auto_path(features: str) -> str:
+    """The vector path for a CPU with these LLVM features: ``"8"`` with AVX-512, ``"4"`` with
+    AVX2, else ``"0"``."""
+    have = {f[1:] for f in features.split(",") if f.startswith("+")}
+    if "avx512f" in have:
+        return "8"
+    if "avx2" in have:
+        return "4"
+    return "0"
+
+
+def vector_path() -> str:
+    """The vector path of this process (``"8"``, ``"4"`` or ``"0"``), resolved once: see the
+    module's docstring."""
+    global _path
+    if _path is None:
+        want = os.environ.get("MFSIM_SIMD", "").strip().lower()
+        if want in ("", "auto", "1"):
+            path = auto_path(_target_features())
+        elif want in PATHS:
+            path = want
+        else:
+            warnings.warn(f"MFSIM_SIMD={want!r} is not one of 0, 4, 8, auto: choosing by the CPU",
+                          RuntimeWarning, stacklevel=2)
+            path = auto_path(_target_features())
+        if path != "0":
+            from mfsim.solvers.simd import probe
+
+            why = probe(path)
+            if why is not None:
+                warnings.warn(f"mfsim: the {path}-lane vector code is unusable here ({why}); "
+                              "running the plain kernels instead (same results; MFSIM_SIMD=0 "
+                              "skips this check)", RuntimeWarning, stacklevel=2)
+                path = "0"
+        _path = path
+    return _path
+
+
+class _PathCache(FunctionCache):
+    """Numba's cache of one kernel, keyed also by :func:`vector_path`."""
+
+    def _index_key(self, *args, **kwargs):
+        return (super()._index_key(*args, **kwargs), ("mfsim vector path", vector_path()))
+
+
+def kernel(fn=None, *, path_key: bool = True, **extra):
     """``numba.njit`` with :data:`FLAGS` (plus ``extra``, e.g. ``parallel=True``).
 
-    Used bare (``@kernel``) or with arguments (``@kernel(parallel=True)``).
+    Used bare (``@kernel``) or with arguments (``@kernel(parallel=True)``). ``path_key=False``
+    caches without the vector path in the key: only for kernels that name one path's helpers
+    themselves (the probe), which must not ask for the path.
     """
     flags = {**FLAGS, **extra}
-    if fn is None:
-        return numba.njit(**flags)
-    return numba.njit(**flags)(fn)
+
+    def build(f):
+        disp = numba.njit(**flags)(f)
+        if flags.get("cache") and path_key:
+            disp._cache = _PathCache(disp.py_func)
+        return disp
+
+    return build if fn is None else build(fn)
