@@ -55,7 +55,9 @@ def validate_command(scene: str) -> None:
     verdict = "fine" if per_step < 0.5 else "large: consider a smaller dt"
     click.echo(f"  dt hint: fastest plausible motion (initial {v0:.3g} + free fall over the box "
                f"{v_fall:.3g}) moves {per_step:.2f} h per step ({verdict})")
-    for hint in seeding_hints(sc):
+    from mfsim.scene.masses import mass_hints
+
+    for hint in seeding_hints(sc) + mass_hints(sc):
         click.echo(f"  {hint}")
 
 
@@ -81,6 +83,10 @@ def info_command(path: str) -> None:
             row = run.fluids[k]
             extra = f", {int(counts[k])} particles" if counts is not None else ""
             click.echo(f"  fluid {k} {name}: rest_density {float(row['rest_density']):g}{extra}")
+        if "density" in (run.fluids.dtype.names or ()):
+            dens = ", ".join(f"{name} {float(run.fluids[k]['density']):g}"
+                             for k, name in enumerate(run.fluid_names))
+            click.echo(f"  particle mass: {at.get('particle_mass', '?')}; mass densities: {dens}")
         if run.has_active:
             sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
             if last is not None:

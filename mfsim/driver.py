@@ -43,6 +43,7 @@ from mfsim.io.hdf5 import FrameWriter, RunFile, frame_index, frames_planned, ver
 from mfsim.io.xdmf import write_xdmf
 from mfsim.scene.build import SceneArrays, build_arrays
 from mfsim.scene.calibrate import lattice_density, rest_density_at_rest, spacing_at_rest
+from mfsim.scene.masses import mass_hints
 from mfsim.solvers import make_solver
 from mfsim.solvers.guards import Guard
 
@@ -284,6 +285,8 @@ def _fluid_columns(a: SceneArrays) -> dict:
         "viscosity": a.viscosity,
         "quadratic_viscosity": a.quadratic_viscosity,
         "colors": a.colors,
+        # the mass density each fluid's particles carry (SPH: its rho0)
+        "density": a.sph.rest_density if a.sph is not None else a.mass_density,
     }
 
 
@@ -401,7 +404,7 @@ def run_scene(
     )
     say(f"{n} particles ({counts}), {arrays.d}D, {steps} steps of dt = {arrays.dt:g}")
     say(f"plan: {solver.describe()}")
-    for hint in seeding_hints(scene):
+    for hint in seeding_hints(scene) + mass_hints(scene):
         say(hint)
     if not checkpoints:
         say(f"warning: solver {solver.name!r} cannot checkpoint; this run cannot be resumed")
@@ -425,6 +428,8 @@ def run_scene(
         "domain_min": arrays.domain_min,
         "domain_max": arrays.domain_max,
         "n_particles": n,
+        "particle_mass": (arrays.sph.particle_mass if arrays.sph is not None
+                          else arrays.particle_mass),
     }
     # the energy bound comes from the seeded state, so a resumed run checks exactly the same
     guard = Guard(arrays.positions, arrays.velocities, arrays.labels, arrays.gravity,

@@ -12,7 +12,8 @@ writes them as markdown and JSON:
 
 Cases: 1 hydrostatic stratification (two and three fluids), 2 square -> circle (2D) and cube ->
 sphere (3D), 3 dam break against Martin and Moyce (1952), 4 Rayleigh-Taylor early growth,
-5 bubble rise (convergence in dt and R / h). Exit code 0 when every judged row passes, 1 when
+5 bubble rise (convergence in dt and R / h), 6 a bubble in a freely falling drop (both mass
+models). Exit code 0 when every judged row passes, 1 when
 some fail (a failing row is a result: see docs/validation.md).
 """
 
@@ -34,7 +35,7 @@ import numpy as np  # noqa: E402
 from mfsim.validation import cases as C  # noqa: E402
 
 BEGIN, END = "<!-- validate.py results -->", "<!-- /validate.py results -->"
-CASES = ["hydrostatic", "droplet", "dam_break", "rayleigh_taylor", "bubble"]
+CASES = ["hydrostatic", "droplet", "dam_break", "rayleigh_taylor", "bubble", "free_fall"]
 
 
 def run_cases(size: float, only: list[str] | None) -> tuple[list, list]:
@@ -64,6 +65,8 @@ def run_cases(size: float, only: list[str] | None) -> tuple[list, list]:
                              "quantity": "Fr = U / sqrt(g R)",
                              "error": abs(r["Fr"] - ref) / abs(ref) if ref else float("nan"),
                              "error_vs": "finest run (relative)"})
+    if "free_fall" in want:  # a fixed scene: no pressure gradient at any size
+        results.append(C.free_fall())
     return results, conv
 
 

@@ -108,6 +108,14 @@ class DDR(_Strict):
     reference_density: PositiveFloat | None = Field(
         None, description="rho0_ref for gravity scaling (default: the densest fluid's)."
     )
+    particle_mass: Literal["unit", "density"] = Field(
+        "unit",
+        description='"unit": every particle has the same mass and gravity follows '
+        'gravity_scaling (the paper); "density": a particle of fluid f has mass '
+        "[[fluids]] density times its block's spacing^d, gravity is the same for every "
+        "fluid, and pair impulses and relaxation displacements are split by mass (momentum "
+        "is conserved; docs/mass_model.md).",
+    )
 
 
 PerFluid = NonNegFloat | dict[str, NonNegFloat]
@@ -124,8 +132,9 @@ class SPH(_Strict):
     """``[sph]``: parameters of the Müller, Solenthaler, Keiser, Gross 2005 SPH baseline.
 
     Per-fluid values are one number for every fluid or a table keyed by fluid name
-    (``viscosity = {water = 3.5, oil = 10}``); fluids a table leaves out get 0 (or, for
-    ``rest_density``, their ``[[fluids]] rest_density``).
+    (``viscosity = {water = 3.5, oil = 10}``); fluids a table leaves out get 0 (or, for the
+    deprecated ``rest_density``, their ``[[fluids]] density``). rho0_f, the rest mass density,
+    is ``[[fluids]] density`` (default: ``[[fluids]] rest_density``).
     """
 
     stiffness: PositiveFloat = Field(20.0, description="k, MSKG05 eq. (7): p = k (rho - rho0).")
@@ -135,7 +144,8 @@ class SPH(_Strict):
         "sum_j W_ij (Solenthaler and Pajarola 2008).",
     )
     rest_density: dict[str, PositiveFloat] | None = Field(
-        None, description="Per-fluid rho0 override (default: [[fluids]] rest_density)."
+        None, description="Deprecated: set [[fluids]] density instead. Per-fluid rho0 "
+        "override (default: [[fluids]] density, else rest_density)."
     )
     viscosity: PerFluid = Field(0.0, description="mu, MSKG05 eq. (9); 0 everywhere: no pass.")
     surface_tension: PerFluid = Field(
@@ -212,6 +222,11 @@ class Fluid(_Strict):
     tension: NonNegFloat = Field(1.0, description="k_tension, Sakamoto eqs. (3) and (4).")
     viscosity: NonNegFloat = Field(0.0, description="alpha (linear), Sakamoto eq. (7).")
     quadratic_viscosity: NonNegFloat = Field(0.0, description="beta (quadratic), eq. (7).")
+    density: PositiveFloat | None = Field(
+        None,
+        description="Mass density (mass per volume): the particle mass of [ddr] "
+        'particle_mass = "density" and the SPH baseline\'s rho0 (default: rest_density).',
+    )
     color: Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]], Field(min_length=3, max_length=3)] | None = Field(
         None, description="RGB in [0, 1], for meshes and previews."
     )
@@ -370,6 +385,16 @@ class Scene(_Strict):
                         raise ValueError(f"{p}.max[{a}]: must be greater than {p}.min[{a}]")
             if obs.shape == "plane" and not any(c != 0.0 for c in obs.normal):
                 raise ValueError(f"{p}.normal: must not be the zero vector")
+
+        ddr = self.ddr
+        if ddr.particle_mass == "density":
+            # buoyancy comes from the masses; scaled gravity would count it twice
+            if "gravity_scaling" in ddr.model_fields_set and ddr.gravity_scaling != "uniform":
+                raise ValueError(
+                    f"ddr.gravity_scaling: {ddr.gravity_scaling!r} is not allowed with "
+                    'ddr.particle_mass = "density" (gravity acts alike on every fluid there: '
+                    'use "uniform" or leave the key out)')
+            ddr.gravity_scaling = "uniform"
 
         for k, pair in enumerate(self.ddr.interface_pairs):
             for name in pair.fluids:

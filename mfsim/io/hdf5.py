@@ -7,11 +7,14 @@ Layout (all readable with plain h5py)::
                           scene_json (the validated scene, defaults filled in), scene_path,
                           solver, plan (the passes run each step), dimensions, kernel_radius,
                           dt, steps_planned, every, checkpoint_every, frames_planned,
-                          domain_min, domain_max, n_particles
+                          domain_min, domain_max, n_particles, particle_mass (the mass
+                          model: DDR "unit" or "density", SPH "spacing" or "lattice")
     /status               scalar |S1024: "running" (or killed), "complete", "failed: ...",
                           "interrupted: ..."
     /fluids               compound table, one row per fluid (row index = particle label):
-                          name, rest_density, tension, viscosity, quadratic_viscosity, color[3]
+                          name, rest_density, tension, viscosity, quadratic_viscosity, color[3],
+                          density (mass density: [[fluids]] density, the SPH baseline's rho0;
+                          absent in files written before it)
     /frames/positions     (F, n, d) float32 (or float64, [output] precision); F = frames_planned
     /frames/velocities    (F, n, d) same type (absent when [output] velocities = false)
     /frames/labels        (F, n) uint8, index into /fluids
@@ -86,7 +89,10 @@ def frame_index(step: int, steps: int, every: int) -> int | None:
     return None
 
 
-def _fluid_table(names, rest_density, tension, viscosity, quadratic_viscosity, colors):
+def _fluid_table(names, rest_density, tension, viscosity, quadratic_viscosity, colors,
+                 density=None):
+    """The /fluids rows; ``density`` (f,) the mass densities (default: rest_density, the
+    default of ``[[fluids]] density``)."""
     dt = np.dtype(
         [
             ("name", h5py.string_dtype()),
@@ -95,12 +101,15 @@ def _fluid_table(names, rest_density, tension, viscosity, quadratic_viscosity, c
             ("viscosity", "f8"),
             ("quadratic_viscosity", "f8"),
             ("color", "f8", (3,)),
+            ("density", "f8"),
         ]
     )
+    if density is None:
+        density = rest_density
     table = np.zeros(len(names), dtype=dt)
     for i, name in enumerate(names):
         table[i] = (name, rest_density[i], tension[i], viscosity[i], quadratic_viscosity[i],
-                    colors[i])
+                    colors[i], density[i])
     return table
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mfsim.config.schema import Scene
-from mfsim.scene.seeding import seed_blocks
+from mfsim.scene.seeding import seed_blocks_with_spacing
 from mfsim.scene.sph_params import SPHArrays, build_sph_arrays
 
 
@@ -56,6 +56,13 @@ class SceneArrays:
     open_lo: np.ndarray | None = None
     open_hi: np.ndarray | None = None
     sph: SPHArrays | None = None  #: MSKG05 parameters ([sph]); set when simulation.solver = "sph"
+    #: the DDR mass model, ``[ddr] particle_mass``: "unit" (the paper) or "density"
+    particle_mass: str = "unit"
+    #: (f,) mass density of each fluid, ``[[fluids]] density`` (default its rest_density)
+    mass_density: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: (n,) float64 mass of each particle in seeding order, mass_density[L] * spacing^d (the
+    #: spacing of the block that seeded it), with particle_mass = "density"; None with "unit"
+    mass: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -106,7 +113,7 @@ def build_arrays(scene: Scene) -> SceneArrays:
         kint[a, b] = kint[b, a] = pair.strength
 
     g = np.asarray(scene.gravity, dtype=np.float64)
-    if ddr.gravity_scaling == "rest_density":
+    if ddr.gravity_scaling == "rest_density" and ddr.particle_mass == "unit":
         # Sakamoto sec. 4.1: gravity proportional to each fluid's rest density
         ref = ddr.reference_density if ddr.reference_density is not None else float(rho0.max())
         grav = g[None, :] * (rho0 / ref)[:, None]
@@ -118,7 +125,13 @@ def build_arrays(scene: Scene) -> SceneArrays:
          for i, f in enumerate(scene.fluids)],
         dtype=np.float64,
     )
-    pos, vel, lab = seed_blocks(scene)
+    pos, vel, lab, spc = seed_blocks_with_spacing(scene)
+    dens = np.array([f.density if f.density is not None else f.rest_density
+                     for f in scene.fluids], dtype=np.float64)
+    mass = None
+    if ddr.particle_mass == "density":
+        # a particle stands for its lattice cell: m = density * spacing^d (docs/mass_model.md)
+        mass = np.ascontiguousarray(dens[lab] * spc ** d)
     kinds = {"sphere": 0, "box": 1, "plane": 2}
     m = len(scene.obstacles)
     oa, ob = np.zeros((m, d)), np.zeros((m, d))
@@ -169,4 +182,7 @@ def build_arrays(scene: Scene) -> SceneArrays:
         open_lo=open_lo,
         open_hi=open_hi,
         sph=build_sph_arrays(scene) if sim.solver == "sph" else None,
+        particle_mass=ddr.particle_mass,
+        mass_density=dens,
+        mass=mass,
     )

@@ -51,6 +51,14 @@ def seed_blocks(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Returns ``(positions (n, d) float64, velocities (n, d) float64, labels (n,) int32)``, labels
     being indices into ``scene.fluids``. Positions are clipped into the domain after jitter.
     """
+    return seed_blocks_with_spacing(scene)[:3]
+
+
+def seed_blocks_with_spacing(scene: Scene
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`seed_blocks` and, fourth, each particle's lattice spacing (n,) float64: the
+    spacing of the block that seeded it (the particle masses of ``particle_mass = "density"``).
+    """
     d = scene.simulation.dimensions
     h = scene.simulation.kernel_radius
     names = [f.name for f in scene.fluids]
@@ -58,6 +66,7 @@ def seed_blocks(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     xs: list[np.ndarray] = []
     vs: list[np.ndarray] = []
     ls: list[np.ndarray] = []
+    ss: list[np.ndarray] = []
     for blk in scene.blocks:
         spacing = blk.spacing if blk.spacing is not None else 0.5 * h
         if blk.shape == "box":
@@ -69,17 +78,19 @@ def seed_blocks(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # a later block replaces earlier ones where they overlap
         for k in range(len(xs)):
             keep = ~_inside(blk, xs[k])
-            xs[k], vs[k], ls[k] = xs[k][keep], vs[k][keep], ls[k][keep]
+            xs[k], vs[k], ls[k], ss[k] = xs[k][keep], vs[k][keep], ls[k][keep], ss[k][keep]
         v = np.zeros_like(x)
         if blk.velocity is not None:
             v[:] = np.asarray(blk.velocity, dtype=np.float64)
         xs.append(x)
         vs.append(v)
         ls.append(np.full(len(x), names.index(blk.fluid), dtype=np.int32))
+        ss.append(np.full(len(x), float(spacing)))
     pos = np.concatenate(xs).reshape(-1, d) if xs else np.zeros((0, d))
     vel = np.concatenate(vs).reshape(-1, d) if vs else np.zeros((0, d))
     lab = np.concatenate(ls) if ls else np.zeros(0, dtype=np.int32)
+    spc = np.concatenate(ss) if ss else np.zeros(0)
     lo = np.asarray(scene.domain.min, dtype=np.float64)
     hi = np.asarray(scene.domain.max, dtype=np.float64)
     np.clip(pos, lo, hi, out=pos)
-    return np.ascontiguousarray(pos, np.float64), np.ascontiguousarray(vel), lab
+    return np.ascontiguousarray(pos, np.float64), np.ascontiguousarray(vel), lab, spc

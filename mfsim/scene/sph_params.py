@@ -42,7 +42,11 @@ def _per_fluid(value, names: list[str], default: np.ndarray) -> np.ndarray:
 
 
 def build_sph_arrays(scene: Scene) -> SPHArrays:
-    """Gather ``[sph]`` (with ``[[fluids]]`` rest densities and block spacings) into arrays.
+    """Gather ``[sph]`` (with ``[[fluids]]`` densities and block spacings) into arrays.
+
+    rho0_f, MSKG05's rest (mass) density, is ``[[fluids]] density`` (default: the fluid's
+    ``rest_density``), overridden by the deprecated ``[sph] rest_density`` table where it names
+    the fluid.
 
     Particle mass, MSKG05: ``m_f = rho0_f * s_f^d`` (``particle_mass = "spacing"``), or
     ``m_f = rho0_f / sum_lattice W_poly6`` (``"lattice"``: a bulk lattice of spacing s_f then
@@ -57,8 +61,11 @@ def build_sph_arrays(scene: Scene) -> SPHArrays:
     names = [f.name for f in scene.fluids]
     nf = len(names)
     zeros = np.zeros(nf)
+    # rho0_f is the fluid's mass density, [[fluids]] density (default rest_density), the key
+    # DDR's mass model reads; [sph] rest_density (deprecated) still overrides it
     rho0 = _per_fluid(sph.rest_density or {}, names,
-                      np.array([f.rest_density for f in scene.fluids], dtype=np.float64))
+                      np.array([f.density if f.density is not None else f.rest_density
+                                for f in scene.fluids], dtype=np.float64))
 
     spacing = np.full(nf, 0.5 * h)
     if sph.spacing is not None:

@@ -6,7 +6,8 @@ when every k_interface is 0, no viscosity pass when every alpha and beta is 0, n
 without gravity, the one-fluid kernels with no label reads when there is one fluid). One step
 runs the plan in order, which is METHOD.md section 1:
 
-    1 gravity      v += dt g_L                 (rest-density scaling, Sakamoto sec. 4.1)
+    1 gravity      v += dt g_L                 (rest-density scaling, Sakamoto sec. 4.1;
+                                                uniform with particle_mass = "density")
     2 interface    pair impulses, eqs. (5)-(6)
       viscosity    pair impulses, eqs. (7)-(8)
     3 predict      x_prev = x, x += dt v
@@ -47,6 +48,16 @@ runs over prefix views. The outflow pass moves the particles that left to the ta
 partition), shrinks ``n_active``, forces a list rebuild and re-makes the plan.
 
 Frames are always written in seeding order (:meth:`DDRSolver.frame_arrays`).
+
+Mass model (``[ddr] particle_mass``, docs/mass_model.md): with ``"unit"`` (the paper) every
+particle has the same mass and every pair's impulse and displacement is split in halves. With
+``"density"`` particle i has mass m_i (``SceneArrays.mass``), gravity is uniform, and the pair
+passes are the ``*_mass`` kernels, which split each pair's change as m_j / (m_i + m_j) for i
+and m_i / (m_i + m_j) for j. Those shares are exactly 1/2 when all masses are equal, so such a
+scene runs the unit-mass kernels (the same results bit for bit, without the per-pair shares).
+``mass`` follows the particles' order: it is gathered from the seeding-order masses through
+``ids`` after every re-sort and outflow, and after :meth:`DDRSolver.set_state` (so a
+checkpoint needs no masses of its own).
 """
 
 from __future__ import annotations
@@ -66,6 +77,13 @@ from mfsim.solvers.neighbours import (
 )
 
 
+def masses_differ(mass: np.ndarray | None) -> bool:
+    """Whether the mass model needs its mass-split kernels: some particle masses (n,) differ.
+    With all masses equal (or no masses: the unit model) the shares are exactly 1/2 and the
+    unit-mass kernels give the same results."""
+    return mass is not None and mass.shape[0] > 0 and not bool(np.all(mass == mass[0]))
+
+
 class DDRSolver(PlanSolver):
     """State and plan of one DDR simulation.
 
@@ -73,6 +91,8 @@ class DDRSolver(PlanSolver):
     the solver's current order; ``ids`` (n,) int64 maps it to seeding order (particle ``i`` is
     seeded particle ``ids[i]``). ``time`` and ``step_index`` count progress. ``n_active``: the
     particles still in the simulation are ``[0, n_active)`` (all n unless a side is open).
+    ``mass`` (n,) float64, in the current order: the particle masses of
+    ``particle_mass = "density"`` when they differ (the mass-split kernels run), else None.
     """
 
     name = "ddr"
@@ -93,6 +113,7 @@ class DDRSolver(PlanSolver):
         self.time = 0.0
         self.n_active = a.n
         self._perm = np.empty(a.n if a.has_open_sides else 0, dtype=np.int64)
+        self.mass = a.mass.astype(np.float64, copy=True) if masses_differ(a.mass) else None
         if self.order == "parallel":
             self.neighbours: NeighbourList = SortedNeighbourList(a.h, a.skin)
         else:
@@ -115,10 +136,16 @@ class DDRSolver(PlanSolver):
                 permute_state(perm, self.v[:na], self.x_prev[:na], self.labels[:na],
                               self.ids[:na], self._tmp_rows[:na], self._tmp_rows2[:na],
                               self._tmp_labels[:na], self._tmp_ints[:na], v_live)
+                self._sync_mass()
         else:
             nb.refresh(self.x[:na])
         if near:
             nb.cut_near(self.x[:na])
+
+    def _sync_mass(self) -> None:
+        """mass (current order) from the seeding-order masses: mass[i] = m[ids[i]]."""
+        if self.mass is not None:
+            np.take(self.arrays.mass, self.ids, out=self.mass, mode="clip")
 
     def _pairs(self, name: str, detail: str, kernel, slab_kernel, args: tuple, upper: bool):
         """A pair pass: the sequential kernel over [0, n) or its slab driver."""
@@ -173,6 +200,9 @@ class DDRSolver(PlanSolver):
                                  lambda: K.apply_gravity(v, lab, grav, dt)))
 
         # 2. pair impulses on the velocities of the start of the step
+        # the mass model with unequal masses: the mass-split kernels (multi-fluid forms, which
+        # also serve one fluid seeded at several spacings)
+        mass = self.mass[:na] if self.mass is not None else None
         kint = a.interface
         use_interface = bool(np.any(kint > 0.0))
         use_viscosity = bool(np.any(a.viscosity > 0.0) or np.any(a.quadratic_viscosity > 0.0))
@@ -182,7 +212,12 @@ class DDRSolver(PlanSolver):
             plan.append(Pass("neighbours", detail + "; rows cut to h",
                              lambda: self._refresh(patch=True, near=True)))
         if use_interface:
-            if one:
+            if mass is not None:
+                plan.append(self._pairs("interface", "eqs. (5)-(6), split by mass",
+                                        P.interface_impulses_mass,
+                                        P.interface_impulses_mass_slabs,
+                                        (x, v, lab, mass, kint, h, dt), upper=True))
+            elif one:
                 k0 = float(kint[0, 0])
                 plan.append(self._pairs("interface", f"cohesion, eq. (5), k={k0:g}",
                                         P.cohesion_impulses, P.cohesion_impulses_slabs,
@@ -192,7 +227,14 @@ class DDRSolver(PlanSolver):
                                         P.interface_impulses, P.interface_impulses_slabs,
                                         (x, v, lab, kint, h, dt), upper=True))
         if use_viscosity:
-            if one:
+            if mass is not None:
+                plan.append(self._pairs("viscosity", "per-fluid alpha, beta, eqs. (7)-(8), "
+                                        "split by mass",
+                                        P.viscosity_impulses_mass,
+                                        P.viscosity_impulses_mass_slabs,
+                                        (x, v, lab, mass, a.viscosity, a.quadratic_viscosity,
+                                         h, dt), upper=True))
+            elif one:
                 al, be = float(a.viscosity[0]), float(a.quadratic_viscosity[0])
                 plan.append(self._pairs("viscosity", f"eqs. (7)-(8), alpha={al:g} beta={be:g}",
                                         P.viscosity_impulses_single,
@@ -211,7 +253,13 @@ class DDRSolver(PlanSolver):
         # 4. double density relaxation
         plan.append(refresh)
         k, kn = a.stiffness, a.near_stiffness
-        if one:
+        if mass is not None:
+            plan.append(self._pairs("relax", f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} "
+                                    "fluid(s), displacements split by mass",
+                                    P.relax_multi_mass, P.relax_multi_mass_slabs,
+                                    (x, lab, mass, a.rest_density, a.tension, k, kn, h, dt),
+                                    upper=False))
+        elif one:
             kt = float(a.tension[0])
             plan.append(self._pairs("relax", "Clavet double density relaxation (one fluid)",
                                     P.relax_single, P.relax_single_slabs,
@@ -251,11 +299,19 @@ class DDRSolver(PlanSolver):
             ((self.x, self._tmp_rows), (self.v, self._tmp_rows), (self.x_prev, self._tmp_rows)),
             ((self.labels, self._tmp_labels), (self.ids, self._tmp_ints)))
         if keep != na:
+            self._sync_mass()
             self._set_active(keep)
 
     def _summary(self) -> str:
         kernels = "3D pair kernels" if self.arrays.d == 3 else "generic pair kernels"
-        return f"{self.order} order, {kernels}"
+        a = self.arrays
+        if a.particle_mass == "density":
+            masses = ("masses split the pairs" if self.mass is not None
+                      else "equal masses: unit-mass kernels")
+            mass = f", particle_mass density ({masses})"
+        else:
+            mass = ""
+        return f"{self.order} order, {kernels}{mass}"
 
     def frame_arrays(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, v, labels) in seeding order, for output: the state arrays themselves while the
@@ -287,6 +343,7 @@ class DDRSolver(PlanSolver):
             self._set_active(n_active)
         self.ids[...] = state["ids"]
         self.labels[...] = state["labels"]
+        self._sync_mass()
         x_ref = np.ascontiguousarray(state["x_ref"], dtype=np.float64).copy()
         nb = self.neighbours
         if not int(state.get("lists_built", 1)):

@@ -560,3 +560,197 @@ def state_check(x, v, lo, hi):
             vmax2 = bvmax[b]
             fastest = bfast[b]
     return ke, bad, out, vmax2, fastest
+
+
+# ----------------------------------------------------------------- mass-weighted variants
+# [ddr] particle_mass = "density" (docs/mass_model.md). Every pair's relative change is the
+# unit-mass kernel's (the impulse I of eqs. (5)-(8), the displacement D of Clavet's
+# relaxation), but it is split by mass instead of in halves: i gets the share
+# m_j / (m_i + m_j), j gets m_i / (m_i + m_j), so the lighter particle moves more and
+# m_i dv_i + m_j dv_j = 0 (dx likewise) for every pair: momentum is conserved exactly, up to
+# round-off. The unit kernels' 0.5 is taken out of their products and the share multiplied
+# in where the unit kernel has its half: a power-of-two factor commutes with rounding, and
+# m / (m + m) is exactly 0.5, so with all masses equal these kernels give the unit kernels'
+# results bit for bit (tests/test_mass_model.py). mass (n,) float64: each particle's mass,
+# in the current particle order (any positive scale: only ratios enter).
+@kernel
+def interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices, upper, i0, i1):
+    """Sakamoto eqs. (5)-(6) split by mass: I = k_interface[L(i), L(j)] s (1 - q) n_ij dt as
+    in :func:`interface_impulses`; v_i += I m_j / (m_i + m_j), v_j -= I m_i / (m_i + m_j)."""
+    d = x.shape[1]
+    h2 = h * h
+    inv_h = 1.0 / h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        mi = mass[i]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for a in range(d):
+                t = x[j, a] - x[i, a]
+                r2 += t * t
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            lj = labels[j]
+            s = 1.0 if li == lj else -1.0
+            mag = kint[li, lj] * s * (1.0 - r * inv_h) * dt / r
+            mj = mass[j]
+            ci = mag * (mj / (mi + mj))
+            cj = mag * (mi / (mi + mj))
+            for a in range(d):
+                t = x[j, a] - x[i, a]
+                v[i, a] += ci * t
+                v[j, a] -= cj * t
+
+
+@kernel
+def viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper,
+                            i0, i1):
+    """Sakamoto eqs. (7)-(8) split by mass: I as in :func:`viscosity_impulses` (u > 0 only);
+    v_i -= I m_j / (m_i + m_j), v_j += I m_i / (m_i + m_j)."""
+    d = x.shape[1]
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        mi = mass[i]
+        for p in range(upper[i], offsets[i + 1]):
+            j = indices[p]
+            r2 = 0.0
+            for a in range(d):
+                t = x[j, a] - x[i, a]
+                r2 += t * t
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            u = 0.0
+            for a in range(d):
+                u += (v[i, a] - v[j, a]) * (x[j, a] - x[i, a])
+            lj = labels[j]
+            sa = 0.5 * (alpha[li] + alpha[lj])
+            sb = 0.5 * (beta[li] + beta[lj])
+            ir = 1.0 / r
+            u = max(u * ir, 0.0)
+            mag = dt * (1.0 - r / h) * ir * (sa + sb * u) * u
+            mj = mass[j]
+            ci = mag * (mj / (mi + mj))
+            cj = mag * (mi / (mi + mj))
+            for a in range(d):
+                t = x[j, a] - x[i, a]
+                v[i, a] -= ci * t
+                v[j, a] += cj * t
+
+
+@kernel
+def _displace_mass(x, i, mass, pressure, pressure_near, h, dt, offsets, indices, rbuf, dx):
+    """:func:`_displace` split by mass: D = dt^2 (P (1-q) + P_near (1-q)^2) n_ij,
+    x_j += D m_i / (m_i + m_j) at once, x_i -= D m_j / (m_i + m_j) summed over the row and
+    applied after it."""
+    d = x.shape[1]
+    rmin = _COINCIDENT * h
+    inv_h = 1.0 / h
+    dt2 = dt * dt
+    mi = mass[i]
+    o = offsets[i]
+    for a in range(d):
+        dx[a] = 0.0
+    for p in range(o, offsets[i + 1]):
+        r = rbuf[p - o]
+        if r < 0.0:
+            continue
+        j = indices[p]
+        w = 1.0 - r * inv_h
+        mag = dt2 * (pressure * w + pressure_near * w * w)
+        mj = mass[j]
+        si = mj / (mi + mj)
+        sj = mi / (mi + mj)
+        if r < rmin:
+            # coincident: no direction; separate along axis 0 by index order (deterministic)
+            s = 1.0 if j > i else -1.0
+            x[j, 0] += s * (mag * sj)
+            dx[0] -= s * (mag * si)
+            continue
+        m = mag / r
+        cj = m * sj
+        ci = m * si
+        for a in range(d):
+            t = x[j, a] - x[i, a]
+            x[j, a] += cj * t
+            dx[a] -= ci * t
+    for a in range(d):
+        x[i, a] += dx[a]
+
+
+@kernel
+def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, i0,
+                     i1):
+    """:func:`relax_multi` with the displacements split by mass (:func:`_displace_mass`).
+
+    The densities stay number densities, kernel sums over the neighbours (eqs. (1)-(2)) with
+    the per-fluid kernel-sum rest densities of eq. (3): they measure how crowded a particle
+    is, which is what the relaxation corrects; mass enters only through how a correction is
+    shared (docs/mass_model.md).
+    """
+    dx = np.empty(x.shape[1])
+    rbuf = np.empty(64)
+    inv_h = 1.0 / h
+    for i in range(i0, i1):
+        o, row = offsets[i], offsets[i + 1] - offsets[i]
+        if row > rbuf.shape[0]:
+            rbuf = np.empty(2 * row)
+        rho, rho_near = _densities(x, i, h, offsets, indices, rbuf)
+        if rho == 0.0:
+            continue
+        mix = 0.0
+        for p in range(row):
+            if rbuf[p] >= 0.0:
+                w = 1.0 - rbuf[p] * inv_h
+                mix += w * w * rho0[labels[indices[o + p]]]
+        kt = ktension[labels[i]]
+        _displace_mass(x, i, mass, kt * k * (rho - mix / rho), kt * k_near * rho_near, h, dt,
+                       offsets, indices, rbuf, dx)
+
+
+@kernel(parallel=True)
+def interface_impulses_mass_slabs(x, v, labels, mass, kint, h, dt, offsets, indices, upper,
+                                  slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices,
+                                        upper, slabs[s], slabs[s + 1])
+
+
+@kernel(parallel=True)
+def viscosity_impulses_mass_slabs(x, v, labels, mass, alpha, beta, h, dt, offsets, indices,
+                                  upper, slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets,
+                                        indices, upper, slabs[s], slabs[s + 1])
+
+
+@kernel(parallel=True)
+def relax_multi_mass_slabs(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices,
+                           slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
+                                 indices, slabs[s], slabs[s + 1])

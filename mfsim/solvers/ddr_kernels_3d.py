@@ -543,3 +543,213 @@ def relax_single_slabs(x, rho0, k, k_near, h, dt, offsets, indices, slabs, tasks
                 if s < 0:
                     break
                 relax_single(x, rho0, k, k_near, h, dt, offsets, indices, slabs[s], slabs[s + 1])
+
+
+# ----------------------------------------------------------------- mass-weighted variants
+# [ddr] particle_mass = "density": the pair passes of ddr_kernels' mass-weighted section
+# (same arithmetic in the same order, so the same results), written out for three
+# components. mass (n,) float64 in the current particle order.
+@kernel
+def interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices, upper, i0, i1):
+    """Sakamoto eqs. (5)-(6) split by mass, 3D; see
+    :func:`mfsim.solvers.ddr_kernels.interface_impulses_mass`."""
+    h2 = h * h
+    inv_h = 1.0 / h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        mi = mass[i]
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        for p in range(upper[i], offsets[i + 1]):
+            j = _U(indices[p])
+            t0 = x[j, 0] - xi0
+            t1 = x[j, 1] - xi1
+            t2 = x[j, 2] - xi2
+            r2 = t0 * t0 + t1 * t1 + t2 * t2
+            if r2 >= h2:
+                continue
+            r = math.sqrt(r2)
+            if r < rmin:
+                continue
+            lj = labels[j]
+            s = 1.0 if li == lj else -1.0
+            mag = kint[li, lj] * s * (1.0 - r * inv_h) * dt / r
+            mj = mass[j]
+            ci = mag * (mj / (mi + mj))
+            cj = mag * (mi / (mi + mj))
+            vi0 += ci * t0
+            vi1 += ci * t1
+            vi2 += ci * t2
+            v[j, 0] -= cj * t0
+            v[j, 1] -= cj * t1
+            v[j, 2] -= cj * t2
+        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@kernel(inline="always")
+def _viscosity_pair_mass(x, v, labels, mass, alpha, beta, h, h2, rmin, dt, j, li, mi, xi0,
+                         xi1, xi2, vi0, vi1, vi2):
+    """:func:`_viscosity_pair` split by mass: v_j changes in memory by I m_i / (m_i + m_j),
+    v_i's new components (less I m_j / (m_i + m_j)) are returned."""
+    t0 = x[j, 0] - xi0
+    t1 = x[j, 1] - xi1
+    t2 = x[j, 2] - xi2
+    r2 = t0 * t0 + t1 * t1 + t2 * t2
+    if r2 >= h2:
+        return vi0, vi1, vi2
+    r = math.sqrt(r2)
+    if r < rmin:
+        return vi0, vi1, vi2
+    vj0, vj1, vj2 = v[j, 0], v[j, 1], v[j, 2]
+    ir = 1.0 / r
+    c = dt * (1.0 - r / h) * ir
+    u = max(((vi0 - vj0) * t0 + (vi1 - vj1) * t1 + (vi2 - vj2) * t2) * ir, 0.0)
+    lj = labels[j]
+    sa = 0.5 * (alpha[li] + alpha[lj])
+    sb = 0.5 * (beta[li] + beta[lj])
+    mag = c * (sa + sb * u) * u
+    mj = mass[j]
+    ci = mag * (mj / (mi + mj))
+    cj = mag * (mi / (mi + mj))
+    v[j, 0] = vj0 + cj * t0
+    v[j, 1] = vj1 + cj * t1
+    v[j, 2] = vj2 + cj * t2
+    return vi0 - ci * t0, vi1 - ci * t1, vi2 - ci * t2
+
+
+@kernel
+def viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper,
+                            i0, i1):
+    """Sakamoto eqs. (7)-(8) split by mass, 3D; see
+    :func:`mfsim.solvers.ddr_kernels.viscosity_impulses_mass`."""
+    h2 = h * h
+    rmin = _COINCIDENT * h
+    for i in range(i0, i1):
+        li = labels[i]
+        mi = mass[i]
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
+        for p in range(upper[i], offsets[i + 1]):
+            vi0, vi1, vi2 = _viscosity_pair_mass(x, v, labels, mass, alpha, beta, h, h2, rmin,
+                                                 dt, _U(indices[p]), li, mi, xi0, xi1, xi2,
+                                                 vi0, vi1, vi2)
+        v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
+
+
+@kernel
+def _displace_row_mass(x, i, mass, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e,
+                       indices, rbuf, wbuf, mbuf):
+    """:func:`_displace_row` split by mass: x_j += D m_i / (m_i + m_j) at once,
+    x_i -= D m_j / (m_i + m_j) after the row."""
+    rmin = _COINCIDENT * h
+    dt2 = dt * dt
+    mi = mass[i]
+    for q in range(e - o):  # |D| / r of each entry, on vector lanes (as _displace_row)
+        w = wbuf[_U(q)]
+        mbuf[_U(q)] = dt2 * (pressure * w + pressure_near * w * w) / rbuf[_U(q)]
+    d0 = 0.0
+    d1 = 0.0
+    d2 = 0.0
+    for p in range(o, e):
+        r = rbuf[_U(p - o)]
+        j = _U(indices[p])
+        mj = mass[j]
+        si = mj / (mi + mj)
+        sj = mi / (mi + mj)
+        if r < rmin:
+            # coincident: no direction; separate along axis 0 by index order (deterministic)
+            w = wbuf[_U(p - o)]
+            mag = dt2 * (pressure * w + pressure_near * w * w)
+            s = 1.0 if j > i else -1.0
+            x[j, 0] += s * (mag * sj)
+            d0 -= s * (mag * si)
+            continue
+        m = mbuf[_U(p - o)]
+        cj = m * sj
+        ci = m * si
+        t0 = x[j, 0] - xi0
+        t1 = x[j, 1] - xi1
+        t2 = x[j, 2] - xi2
+        x[j, 0] += cj * t0
+        x[j, 1] += cj * t1
+        x[j, 2] += cj * t2
+        d0 -= ci * t0
+        d1 -= ci * t1
+        d2 -= ci * t2
+    x[i, 0] = xi0 + d0
+    x[i, 1] = xi1 + d1
+    x[i, 2] = xi2 + d2
+
+
+@kernel
+def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, i0,
+                     i1):
+    """Multi-fluid double density relaxation split by mass, 3D; see
+    :func:`mfsim.solvers.ddr_kernels.relax_multi_mass` (number densities, as
+    :func:`relax_multi`)."""
+    rbuf = np.empty(64)
+    wbuf = np.empty(64)
+    mbuf = np.empty(64)
+    inv_h = 1.0 / h
+    m = indices.shape[0]
+    for i in range(i0, i1):
+        o, e = offsets[i], offsets[i + 1]
+        if e - o + 8 > rbuf.shape[0]:  # the distance sweep writes 8 slots at a time
+            rbuf = np.empty(2 * (e - o) + 8)
+            wbuf = np.empty(2 * (e - o) + 8)
+            mbuf = np.empty(2 * (e - o) + 8)
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        _distances(x, indices, m, o, e, xi0, xi1, xi2, inv_h, rbuf, wbuf)
+        rho = 0.0
+        rho_near = 0.0
+        mix = 0.0
+        for p in range(o, e):  # eqs. (1)-(2) and the rest-density sum of eq. (3)
+            w = wbuf[_U(p - o)]
+            rho += w * w
+            rho_near += w * w * w
+            mix += w * w * rho0[labels[_U(indices[p])]]
+        if rho == 0.0:
+            continue
+        kt = ktension[labels[i]]
+        _displace_row_mass(x, i, mass, xi0, xi1, xi2, kt * k * (rho - mix / rho),
+                           kt * k_near * rho_near, h, dt, o, e, indices, rbuf, wbuf, mbuf)
+
+
+@kernel(parallel=True)
+def interface_impulses_mass_slabs(x, v, labels, mass, kint, h, dt, offsets, indices, upper,
+                                  slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices,
+                                        upper, slabs[s], slabs[s + 1])
+
+
+@kernel(parallel=True)
+def viscosity_impulses_mass_slabs(x, v, labels, mass, alpha, beta, h, dt, offsets, indices,
+                                  upper, slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets,
+                                        indices, upper, slabs[s], slabs[s + 1])
+
+
+@kernel(parallel=True)
+def relax_multi_mass_slabs(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices,
+                           slabs, tasks):
+    for parity in range(2):
+        for g in numba.prange(tasks.shape[1]):
+            for q in range(tasks.shape[2]):
+                s = tasks[parity, g, q]
+                if s < 0:
+                    break
+                relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
+                                 indices, slabs[s], slabs[s + 1])

@@ -391,6 +391,79 @@ def bubble_convergence(sizes=(2 / 3, 1.0, 4 / 3), dts=(0.2, 0.1, 0.05),
     return CaseResult(case, rows, n, 0, secs, {"by_size": by_size, "by_dt": by_dt})
 
 
+# ----------------------------------------------------------------------- case 6: free fall
+def mass_model_variant(data: dict) -> dict:
+    """The same scene in the mass model (``particle_mass = "density"``): the same lattices
+    and kernel-sum rest densities, gravity uniform, and each fluid's ``density`` the weight
+    per volume the paper's model gives it, n_L rho0_L / rho0_ref with n_L = 1 / s_L^d (its
+    first block's spacing; mfsim.validation.units), so both runs mean the same density ratio."""
+    out = copy.deepcopy(data)
+    ddr = out.setdefault("ddr", {})
+    d = out["simulation"]["dimensions"]
+    h = out["simulation"].get("kernel_radius", 1.0)
+    rho0 = {f["name"]: f.get("rest_density", 10.0) for f in out["fluids"]}
+    if ddr.get("gravity_scaling", "rest_density") == "rest_density":
+        ref = ddr.get("reference_density", max(rho0.values()))
+    else:
+        ref = None  # uniform gravity: weight per volume n_L
+    spacing: dict = {}
+    for b in out["blocks"]:
+        spacing.setdefault(b["fluid"], b.get("spacing", 0.5 * h))
+    for f in out["fluids"]:
+        scale = rho0[f["name"]] / ref if ref is not None else 1.0
+        f["density"] = scale / spacing.get(f["name"], 0.5 * h) ** d
+    ddr.pop("gravity_scaling", None)
+    ddr.pop("reference_density", None)
+    ddr["particle_mass"] = "density"
+    return out
+
+
+def bubble_offset(run: Run, bubble: int, drop: int) -> np.ndarray:
+    """(snapshots, d): the bubble's centroid relative to the drop's, less its initial value."""
+    c = np.array([s.x[run.labels == bubble].mean(axis=0) - s.x[run.labels == drop].mean(axis=0)
+                  for s in run.snapshots])
+    return c - c[0]
+
+
+def free_fall(name: str = "free_fall_2d", dt: float | None = None,
+              reference: bool = True) -> CaseResult:
+    """A light bubble at the centre of a freely falling drop, far from every wall: no pressure
+    gradient, so no buoyancy. The bubble's offset from the drop's centre after the run, in the
+    paper's model (reported: rest-density gravity pulls the light fluid less, so the bubble
+    drifts towards the top of the drop) and in the mass model (judged). ``reference``: also
+    the paper's model without gravity (reported), the offset the drop's own motion gives."""
+    data = with_dt(load(name), dt)
+    names = [f["name"] for f in data["fluids"]]
+    drop, gas = names.index("water"), names.index("gas")
+    case = "6 bubble in a falling drop (2D)"
+    models = [("paper (unit mass, rest-density gravity)", data, None),
+              ("mass model (particle_mass = density)", mass_model_variant(data), TOL["fall_offset"])]
+    if reference:
+        still = copy.deepcopy(data)
+        still["simulation"]["gravity"] = [0.0] * data["simulation"]["dimensions"]
+        models.append(("paper, no gravity (reference)", still, None))
+    rows, n, secs, extra = [], 0, 0.0, {}
+    dens = [f["density"] for f in models[1][1]["fluids"]]
+    for label, scene, tol in models:
+        run = simulate(scene, every=10)
+        n, secs = n + run.arrays.n, secs + run.seconds
+        if run.failed:
+            rows.append(Row(case, f"bubble offset, {label}", float("nan"), 0.0, float("nan"),
+                            "abs", tol if tol is not None else 0.0, "h",
+                            f"blew up: {run.failed}"))
+            continue
+        off = bubble_offset(run, gas, drop)
+        fin = float(np.linalg.norm(off[-1]))
+        fall = float(run.snapshots[0].x[:, 1].mean() - run.snapshots[-1].x[:, 1].mean())
+        rows.append(Row(case, f"bubble offset after {run.snapshots[-1].step} steps, {label}",
+                        fin, 0.0, fin, "abs", tol, "h",
+                        f"along gravity {-off[-1][1]:+.2f} h (negative: upwards); the drop fell "
+                        f"{fall:.0f} h" + (f"; densities {dens[0]:.3g} : {dens[1]:.3g}"
+                                            if tol is not None else "")))
+        extra[label] = {"t": [s.time for s in run.snapshots], "offset": off.tolist()}
+    return CaseResult(case, rows, n, int(data["simulation"]["steps"]), secs, extra)
+
+
 def _failed(case: str, run: Run) -> CaseResult:
     return CaseResult(case, [Row(case, "run", float("nan"), None, float("nan"), "abs", 0.0,
                                  note=f"blew up: {run.failed}")], run.arrays.n, 0, run.seconds)
@@ -406,4 +479,5 @@ TOL = {
     "dam_rms": 0.3,
     "rt_rate": 0.5,
     "bubble_change": 0.15,
+    "fall_offset": 0.2,  # h: a falling drop has no pressure gradient; g = 0 gives about 0.05
 }
