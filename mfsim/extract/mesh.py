@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from mfsim.extract import tetra
@@ -59,13 +60,75 @@ class Interfaces:
         return sorted(pairs, key=lambda p: (p[1] == tetra.EMPTY, p[0], p[1]))
 
     def pair_mesh(self, pair: tuple[int, int]):
-        """Mesh of one interface: (points (m, d), cells (c, k) local ids, global point ids (m,))."""
-        key = pair[0] * 256 + pair[1]
-        cells = self.cells[self.pair_keys() == key]
-        used = np.unique(cells)
-        local = np.empty(self.points.shape[0], np.int64)
-        local[used] = np.arange(used.shape[0])
-        return self.points[used], local[cells], used
+        """Mesh of one interface: (points (m, d), cells (c, k) local ids, global point ids (m,)).
+
+        Cells keep their order; local ids number the used points by increasing global id.
+        """
+        return _pair_submesh(self.cells, self.cell_pair, int(pair[0]), int(pair[1]),
+                             self.points, 4 * numba.get_num_threads())
+
+
+@kernel(parallel=True)
+def _pair_submesh(cells, cell_pair, a, b, points, nch):
+    """The cells of pair (a, b) on their own points: (points (m, d), cells (c, k), ids (m,)).
+
+    An order-keeping parallel compaction of the pair's cells, a mark of every point they use
+    and a prefix sum over the marks (the ids of ``np.unique`` over the cells, in time linear
+    in cells + points), in nch >= 1 chunks dealt to the threads; the result does not depend
+    on nch or on the number of threads.
+    """
+    n_cells = cells.shape[0]
+    k = cells.shape[1]
+    n_points = points.shape[0]
+    step = (n_cells + nch - 1) // nch
+    count = np.zeros(nch + 1, np.int64)
+    for ch in numba.prange(nch):
+        m = 0
+        for t in range(ch * step, min((ch + 1) * step, n_cells)):
+            if cell_pair[t, 0] == a and cell_pair[t, 1] == b:
+                m += 1
+        count[ch + 1] = m
+    for ch in range(nch):
+        count[ch + 1] += count[ch]
+    sel = np.empty(count[nch], np.int64)
+    for ch in numba.prange(nch):
+        m = count[ch]
+        for t in range(ch * step, min((ch + 1) * step, n_cells)):
+            if cell_pair[t, 0] == a and cell_pair[t, 1] == b:
+                sel[m] = t
+                m += 1
+    mark = np.zeros(n_points, np.uint8)
+    for i in numba.prange(sel.shape[0]):
+        for j in range(k):
+            mark[cells[sel[i], j]] = 1  # every writer stores the same value
+    pstep = (n_points + nch - 1) // nch
+    pcount = np.zeros(nch + 1, np.int64)
+    for ch in numba.prange(nch):
+        m = 0
+        for v in range(ch * pstep, min((ch + 1) * pstep, n_points)):
+            m += mark[v]
+        pcount[ch + 1] = m
+    for ch in range(nch):
+        pcount[ch + 1] += pcount[ch]
+    used = np.empty(pcount[nch], np.int64)
+    local = np.empty(n_points, np.int64)
+    for ch in numba.prange(nch):
+        m = pcount[ch]
+        for v in range(ch * pstep, min((ch + 1) * pstep, n_points)):
+            if mark[v]:
+                local[v] = m
+                used[m] = v
+                m += 1
+    out = np.empty((sel.shape[0], k), np.int64)
+    for i in numba.prange(sel.shape[0]):
+        for j in range(k):
+            out[i, j] = local[cells[sel[i], j]]
+    d = points.shape[1]
+    pts = np.empty((used.shape[0], d))
+    for i in numba.prange(used.shape[0]):
+        for c in range(d):
+            pts[i, c] = points[used[i], c]
+    return pts, out, used
 
 
 def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, threshold: float,

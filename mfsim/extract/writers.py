@@ -1,4 +1,4 @@
-"""Mesh files: OBJ (fast, own writer), legacy VTK and VTU (through meshio), ParaView .pvd.
+"""Mesh files: OBJ and VTU (fast, own writers), legacy VTK (through meshio), ParaView .pvd.
 
 Coordinates are written as float32 in every format, and the OBJ text holds each float32 with
 enough digits (9 significant) to read back bit-for-bit, so a junction vertex shared by two
@@ -28,6 +28,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import meshio
+import numba
 import numpy as np
 
 from mfsim.jit import kernel
@@ -51,10 +52,12 @@ def _put_uint(buf, pos, m):
 
 
 @kernel
-def _put_float32(buf, pos, x):
+def _put_float32(buf, pos, x, digits):
     """x (a float32 value held in a float64) with 9 significant digits, shortest trailing zeros.
 
     9 significant digits identify every float32 uniquely, so the text reads back exactly.
+    digits: (9,) uint8 scratch (one per thread: an allocation per number would cost more
+    than the formatting).
     """
     if x == 0.0:
         buf[pos] = 48
@@ -74,7 +77,6 @@ def _put_float32(buf, pos, x):
     elif m < 100000000:
         m *= 10
         e -= 1
-    digits = np.empty(9, np.uint8)
     for i in range(8, -1, -1):
         digits[i] = 48 + m % 10
         m //= 10
@@ -117,41 +119,65 @@ def _put_float32(buf, pos, x):
     return pos
 
 
-@kernel
-def _obj_body(points, cells, tag):
-    """'v x y z' lines, then one 'f'/'l' line per cell (1-based), as bytes (uint8 array).
+#: Upper bounds of the OBJ text of one vertex ('v' and three floats of at most 16 characters)
+#: and of one cell index (a space and at most 20 digits), in bytes.
+_VERTEX_BYTES = 1 + 3 * 17 + 1
+_INDEX_BYTES = 21
 
-    points (P, 3) float32; cells (C, k) int; tag 102 ('f') or 108 ('l').
+
+@kernel(parallel=True)
+def _obj_chunks(points, cells, tag, nch):
+    """'v x y z' lines, then one 'f'/'l' line per cell (1-based), as bytes in chunks.
+
+    points (P, 3) float32; cells (C, k) int; tag 102 ('f') or 108 ('l'). The lines are cut
+    into nch >= 1 chunks of vertices and nch of cells, formatted in parallel, each into its own stretch of one buffer (sized by the
+    per-line bounds); returns (buf uint8, start (n,), stop (n,)): the text is the
+    concatenation of buf[start[i]:stop[i]].
     """
     n = points.shape[0]
     c = cells.shape[0]
     k = cells.shape[1]
-    buf = np.empty(n * 3 * 17 + n * 3 + c * k * 21 + c * 3 + 16, np.uint8)
-    pos = 0
-    for i in range(n):
-        buf[pos] = 118  # 'v'
-        pos += 1
-        for j in range(3):
-            buf[pos] = 32
-            pos = _put_float32(buf, pos + 1, np.float64(points[i, j]))
-        buf[pos] = 10
-        pos += 1
-    for i in range(c):
-        buf[pos] = tag
-        pos += 1
-        for j in range(k):
-            buf[pos] = 32
-            pos = _put_uint(buf, pos + 1, cells[i, j] + 1)
-        buf[pos] = 10
-        pos += 1
-    return buf[:pos]
+    vstep = (n + nch - 1) // nch
+    cstep = (c + nch - 1) // nch
+    cell_bytes = k * _INDEX_BYTES + 2
+    start = np.empty(2 * nch, np.int64)
+    stop = np.empty(2 * nch, np.int64)
+    for ch in range(nch):
+        start[ch] = ch * vstep * _VERTEX_BYTES
+        start[nch + ch] = n * _VERTEX_BYTES + ch * cstep * cell_bytes
+    buf = np.empty(n * _VERTEX_BYTES + c * cell_bytes, np.uint8)
+    for it in numba.prange(2 * nch):
+        pos = start[it]
+        if it < nch:
+            digits = np.empty(9, np.uint8)
+            for i in range(it * vstep, min((it + 1) * vstep, n)):
+                buf[pos] = 118  # 'v'
+                pos += 1
+                for j in range(3):
+                    buf[pos] = 32
+                    pos = _put_float32(buf, pos + 1, np.float64(points[i, j]), digits)
+                buf[pos] = 10
+                pos += 1
+        else:
+            ch = it - nch
+            for i in range(ch * cstep, min((ch + 1) * cstep, c)):
+                buf[pos] = tag
+                pos += 1
+                for j in range(k):
+                    buf[pos] = 32
+                    pos = _put_uint(buf, pos + 1, cells[i, j] + 1)
+                buf[pos] = 10
+                pos += 1
+        stop[it] = pos
+    return buf, start, stop
 
 
-def format_floats(values: np.ndarray) -> list[str]:
-    """The OBJ writer's text for float32 values (for tests and debugging)."""
-    pts = np.asarray(values, np.float32).reshape(-1, 1).repeat(3, axis=1)
-    body = _obj_body(pts, np.zeros((0, 3), np.int64), 102).tobytes().decode()
-    return [line.split()[1] for line in body.splitlines()]
+def _write_chunks(f, points, cells, tag) -> None:
+    buf, start, stop = _obj_chunks(points, cells, tag, 4 * numba.get_num_threads())
+    view = memoryview(buf)
+    for a, b in zip(start.tolist(), stop.tolist()):
+        if b > a:
+            f.write(view[a:b])
 
 
 MTL_NAME = "materials.mtl"
@@ -177,13 +203,11 @@ def write_obj(path: Path, points: np.ndarray, cells: np.ndarray, name: str,
     pts = np.ascontiguousarray(pts)
     with open(path, "wb") as f:
         f.write(head.encode())
-        if material is None:
-            f.write(_obj_body(pts, cells, tag).tobytes())
-        else:
-            # the vertices, then 'usemtl' right before the first face (or line) element
-            f.write(_obj_body(pts, cells[:0], tag).tobytes())
+        # the vertices, then 'usemtl' right before the first face (or line) element
+        _write_chunks(f, pts, cells[:0], tag)
+        if material is not None:
             f.write(f"usemtl {material}\n".encode())
-            f.write(_obj_body(pts[:0], cells, tag).tobytes())
+        _write_chunks(f, pts[:0], cells, tag)
 
 
 def write_mtl(path: Path, materials: list[tuple[str, tuple[float, float, float], float]],
@@ -243,9 +267,51 @@ def write_vtk(path: Path, points, cells, pair, kind) -> None:
 
 
 def write_vtu(path: Path, points, cells, pair, kind) -> None:
-    """VTK XML unstructured grid (binary, uncompressed for speed) through meshio."""
-    meshio.write(str(path), _mesh(points, cells, pair, kind), file_format="vtu",
-                 binary=True, compression=None)
+    """VTK XML unstructured grid of triangles (cells (T, 3)) or segments (cells (S, 2)).
+
+    Raw appended binary (no base64, no compression: the arrays go to the file as they lie in
+    memory), with the arrays and types meshio writes: Points Float32, connectivity and
+    offsets Int64, types UInt8, point data ``kind`` and cell data ``label_a``/``label_b`` Int32.
+    """
+    pts = np.asarray(points, np.float32)
+    if pts.shape[1] == 2:
+        pts = np.concatenate([pts, np.zeros((pts.shape[0], 1), np.float32)], axis=1)
+    pts = np.ascontiguousarray(pts, "<f4")
+    conn = np.ascontiguousarray(cells, "<i8")
+    n, k = conn.shape
+    arrays = [
+        ("Points", "Float32", pts, ' NumberOfComponents="3"'),
+        ("connectivity", "Int64", conn, ""),
+        ("offsets", "Int64", np.arange(k, k * n + 1, k, dtype="<i8"), ""),
+        ("types", "UInt8", np.full(n, 5 if k == 3 else 3, np.uint8), ""),
+        ("kind", "Int32", np.ascontiguousarray(kind, "<i4"), ""),
+        ("label_a", "Int32", np.full(n, pair[0], "<i4"), ""),
+        ("label_b", "Int32", np.full(n, pair[1], "<i4"), ""),
+    ]
+    offset = 0
+    tags = []
+    for name, vtype, arr, extra in arrays:
+        tags.append(f'<DataArray type="{vtype}" Name="{name}"{extra} format="appended" '
+                    f'offset="{offset}"/>')
+        offset += 8 + arr.nbytes
+    head = "\n".join([
+        '<?xml version="1.0"?>',
+        '<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian" '
+        'header_type="UInt64">',
+        "<UnstructuredGrid>",
+        f'<Piece NumberOfPoints="{pts.shape[0]}" NumberOfCells="{n}">',
+        "<Points>", tags[0], "</Points>",
+        "<Cells>", *tags[1:4], "</Cells>",
+        "<PointData>", tags[4], "</PointData>",
+        "<CellData>", *tags[5:], "</CellData>",
+        "</Piece>", "</UnstructuredGrid>",
+        '<AppendedData encoding="raw">', "_"])
+    with open(path, "wb") as f:
+        f.write(head.encode())
+        for _, _, arr, _ in arrays:
+            f.write(np.array([arr.nbytes], "<u8").tobytes())
+            f.write(memoryview(arr).cast("B"))
+        f.write(b"\n</AppendedData>\n</VTKFile>\n")
 
 
 def write_vtk_polylines(path: Path, points: np.ndarray, polylines: list[np.ndarray], pair,
