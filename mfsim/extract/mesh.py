@@ -201,73 +201,128 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
 # ---------------------------------------------------------------------------------------------
 
 
-@kernel
-def _csr(n, a, b):
-    """Compressed rows of the directed pairs a[i] -> b[i]: (start (n + 1,), nbr)."""
-    start = np.zeros(n + 1, np.int64)
-    for i in range(a.shape[0]):
-        start[a[i] + 1] += 1
-    for i in range(n):
-        start[i + 1] += start[i]
-    fill = start[:n].copy()
-    nbr = np.empty(a.shape[0], np.int64)
-    for i in range(a.shape[0]):
-        nbr[fill[a[i]]] = b[i]
-        fill[a[i]] += 1
-    return start, nbr
+@kernel(parallel=True)
+def _cell_rows(n, cells, ring, nch, proto):
+    """Compressed rows over the entries (t, c) of cells (C, k), built in parallel.
+
+    ring=True: entry i = c * C + t (column-major) keys point cells[t, c] and holds the next
+    corner cells[t, (c + 1) % k] (the directed edges of the cells); ring=False: entry
+    i = 3 t + c (row-major) keys cells[t, c] and holds the cell t. Returns (start (n + 1,),
+    val): the row of point v is val[start[v]:start[v + 1]], its entries in increasing i,
+    exactly as a serial counting sort in entry order gives them. The entries are cut into
+    nch chunks counted and placed in parallel (an (nch, n) table of per-chunk counts);
+    val has proto's integer type.
+    """
+    n_cells = cells.shape[0]
+    k = cells.shape[1]
+    m = n_cells * k
+    step = (m + nch - 1) // nch
+    cnt = np.zeros((nch, n), np.int32)
+    for ch in numba.prange(nch):
+        for i in range(ch * step, min((ch + 1) * step, m)):
+            if ring:
+                v = cells[i % n_cells, i // n_cells]
+            else:
+                v = cells[i // k, i % k]
+            cnt[ch, v] += 1
+    deg = np.empty(n, np.int64)
+    vstep = (n + nch - 1) // nch
+    for ch in numba.prange(nch):
+        for v in range(ch * vstep, min((ch + 1) * vstep, n)):
+            s = 0
+            for q in range(nch):
+                c = cnt[q, v]
+                cnt[q, v] = s  # offset of chunk q's entries inside the row
+                s += c
+            deg[v] = s
+    start = np.empty(n + 1, np.int64)
+    start[0] = 0
+    for v in range(n):
+        start[v + 1] = start[v] + deg[v]
+    val = np.empty(m, proto.dtype)
+    for ch in numba.prange(nch):
+        for i in range(ch * step, min((ch + 1) * step, m)):
+            if ring:
+                t = i % n_cells
+                c = i // n_cells
+                v = cells[t, c]
+                x = cells[t, (c + 1) % k]
+            else:
+                t = i // k
+                v = cells[t, i % k]
+                x = t
+            val[start[v] + cnt[ch, v]] = x
+            cnt[ch, v] += 1
+    return start, val
 
 
-@kernel
-def _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, tangential, out):
-    """One Jacobi step of constrained umbrella smoothing, into out (P, 3).
+def _rows(n: int, cells: np.ndarray, ring: bool):
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    proto = np.zeros(0, np.int32 if max(n, cells.size) < 2**31 else np.int64)
+    return _cell_rows(n, cells, ring, 4 * numba.get_num_threads(), proto)
+
+
+@kernel(parallel=True)
+def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam, tangential,
+                 out):
+    """One Jacobi step of constrained umbrella smoothing, into out (P, 3), parallel over points.
 
     kind 2 (one interface): move by lam x (ring mean - x); tangential=True drops the component
-    along the vertex normal (quality relaxation, shape kept). kind 3 (junction curve): only
-    along the curve, i.e. the step towards the mean of its two curve neighbours projected on
-    the chord between them. kind 4 (four labels) and anything irregular: fixed.
+    along the vertex normal (quality relaxation, shape kept), the normal being the sum of the
+    (unnormalised) normals of the point's triangles in triangle order (tstart/tri_of rows).
+    kind 3 (junction curve): only along the curve, i.e. the step towards the mean of its two
+    curve neighbours projected on the chord between them. kind 4 (four labels) and anything
+    irregular: fixed.
     """
     n = pts.shape[0]
-    vn = np.zeros((n, 3))
-    if tangential:
-        for t in range(tris.shape[0]):
-            a = tris[t, 0]
-            b = tris[t, 1]
-            c = tris[t, 2]
-            ux = pts[b, 0] - pts[a, 0]
-            uy = pts[b, 1] - pts[a, 1]
-            uz = pts[b, 2] - pts[a, 2]
-            wx = pts[c, 0] - pts[a, 0]
-            wy = pts[c, 1] - pts[a, 1]
-            wz = pts[c, 2] - pts[a, 2]
-            nx = uy * wz - uz * wy
-            ny = uz * wx - ux * wz
-            nz = ux * wy - uy * wx
-            for v in (a, b, c):
-                vn[v, 0] += nx
-                vn[v, 1] += ny
-                vn[v, 2] += nz
-    d = np.empty(3)
-    for v in range(n):
-        for c in range(3):
-            out[v, c] = pts[v, c]
+    for v in numba.prange(n):
+        out[v, 0] = pts[v, 0]
+        out[v, 1] = pts[v, 1]
+        out[v, 2] = pts[v, 2]
         k = kind[v]
         if k == 2:
             m = nstart[v + 1] - nstart[v]
             if m == 0:
                 continue
-            for c in range(3):
-                s = 0.0
-                for i in range(nstart[v], nstart[v + 1]):
-                    s += pts[nbr[i], c]
-                d[c] = s / m - pts[v, c]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for i in range(nstart[v], nstart[v + 1]):
+                s0 += pts[nbr[i], 0]
+            for i in range(nstart[v], nstart[v + 1]):
+                s1 += pts[nbr[i], 1]
+            for i in range(nstart[v], nstart[v + 1]):
+                s2 += pts[nbr[i], 2]
+            d0 = s0 / m - pts[v, 0]
+            d1 = s1 / m - pts[v, 1]
+            d2 = s2 / m - pts[v, 2]
             if tangential:
-                nn = vn[v, 0] ** 2 + vn[v, 1] ** 2 + vn[v, 2] ** 2
+                vn0 = 0.0
+                vn1 = 0.0
+                vn2 = 0.0
+                for i in range(tstart[v], tstart[v + 1]):
+                    t = tri_of[i]
+                    a = tris[t, 0]
+                    b = tris[t, 1]
+                    c = tris[t, 2]
+                    ux = pts[b, 0] - pts[a, 0]
+                    uy = pts[b, 1] - pts[a, 1]
+                    uz = pts[b, 2] - pts[a, 2]
+                    wx = pts[c, 0] - pts[a, 0]
+                    wy = pts[c, 1] - pts[a, 1]
+                    wz = pts[c, 2] - pts[a, 2]
+                    vn0 += uy * wz - uz * wy
+                    vn1 += uz * wx - ux * wz
+                    vn2 += ux * wy - uy * wx
+                nn = vn0 ** 2 + vn1 ** 2 + vn2 ** 2
                 if nn > 0.0:
-                    dn = (d[0] * vn[v, 0] + d[1] * vn[v, 1] + d[2] * vn[v, 2]) / nn
-                    for c in range(3):
-                        d[c] -= dn * vn[v, c]
-            for c in range(3):
-                out[v, c] = pts[v, c] + lam * d[c]
+                    dn = (d0 * vn0 + d1 * vn1 + d2 * vn2) / nn
+                    d0 -= dn * vn0
+                    d1 -= dn * vn1
+                    d2 -= dn * vn2
+            out[v, 0] = pts[v, 0] + lam * d0
+            out[v, 1] = pts[v, 1] + lam * d1
+            out[v, 2] = pts[v, 2] + lam * d2
         elif k == 3:
             if jstart[v + 1] - jstart[v] != 2:
                 continue
@@ -277,19 +332,19 @@ def _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, tangential, ou
             dd = 0.0
             for c in range(3):
                 ch = pts[b, c] - pts[a, c]
-                d[c] = 0.5 * (pts[a, c] + pts[b, c]) - pts[v, c]
+                dc = 0.5 * (pts[a, c] + pts[b, c]) - pts[v, c]
                 tt += ch * ch
-                dd += d[c] * ch
+                dd += dc * ch
             if tt > 0.0:
                 for c in range(3):
                     out[v, c] = pts[v, c] + lam * dd / tt * (pts[b, c] - pts[a, c])
 
 
-@kernel
+@kernel(parallel=True)
 def _smooth_step_2d(pts, kind, nstart, nbr, lam, along, out):
     """One Jacobi step on 2D curves, into out (P, 2): kind-2 points towards the mean of their
     two neighbours (along=True: only along the chord between them); triple points fixed."""
-    for v in range(pts.shape[0]):
+    for v in numba.prange(pts.shape[0]):
         out[v, 0] = pts[v, 0]
         out[v, 1] = pts[v, 1]
         if kind[v] != 2 or nstart[v + 1] - nstart[v] != 2:
@@ -326,10 +381,9 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
     if iterations <= 0 or ifaces.n_cells == 0:
         return
     steps = [0.5] if mode == "relax" else [0.5, -0.53]
+    n = ifaces.points.shape[0]
     if ifaces.dimensions == 2:
-        s = ifaces.cells
-        nstart, nbr = _csr(ifaces.points.shape[0], np.concatenate([s[:, 0], s[:, 1]]),
-                           np.concatenate([s[:, 1], s[:, 0]]))
+        nstart, nbr = _rows(n, ifaces.cells, ring=True)
         pts = np.ascontiguousarray(ifaces.points)
         out = np.empty_like(pts)
         for _ in range(int(iterations)):
@@ -338,20 +392,21 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
                 pts, out = out, pts
         ifaces.points = pts
         return
-    tris = ifaces.cells
-    n = ifaces.points.shape[0]
-    a = np.concatenate([tris[:, 0], tris[:, 1], tris[:, 2]])
-    b = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
+    tris = np.ascontiguousarray(ifaces.cells, dtype=np.int64)
     # edge points lie on one closed, oriented interface: each neighbour appears once as u -> v
-    nstart, nbr = _csr(n, a, b)
-    j = ifaces.junctions
-    jstart, jnbr = _csr(n, np.concatenate([j[:, 0], j[:, 1]]), np.concatenate([j[:, 1], j[:, 0]]))
+    nstart, nbr = _rows(n, tris, ring=True)
+    if mode == "relax":
+        tstart, tri_of = _rows(n, tris, ring=False)
+    else:
+        tstart, tri_of = np.zeros(n + 1, np.int64), np.zeros(0, nbr.dtype)
+    jstart, jnbr = _rows(n, ifaces.junctions, ring=True)
     kind = ifaces.point_kind
     pts = np.ascontiguousarray(ifaces.points)
     out = np.empty_like(pts)
     for _ in range(int(iterations)):
         for lam in steps:
-            _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, mode == "relax", out)
+            _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam,
+                         mode == "relax", out)
             pts, out = out, pts
     ifaces.points = pts
 
