@@ -162,6 +162,10 @@ def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, thresho
     return _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint)
 
 
+#: Fewest active cubes per chunk of the parallel 3D meshing (the output does not depend on it).
+CUBES_PER_CHUNK = 1024
+
+
 def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint):
     nx, ny, nz = grid.shape
     active = tetra.find_active_cubes_3d(lab3)
@@ -169,12 +173,13 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
                    np.int64)
     corners, parity = tetra.KUHN_TABLES[:2]
     n_poly, poly, poly_vw, n_tri, n_junc, junc = tetra.TET_TABLE
+    nch = max(1, min(16 * numba.get_num_threads(), active.shape[0] // CUBES_PER_CHUNK))
     emask, fmask, tmask, counts = tetra.cube_masks_3d(
-        lab, active, off, tetra.FACE_D1, tetra.FACE_D2, corners, n_tri, n_junc)
-    bases = np.zeros((counts.shape[0] + 1, 3), np.int64)
-    np.cumsum(counts[:, :3], axis=0, out=bases[1:])
-    ne, nfc, ncl = (int(x) for x in bases[-1])
-    ntr, njs = (int(x) for x in counts[:, 3:].sum(axis=0))
+        lab, active, off, tetra.FACE_D1, tetra.FACE_D2, corners, n_tri, n_junc, nch)
+    na = active.shape[0]
+    bases = np.zeros((na + 1, 5), np.int64)  # prefix sums of the per-cube counts
+    np.cumsum(counts, axis=0, out=bases[1:])
+    ne, nfc, ncl, ntr, njs = (int(x) for x in bases[-1])
     ebase = bases[:-1, 0].copy()
     fbase = bases[:-1, 1] + ne
     cbase = bases[:-1, 2] + ne + nfc
@@ -185,12 +190,17 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
     tris = np.empty((ntr, 3), np.int64)
     tpair = np.empty((ntr, 2), np.uint8)
     jsegs = np.empty((njs, 2), np.int64)
-    nt, nj = tetra.mesh_cubes_3d(
+    # chunks of consecutive active cubes, each writing from the prefix sums of the counts
+    chunk = np.arange(nch + 1, dtype=np.int64) * na // nch
+    first = bases[:, 3:]
+    done = np.zeros((nch, 2), np.int64)
+    tetra.mesh_cubes_3d(
         lab, flat_dens, np.asarray(grid.shape, np.int64), active, off, emask, fmask, tmask,
         ebase, fbase, cbase, *tetra.CUBE_TABLES, corners, parity, n_poly, poly, poly_vw, n_junc,
         junc, origin, spacing, float(threshold), bool(midpoint), pts, plab, pkind, tris, tpair,
-        jsegs)
-    assert nt == ntr and nj == njs, "cube counts and emitted patches disagree"
+        jsegs, chunk, first[chunk[:-1], 0].copy(), first[chunk[:-1], 1].copy(), done)
+    assert np.array_equal(done, np.diff(first[chunk], axis=0)), \
+        "cube counts and emitted patches disagree"
     n_cubes = (nx - 1) * (ny - 1) * (nz - 1)
     return Interfaces(3, pts, plab, pkind, tris, tpair, jsegs,
                       {"active_cells": int(active.shape[0]), "cells": n_cubes})

@@ -17,11 +17,13 @@ a differing label and is one of the "active" cubes; each shared point of the out
 by (owner cube, type) through a per-active-cube bitmask and a prefix sum -- keyed by the
 simplex it lies on, never by coordinates, never by a hash of floats.
 
-3D meshing is three single-threaded passes: ``find_active_cubes_3d`` (one vectorised sweep over
-all vertices), ``cube_masks_3d`` (per active cube: which owned simplices hold points, how many
-triangles) and ``mesh_cubes_3d`` (per active cube: its 19 edge and 18 triangle points computed
-once into local slots, the owned ones written out, then the 6 tetrahedra emitted), so the cost
-follows the number of active cubes, not of all cubes.
+3D meshing is three parallel passes: ``find_active_cubes_3d`` (one vectorised sweep over all
+vertices, x-slabs dealt to the threads), ``cube_masks_3d`` (per active cube: which owned
+simplices hold points, how many triangles) and ``mesh_cubes_3d`` (per active cube: its 19 edge
+and 18 triangle points computed once into local slots, the owned ones written out, then the 6
+tetrahedra emitted), the last two over chunks of consecutive active cubes whose output offsets
+come from prefix sums of the per-cube counts, so the output is the serial one whatever the
+number of threads, and the cost follows the number of active cubes, not of all cubes.
 
 Points of the output (all shared by every patch and every interface that uses them):
 
@@ -60,14 +62,13 @@ from __future__ import annotations
 
 from itertools import permutations
 
+import numba
 import numpy as np
 
 from mfsim.jit import kernel
 
 #: Label of empty space in extraction (METHOD.md eq. (11)); fluid k of the file is label k + 1.
 EMPTY = 0
-#: Padding value in point label sets.
-NO_LABEL = 255
 
 # ---------------------------------------------------------------------------------------------
 # Lookup table, built once at import in plain Python
@@ -271,8 +272,6 @@ FACE_D2 = np.array([d2 for _, d2 in FACE_TYPES], np.int64)
 # 2D: triangle (0,0),(1,0),(1,1) [positive] and (0,0),(0,1),(1,1) [negative]; edge directions
 # bit 0 = +x, bit 1 = +y, 3 = diagonal. Triangle edges: (0,1), (0,2), (1,2).
 TRI_EDGES = ((0, 1), (0, 2), (1, 2))
-TRI_CORNERS = np.array([[0, 1, 3], [0, 2, 3]], np.int64)
-TRI_PARITY = np.array([1, -1], np.int64)
 
 
 def build_tri_table():
@@ -393,52 +392,64 @@ def _edge_t(dens, u, v, lu, lv, threshold, midpoint):
 
 
 # ---------------------------------------------------------------------------------------------
-# 3D meshing kernels (single thread; cost ~ number of cubes holding an interface)
+# 3D meshing kernels (parallel; cost ~ number of cubes holding an interface)
 # ---------------------------------------------------------------------------------------------
 
 
-@kernel
+@kernel(inline="always")
+def _cube_row_flags(lab, base, sx, sy, nz, diff, out):
+    """out[k] != 0 iff cube (base + k) of one grid row is not uniform, k < nz - 1.
+
+    diff (nz,) scratch: diff[k] != 0 iff vertex base + k differs from its +y, +x or +xy
+    neighbour; the cube is uniform iff diff[k] == diff[k + 1] == 0 and the vertex equals its
+    +z neighbour. Loops over aligned slices so that they vectorise.
+    """
+    a = lab[base:base + nz]
+    b = lab[base + sy:base + sy + nz]
+    c = lab[base + sx:base + sx + nz]
+    d = lab[base + sx + sy:base + sx + sy + nz]
+    for k in range(nz):
+        v = a[k]
+        diff[k] = (b[k] ^ v) | (c[k] ^ v) | (d[k] ^ v)
+    for k in range(nz - 1):
+        out[k] = diff[k] | diff[k + 1] | (a[k] ^ a[k + 1])
+
+
+@kernel(parallel=True)
 def find_active_cubes_3d(labels):
     """Flat ids of the base vertex of every cube whose 8 labels are not all equal.
 
     labels: (nx, ny, nz) C-contiguous uint8 vertex labels. Returns (n_active,) int64, increasing.
-    The one pass over all vertices is written as loops over aligned slices so that it
-    vectorises (offset indexing would not); the per-cube work only runs on active cubes.
+    One sweep over all vertices per pass (count, then fill), x-slabs of cubes in parallel; the
+    per-cube work only runs on active cubes.
     """
     nx, ny, nz = labels.shape
     lab = labels.ravel()
     sx = ny * nz
     sy = nz
-    m = (nx - 1) * sx - sy  # every base vertex (i < nx-1, j < ny-1) is below m
-    a = lab[0:m]
-    b = lab[sy:sy + m]
-    c = lab[sx:sx + m]
-    d = lab[sx + sy:sx + sy + m]
-    e = lab[1:1 + m]
-    # diff[p] != 0 iff vertex p differs from its +y, +x or +xy neighbour
-    diff = np.empty(m + 1, np.uint8)
-    for p in range(m):
-        v = a[p]
-        diff[p] = (b[p] ^ v) | (c[p] ^ v) | (d[p] ^ v)
-    diff[m] = 0
-    # cube p is uniform iff diff[p] == diff[p + 1] == 0 and vertex p equals its +z neighbour
-    both = np.empty(m, np.uint8)
-    d1 = diff[1:m + 1]
-    for p in range(m):
-        both[p] = diff[p] | d1[p] | (a[p] ^ e[p])
-    # count, then fill (growing an array inside the loop costs a reference count per cube)
-    n = 0
-    for i in range(nx - 1):
+    ns = nx - 1
+    count = np.zeros(ns + 1, np.int64)
+    for i in numba.prange(ns):
+        diff = np.empty(nz, np.uint8)
+        row = np.empty(nz, np.uint8)
+        n = 0
         for j in range(ny - 1):
-            row = both[i * sx + j * sy:i * sx + j * sy + nz - 1]
+            _cube_row_flags(lab, i * sx + j * sy, sx, sy, nz, diff, row)
             for k in range(nz - 1):
                 n += row[k] != 0
-    out = np.empty(n, np.int64)
-    n = 0
-    for i in range(nx - 1):
+        count[i + 1] = n
+    for i in range(ns):
+        count[i + 1] += count[i]
+    out = np.empty(count[ns], np.int64)
+    for i in numba.prange(ns):
+        if count[i + 1] == count[i]:
+            continue
+        diff = np.empty(nz, np.uint8)
+        row = np.empty(nz, np.uint8)
+        n = count[i]
         for j in range(ny - 1):
             base = i * sx + j * sy
-            row = both[base:base + nz - 1]
+            _cube_row_flags(lab, base, sx, sy, nz, diff, row)
             acc = 0
             for k in range(nz - 1):
                 acc |= row[k]
@@ -451,59 +462,69 @@ def find_active_cubes_3d(labels):
     return out
 
 
-@kernel
-def cube_masks_3d(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc):
+@kernel(inline="always")
+def _cube_masks_one(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, a, lc, emask,
+                    fmask, tmask, counts):
+    """``cube_masks_3d`` for active cube a (lc: (8,) scratch)."""
+    p = active[a]
+    for b in range(8):
+        lc[b] = lab[p + off[b]]
+    em = 0
+    for d in range(1, 8):
+        if lc[d] != lc[0]:
+            em |= 1 << (d - 1)
+    fm = 0
+    for f in range(12):
+        x = lc[0]
+        y = lc[face_d1[f]]
+        z = lc[face_d1[f] | face_d2[f]]
+        if x != y and y != z and x != z:
+            fm |= 1 << f
+    tm = 0
+    nt = 0
+    nj = 0
+    for s in range(6):
+        l0 = lc[corners[s, 0]]
+        l1 = lc[corners[s, 1]]
+        l2 = lc[corners[s, 2]]
+        l3 = lc[corners[s, 3]]
+        m = ((l0 == l1) | ((l0 == l2) << 1) | ((l0 == l3) << 2) | ((l1 == l2) << 3)
+             | ((l1 == l3) << 4) | ((l2 == l3) << 5))
+        nt += n_tri[m]
+        nj += n_junc[m]
+        if m == 0:
+            tm |= 1 << s
+    emask[a] = em
+    fmask[a] = fm
+    tmask[a] = tm
+    counts[a, 0] = _popcount(em)
+    counts[a, 1] = _popcount(fm)
+    counts[a, 2] = _popcount(tm)
+    counts[a, 3] = nt
+    counts[a, 4] = nj
+
+
+@kernel(parallel=True)
+def cube_masks_3d(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, nch):
     """Per active cube: owned crossing edges, three-label faces, four-label tetrahedra.
 
     lab: (n_vertices,) uint8 flat labels; active: (A,) base vertex ids; off: (8,) flat offset of
-    each corner bitmask. Returns emask (A,) uint8 (bit d-1:
-    edge in direction d crosses), fmask (A,) uint16 (bit f: face type f has 3 labels),
-    tmask (A,) uint8 (bit s: Kuhn tetrahedron s has 4 labels), and per-cube counts
+    each corner bitmask; nch >= 1 chunks of cubes dealt to the threads. Returns emask (A,)
+    uint8 (bit d-1: edge in direction d crosses), fmask (A,) uint16 (bit f: face type f has 3
+    labels), tmask (A,) uint8 (bit s: Kuhn tetrahedron s has 4 labels), and per-cube counts
     (A, 5) int64 of edge points, face points, cell points, triangles, junction segments.
     """
     na = active.shape[0]
-    emask = np.zeros(na, np.uint8)
-    fmask = np.zeros(na, np.uint16)
-    tmask = np.zeros(na, np.uint8)
-    counts = np.zeros((na, 5), np.int64)
-    lc = np.empty(8, np.int64)
-    for a in range(na):
-        p = active[a]
-        for b in range(8):
-            lc[b] = lab[p + off[b]]
-        em = 0
-        for d in range(1, 8):
-            if lc[d] != lc[0]:
-                em |= 1 << (d - 1)
-        fm = 0
-        for f in range(12):
-            x = lc[0]
-            y = lc[face_d1[f]]
-            z = lc[face_d1[f] | face_d2[f]]
-            if x != y and y != z and x != z:
-                fm |= 1 << f
-        tm = 0
-        nt = 0
-        nj = 0
-        for s in range(6):
-            l0 = lc[corners[s, 0]]
-            l1 = lc[corners[s, 1]]
-            l2 = lc[corners[s, 2]]
-            l3 = lc[corners[s, 3]]
-            m = ((l0 == l1) | ((l0 == l2) << 1) | ((l0 == l3) << 2) | ((l1 == l2) << 3)
-                 | ((l1 == l3) << 4) | ((l2 == l3) << 5))
-            nt += n_tri[m]
-            nj += n_junc[m]
-            if m == 0:
-                tm |= 1 << s
-        emask[a] = em
-        fmask[a] = fm
-        tmask[a] = tm
-        counts[a, 0] = _popcount(em)
-        counts[a, 1] = _popcount(fm)
-        counts[a, 2] = _popcount(tm)
-        counts[a, 3] = nt
-        counts[a, 4] = nj
+    emask = np.empty(na, np.uint8)
+    fmask = np.empty(na, np.uint16)
+    tmask = np.empty(na, np.uint8)
+    counts = np.empty((na, 5), np.int64)
+    step = (na + nch - 1) // nch
+    for ch in numba.prange(nch):
+        lc = np.empty(8, np.int64)
+        for a in range(ch * step, min((ch + 1) * step, na)):
+            _cube_masks_one(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, a, lc,
+                            emask, fmask, tmask, counts)
     return emask, fmask, tmask, counts
 
 
@@ -533,12 +554,35 @@ def _find_forward(active, walk, b, target):
     return j
 
 
-@kernel
+@kernel(parallel=True)
 def mesh_cubes_3d(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase,
                   edge_u, edge_d, face_c, face_type, face_edges, tet_point, corners, parity,
                   n_poly, poly, poly_vw, n_junc, junc, origin, spacing, threshold, midpoint,
-                  pts, plab, pkind, tris, tpair, jsegs):
-    """Every shared point and every triangle, in one pass over the active cubes.
+                  pts, plab, pkind, tris, tpair, jsegs, chunk, tfirst, jfirst, done):
+    """Every shared point and every triangle, in parallel over chunks of the active cubes.
+
+    Chunk c covers active cubes chunk[c]:chunk[c + 1] and writes its triangles from
+    tfirst[c] and its junction segments from jfirst[c] on (prefix sums of the per-cube counts
+    of ``cube_masks_3d``); done (C, 2) gets the numbers each chunk wrote. Points are written
+    by the cube that owns them and only by it, so no two chunks write the same element and
+    the arrays are those of one serial pass, whatever the chunks. See ``_mesh_cube_range``.
+    """
+    for c in numba.prange(chunk.shape[0] - 1):
+        nt, nj = _mesh_cube_range(
+            lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase, edge_u,
+            edge_d, face_c, face_type, face_edges, tet_point, corners, parity, n_poly, poly,
+            poly_vw, n_junc, junc, origin, spacing, threshold, midpoint, pts, plab, pkind, tris,
+            tpair, jsegs, chunk[c], chunk[c + 1], tfirst[c], jfirst[c])
+        done[c, 0] = nt - tfirst[c]
+        done[c, 1] = nj - jfirst[c]
+
+
+@kernel
+def _mesh_cube_range(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase,
+                     edge_u, edge_d, face_c, face_type, face_edges, tet_point, corners, parity,
+                     n_poly, poly, poly_vw, n_junc, junc, origin, spacing, threshold, midpoint,
+                     pts, plab, pkind, tris, tpair, jsegs, a0, a1, t, js):
+    """Every shared point and every triangle of the active cubes a0:a1, in one pass.
 
     Per active cube: the crossing points of its 19 edges and the face points of its 18
     triangles with three labels (``build_cube_tables``) are computed once into local slots,
@@ -551,24 +595,25 @@ def mesh_cubes_3d(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fba
     lab (n_vertices,) uint8; dens (n_vertices, F) float32; tris (T, 3) int64 point ids, normal
     (right-hand rule) from label tpair[t, 0] to tpair[t, 1], tpair (T, 2) uint8 ordered by
     ``label_rank``; jsegs (J, 2) int64 junction segments. Triangles and segments are written in
-    active-cube order. Returns (triangles written, junction segments written).
+    active-cube order from t and js on. Returns (next t, next js).
     """
     ny = shape[1]
     nz = shape[2]
     loc = np.empty((38, 3))        # slots: 0-18 edge points, 19-36 face points, 37 cell point
     gid = np.empty(38, np.int64)
     owner = np.empty(8, np.int64)  # active index of the cube based at each corner (lazy)
-    walk = np.zeros(8, np.int64)   # per corner: a cursor into active, only moving forward
+    walk = np.empty(8, np.int64)   # per corner: a cursor into active, only moving forward
     cu = np.empty(3, np.int64)
     xs = np.empty((3, 2))
     lc = np.empty(8, np.int64)
     csum = np.zeros(8)
     ls = np.empty(4, np.int64)
     lt = np.empty(4, np.int64)
-    t = 0
-    js = 0
+    if a1 > a0:
+        for b in range(8):  # the first active cube at or after each corner of cube a0
+            walk[b] = np.searchsorted(active, active[a0] + off[b])
     row = -nz  # flat id of the first vertex of the grid row (i, j) of the current cube
-    for a in range(active.shape[0]):
+    for a in range(a0, a1):
         p = active[a]
         if p - row >= nz:  # a new row: the only integer divisions
             cu[0] = p // (ny * nz)
