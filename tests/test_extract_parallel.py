@@ -1,0 +1,232 @@
+"""The parallel extraction kernels against brute-force oracles, and against themselves run in
+one chunk / on one thread (their output must not depend on either)."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+
+from mfsim.extract import mesh as mesh_mod
+from mfsim.extract import tetra, writers
+from mfsim.extract.density import Grid
+from mfsim.extract.labels import label_vertices
+from mfsim.extract.mesh import Interfaces, check_interfaces, extract_interfaces, smooth
+
+
+def random_field(shape, n_labels, seed, blobs=6):
+    """Labels with an empty outer layer (blobs of several labels) and random densities."""
+    rng = np.random.default_rng(seed)
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), axis=-1)
+    dens = np.zeros((*shape, n_labels), np.float32)
+    for _ in range(blobs):
+        c = rng.uniform(2, np.array(shape) - 3)
+        r = rng.uniform(1.5, min(shape) / 3)
+        f = rng.integers(0, n_labels)
+        d = np.linalg.norm(idx - c, axis=-1)
+        dens[..., f] += np.clip(1.0 - d / r, 0, None).astype(np.float32) * 2
+    if blobs == 0:  # white noise: every label pattern of a tetrahedron occurs
+        dens = rng.uniform(0, 0.5, dens.shape).astype(np.float32)
+    dens += rng.uniform(0, 0.05, dens.shape).astype(np.float32)
+    lab = label_vertices(dens, 0.6)
+    grid = Grid(np.zeros(len(shape)), np.full(len(shape), 0.1), tuple(shape))
+    return dens, lab, grid
+
+
+def active_bruteforce(lab):
+    """Base ids of non-uniform cubes by comparing all 8 corners (numpy)."""
+    nx, ny, nz = lab.shape
+    c = lab[:-1, :-1, :-1]
+    diff = np.zeros(c.shape, bool)
+    for b in range(1, 8):
+        diff |= lab[b & 1:nx - 1 + (b & 1), b >> 1 & 1:ny - 1 + (b >> 1 & 1),
+                    b >> 2 & 1:nz - 1 + (b >> 2 & 1)] != c
+    i, j, k = np.nonzero(diff)
+    return (i * ny + j) * nz + k
+
+
+def assert_same(a: Interfaces, b: Interfaces):
+    for name in ("points", "point_labels", "point_kind", "cells", "cell_pair", "junctions"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and np.array_equal(x, y), name
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_active_cubes_match_bruteforce(seed):
+    _, lab, _ = random_field((17, 13, 21), 4, seed)
+    assert np.array_equal(tetra.find_active_cubes_3d(lab), active_bruteforce(lab))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_chunked_meshing_equals_one_chunk(monkeypatch, seed):
+    dens, lab, grid = random_field((23, 19, 25), 3, seed, blobs=0)
+    one = extract_interfaces(dens, lab, grid, 0.6)
+    assert one.stats["active_cells"] > 500 and one.point_kind.max() == 4
+    assert check_interfaces(one) == []
+    monkeypatch.setattr(mesh_mod, "CUBES_PER_CHUNK", 7)  # tens of chunks, uneven
+    threads = numba.get_num_threads()
+    for n in sorted({1, threads}):
+        numba.set_num_threads(n)
+        try:
+            assert_same(extract_interfaces(dens, lab, grid, 0.6), one)
+        finally:
+            numba.set_num_threads(threads)
+
+
+def pair_mesh_reference(m: Interfaces, pair):
+    """The previous pair split: np.unique over the pair's cells."""
+    cells = m.cells[m.pair_keys() == pair[0] * 256 + pair[1]]
+    used = np.unique(cells)
+    local = np.empty(m.points.shape[0], np.int64)
+    local[used] = np.arange(used.shape[0])
+    return m.points[used], local[cells], used
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_pair_mesh_matches_unique(dims):
+    shape = (23, 19, 25)[:dims] if dims == 3 else (61, 57)
+    dens, lab, grid = random_field(shape, 4, 5, blobs=10)
+    m = extract_interfaces(dens, lab, grid, 0.6)
+    assert len(m.pairs()) >= 4
+    for pair in m.pairs() + [(9, 10)]:  # a pair that is absent gives an empty mesh
+        got = m.pair_mesh(pair)
+        ref = pair_mesh_reference(m, pair)
+        for x, y in zip(got, ref):
+            assert np.array_equal(x, y)
+
+
+def rows_reference(n, a, b):
+    """Serial counting sort: rows of a -> b in entry order (stable argsort)."""
+    order = np.argsort(a, kind="stable")
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(a, minlength=n), out=start[1:])
+    return start, b[order]
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_cell_rows_keep_entry_order(k):
+    rng = np.random.default_rng(k)
+    n = 50
+    cells = rng.integers(0, n - 5, (301, k))  # the last points unused: empty rows
+    ring_a = np.concatenate([cells[:, c] for c in range(k)])
+    ring_b = np.concatenate([cells[:, (c + 1) % k] for c in range(k)])
+    for nch in (1, 3, 16):
+        proto = np.zeros(0, np.int32)
+        start, val = mesh_mod._cell_rows(n, cells, True, nch, proto)
+        rs, rv = rows_reference(n, ring_a, ring_b)
+        assert np.array_equal(start, rs) and np.array_equal(val, rv)
+        start, val = mesh_mod._cell_rows(n, cells, False, nch, proto)
+        rs, rv = rows_reference(n, cells.ravel(), np.repeat(np.arange(cells.shape[0]), k))
+        assert np.array_equal(start, rs) and np.array_equal(val, rv)
+
+
+def relax_reference(pts, kind, tris, junctions, lam):
+    """One step of the tangential relaxation written with numpy (a different summation order:
+    equal up to rounding)."""
+    n = pts.shape[0]
+    a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
+    tn = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+    vn = np.zeros((n, 3))
+    for col in (a, b, c):
+        np.add.at(vn, col, tn)
+    nbr_sum = np.zeros((n, 3))
+    deg = np.zeros(n)
+    for u, v in ((a, b), (b, c), (c, a)):
+        np.add.at(nbr_sum, u, pts[v])
+        np.add.at(deg, u, 1)
+    out = pts.copy()
+    two = (kind == 2) & (deg > 0)
+    d = nbr_sum[two] / deg[two, None] - pts[two]
+    nv = vn[two]
+    nn = np.einsum("ij,ij->i", nv, nv)
+    dn = np.where(nn > 0, np.einsum("ij,ij->i", d, nv) / np.where(nn > 0, nn, 1), 0)
+    out[two] = pts[two] + lam * (d - dn[:, None] * nv)
+    jn = [[] for _ in range(n)]
+    for u, v in junctions:
+        jn[u].append(v)
+        jn[v].append(u)
+    for v in np.nonzero(kind == 3)[0]:
+        if len(jn[v]) == 2:
+            p, q = pts[jn[v][0]], pts[jn[v][1]]
+            ch = q - p
+            if ch @ ch > 0:
+                out[v] = pts[v] + lam * ((0.5 * (p + q) - pts[v]) @ ch) / (ch @ ch) * ch
+    return out
+
+
+def test_parallel_relaxation_matches_numpy_reference():
+    dens, lab, grid = random_field((21, 19, 23), 4, 3, blobs=9)
+    m = extract_interfaces(dens, lab, grid, 0.6)
+    assert (m.point_kind == 3).sum() > 20
+    ref = relax_reference(m.points, m.point_kind, m.cells, m.junctions, 0.5)
+    smooth(m, 1, mode="relax")
+    assert np.allclose(m.points, ref, rtol=0, atol=1e-12)
+    assert not np.allclose(ref, extract_interfaces(dens, lab, grid, 0.6).points)  # it moved
+
+
+def test_smoothing_does_not_depend_on_threads():
+    dens, lab, grid = random_field((21, 19, 23), 4, 4, blobs=9)
+    threads = numba.get_num_threads()
+    out = []
+    for n in sorted({1, threads}):
+        numba.set_num_threads(n)
+        try:
+            m = extract_interfaces(dens, lab, grid, 0.6)
+            smooth(m, 2, mode="relax")
+            smooth(m, 2, mode="taubin")
+            out.append(m.points)
+        finally:
+            numba.set_num_threads(threads)
+    assert all(np.array_equal(out[0], o) for o in out)
+
+
+def parse_obj(text: str):
+    v = np.array([[float(x) for x in ln.split()[1:]] for ln in text.splitlines()
+                  if ln.startswith("v ")], np.float32)
+    f = np.array([[int(x) - 1 for x in ln.split()[1:]] for ln in text.splitlines()
+                  if ln.startswith("f ")], np.int64)
+    return v, f
+
+
+def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
+    rng = np.random.default_rng(7)
+    bits = rng.integers(0, 2**32, 3000, dtype=np.uint64).astype(np.uint32)
+    vals = bits.view(np.float32)
+    vals = vals[np.isfinite(vals)]
+    special = np.array([0.0, -0.0, 1.0, -1.0, 0.1, 1e-5, 9.99999e-6, 123456789.0, 1e9,
+                        3.4028235e38, 1.1754944e-38, 1e-45, 0.5, 2.5e-3], np.float32)
+    pts = np.concatenate([vals, special])[: 3 * 1000].reshape(-1, 3)
+    cells = rng.integers(0, pts.shape[0], (777, 3))
+    texts = []
+    for nch in (1, 5, 64):
+        buf, start, stop = writers._obj_chunks(pts, cells, 102, nch)
+        texts.append(b"".join(buf[a:b].tobytes() for a, b in zip(start, stop)).decode())
+    assert texts[0] == texts[1] == texts[2]
+    v, f = parse_obj(texts[0])
+    nonzero = pts != 0  # -0.0 is written as 0
+    assert np.array_equal(v[nonzero].view(np.uint32), pts[nonzero].view(np.uint32))
+    assert np.all(v[~nonzero] == 0)
+    assert np.array_equal(f, cells)
+    for line in texts[0].splitlines()[:1000]:
+        for word in line.split()[1:]:
+            mant = word.split("e")[0].replace("-", "").replace(".", "").lstrip("0")
+            assert len(mant) <= 9  # at most 9 significant digits
+
+
+def test_vtu_reads_back_through_meshio(tmp_path):
+    import meshio
+
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(-1, 1, (50, 3))
+    tris = rng.integers(0, 50, (80, 3))
+    kind = rng.integers(2, 5, 50)
+    writers.write_vtu(tmp_path / "t.vtu", pts, tris, (1, 0), kind)
+    m = meshio.read(tmp_path / "t.vtu")
+    assert np.array_equal(m.points, pts.astype(np.float32))
+    assert np.array_equal(m.cells_dict["triangle"], tris)
+    assert np.array_equal(m.point_data["kind"], kind)
+    assert set(m.cell_data["label_a"][0]) == {1} and set(m.cell_data["label_b"][0]) == {0}
+    segs = rng.integers(0, 50, (30, 2))
+    writers.write_vtu(tmp_path / "s.vtu", pts[:, :2], segs, (2, 3), kind)
+    m = meshio.read(tmp_path / "s.vtu")
+    assert np.array_equal(m.cells_dict["line"], segs) and np.all(m.points[:, 2] == 0)
