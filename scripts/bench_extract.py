@@ -1,33 +1,55 @@
-"""Seconds per frame of ``mfsim extract`` on a synthetic three-fluid frame, by stage.
+"""Seconds per frame of ``mfsim extract``, stage by stage, beside splashsurf and VTK SurfaceNets3D.
 
-    python scripts/bench_extract.py [--sizes 64,128,256] [--particles-spacing 0.01] [--repeat 3]
-        [--json PATH]
+    python scripts/bench_extract.py --frames-dir DIR [--sizes 100k,723k,1M] [--threads 1,2]
+        [--rounds 3] [--mesh-cells 256] [--no-peers] [--json PATH]
 
-The frame: a unit box, three stacked layers (heavy / mid / light) with wavy interfaces and a
-wavy free surface, ~300 bubbles and drops of every fluid inside the others and in the air above,
-particles on a jittered lattice (spacing s, kernel radius h = 2 s). The grid covers the box
-plus padding with N cells on the longest axis. Stages: density (eq. (9), parallel), labels
-(eqs. (10)-(11)), mesh (tables, one thread), relax (3 tangential iterations), write (OBJ + VTU
-of every interface). Each stage is timed after a warm-up call that compiles the kernels; the
-mesh stage is run ``--repeat`` times and its best wall time (mesh_s) and best process CPU time
-(mesh_cpu_s, which other processes on a shared machine do not inflate) are reported.
+Frames: synthetic settled layers (``three_fluid_frame``: a unit box, three stacked fluids with
+wavy interfaces and a wavy free surface, ~300 drops and bubbles of every fluid inside the
+others and in the air, particles on a jittered lattice of spacing s, kernel radius h = 2 s),
+with s chosen for each requested particle count (s = 0.01 gives 723,087 particles). They are
+generated once into ``--frames-dir`` (``frame_<size>.npz``) and the meshes are written there
+too (``out_<size>/``, overwritten every round).
+
+Per frame and thread count, the stages of one ``mfsim extract`` frame at grid spacing h/4
+(``extract_frame`` with the command's defaults: automatic threshold, 3 relaxation iterations),
+then the OBJ and VTU file of every interface through the command's own writer: density
+(eq. (9)), labels (threshold and eqs. (10)-(11)), mesh, relax, write (the split of the shared
+point set into one mesh per interface and the files), frame (their sum), the process CPU time
+of the frame (cpu/wall near the thread count means the cores were ours) and the peak resident
+memory of the stages. With ``pysplashsurf`` installed (``pip install mfsim[compare]``),
+splashsurf's ``reconstruct_surface`` once per fluid on the same particles (same kernel support
+h, cube size h/4, iso-surface threshold 0.6; no post-processing), and the ratio of its time to
+mfsim's whole frame and to mfsim's density + labels + mesh. pysplashsurf 0.14 takes
+``smoothing_length`` and ``cube_size`` in multiples of the particle radius (s / 2), despite its
+docstring: 2 and 1 here.
+
+Then the meshing alone at ``--mesh-cells`` cells per axis on the labels of the 723k-type frame:
+mfsim's ``extract_interfaces`` against VTK's ``vtkSurfaceNets3D`` (triangles, its smoothing off),
+both with the open edges of every fluid's surface (0 = watertight). VTK's wheels run
+sequentially unless ``VTK_SMP_BACKEND_IN_USE=STDThread`` is set before the process starts, so
+the peers run in worker processes started with it (and ``RAYON_NUM_THREADS`` for splashsurf).
+
+Rounds are interleaved (every frame, thread count and method once per round) and the tables
+show medians over the rounds, so a load change on a shared machine hits all methods alike.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import tempfile
+import os
+import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-import numba
 import numpy as np
 
-from mfsim.extract import writers
-from mfsim.extract.density import make_grid, sample_density
-from mfsim.extract.labels import auto_threshold, label_vertices
-from mfsim.extract.mesh import extract_interfaces, quality_histogram, smooth
+N_AT_001 = 723087  # particles of three_fluid_frame(0.01)
+SPLASH_SMOOTHING_LENGTH = 2.0  # x particle radius s/2: compact support 2 x 2 x s/2 = h
+SPLASH_CUBE_SIZE = 1.0         # x particle radius: s/2 = h/4
+SPLASH_ISO = 0.6
 
 
 def three_fluid_frame(s: float, seed: int = 0):
@@ -50,80 +72,320 @@ def three_fluid_frame(s: float, seed: int = 0):
     return x[keep], lab[keep]
 
 
+def parse_size(text: str) -> int:
+    t = text.strip().lower()
+    mult = 1_000_000 if t.endswith("m") else 1000 if t.endswith("k") else 1
+    n = float(t.rstrip("mk")) * mult
+    return N_AT_001 if t == "723k" else int(n)
+
+
+def frame_file(folder: Path, size: str) -> Path:
+    """The frame of ``size`` particles in folder, generated on first use."""
+    path = folder / f"frame_{size}.npz"
+    if not path.exists():
+        s = 0.01 * (N_AT_001 / parse_size(size)) ** (1 / 3)
+        pos, lab = three_fluid_frame(s)
+        np.savez(path, positions=pos.astype(np.float32), labels=lab.astype(np.uint8),
+                 h=2 * s, spacing=s)
+    return path
+
+
+def load(path: Path):
+    d = np.load(path)
+    return d["positions"], d["labels"], float(d["h"]), float(d["spacing"])
+
+
+# ---------------------------------------------------------------------------------------------
+# mfsim
+# ---------------------------------------------------------------------------------------------
+
+
+def resident_memory() -> int:
+    """Resident bytes of this process now (VmRSS), 0 where /proc is missing."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
+    """One frame as ``mfsim extract --format obj,vtu`` does it; seconds and peak bytes."""
+    import numba
+
+    from mfsim.extract.cli import _write_pair
+    from mfsim.extract.density import make_grid
+    from mfsim.extract.pipeline import (extract_frame, material_name, pair_name, peak_memory,
+                                        reset_peak_memory)
+
+    numba.set_num_threads(threads)
+    names = ["heavy", "mid", "light"]
+    grid = make_grid(np.zeros(3), np.ones(3), h, spacing=h / 4)
+    out.mkdir(parents=True, exist_ok=True)
+    c0 = time.process_time()
+    res = extract_frame(pos, lab, 3, h, grid)
+    t0 = time.perf_counter()
+    reset_peak_memory()
+    for pair in res.interfaces.pairs():
+        nm = pair_name(pair, names, "air")
+        _write_pair(out, f"0000_{nm}", ["obj", "vtu"], res.interfaces, pair, nm,
+                    material_name(pair[0], names, "air"))
+    write = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    tm = res.timings
+    row = dict(density=tm["density"], labels=tm["labels"], mesh=tm["mesh"], relax=tm["smooth"],
+               write=write)
+    row["frame"] = sum(row.values())
+    row["cpu"] = cpu
+    row["peak_mb"] = max(max(res.memory.values()), peak_memory()) / 2**20
+    row["triangles"] = res.interfaces.n_cells
+    row["cells"] = "x".join(str(c) for c in grid.cells)
+    return row
+
+
+def mfsim_mesh(dens, labels, grid, thr, threads: int) -> dict:
+    import numba
+
+    from mfsim.extract.mesh import extract_interfaces
+
+    numba.set_num_threads(threads)
+    c0, t0 = time.process_time(), time.perf_counter()
+    m = extract_interfaces(dens, labels, grid, thr)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return dict(wall=wall, cpu=cpu, triangles=m.n_cells, m=m)
+
+
+def open_edges(faces: np.ndarray) -> int:
+    """Edges on exactly one face of a triangle set (0 for a closed surface)."""
+    if faces.shape[0] == 0:
+        return 0
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    e.sort(axis=1)
+    _, counts = np.unique(e[:, 0] * (int(e.max()) + 1) + e[:, 1], return_counts=True)
+    return int(np.sum(counts == 1))
+
+
+def mfsim_open_edges(m, nf: int) -> int:
+    total = 0
+    for f in range(1, nf + 1):
+        first = m.cell_pair[:, 0] == f
+        second = m.cell_pair[:, 1] == f
+        total += open_edges(np.concatenate([m.cells[first], m.cells[second][:, ::-1]]))
+    return total
+
+
+# ---------------------------------------------------------------------------------------------
+# Peers, each in a worker process (environment set before it starts)
+# ---------------------------------------------------------------------------------------------
+
+
+def worker_splashsurf(path: Path, threads: int) -> dict:
+    import pysplashsurf
+
+    pos, lab, h, s = load(path)
+    t0, c0 = time.perf_counter(), time.process_time()
+    tris = 0
+    for f in np.unique(lab):
+        x = np.ascontiguousarray(pos[lab == f], np.float64)
+        rec = pysplashsurf.reconstruct_surface(
+            x, particle_radius=s / 2, smoothing_length=SPLASH_SMOOTHING_LENGTH,
+            cube_size=SPLASH_CUBE_SIZE, iso_surface_threshold=SPLASH_ISO,
+            multi_threading=threads > 1)
+        tris += rec.mesh.triangles.shape[0]
+    import resource
+
+    return dict(wall=time.perf_counter() - t0, cpu=time.process_time() - c0, triangles=tris,
+                peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
+def worker_surfacenets(path: Path, threads: int) -> dict:
+    import vtk
+    from vtk.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+
+    vtk.vtkSMPTools.Initialize(threads)
+    d = np.load(path)
+    labels, origin, spacing = d["labels"], d["origin"], d["spacing"]
+    nf = int(labels.max())
+    img = vtk.vtkImageData()
+    img.SetDimensions(*labels.shape)
+    img.SetSpacing(*spacing)
+    img.SetOrigin(*origin)
+    arr = numpy_to_vtk(np.ascontiguousarray(labels.ravel(order="F")), deep=1)
+    arr.SetName("labels")
+    img.GetPointData().SetScalars(arr)
+    sn = vtk.vtkSurfaceNets3D()
+    sn.SetInputData(img)
+    sn.SetOutputMeshTypeToTriangles()
+    sn.GenerateLabels(nf, 1, nf)
+    sn.SetSmoothing(False)
+    t0, c0 = time.perf_counter(), time.process_time()
+    sn.Update()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    out = sn.GetOutput()
+    faces = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).reshape(-1, 3).astype(np.int64)
+    bl = vtk_to_numpy(out.GetCellData().GetArray("BoundaryLabels"))
+    opened = sum(open_edges(faces[np.any(bl == f, axis=1)]) for f in range(1, nf + 1))
+    return dict(wall=wall, cpu=cpu, triangles=int(faces.shape[0]), open_edges=opened,
+                backend=vtk.vtkSMPTools.GetBackend(),
+                threads=vtk.vtkSMPTools.GetEstimatedNumberOfThreads())
+
+
+def run_worker(kind: str, path: Path, threads: int) -> dict | None:
+    env = dict(os.environ, VTK_SMP_BACKEND_IN_USE="STDThread", RAYON_NUM_THREADS=str(threads))
+    r = subprocess.run([sys.executable, __file__, "--worker", kind, "--worker-file", str(path),
+                        "--threads", str(threads)], env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        print(f"{kind} worker failed: {r.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
+        return None
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------------------------------
+# Main
+# ---------------------------------------------------------------------------------------------
+
+
+def med(rows: list[dict], key: str) -> float:
+    return statistics.median(r[key] for r in rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="64,128,256")
-    ap.add_argument("--particles-spacing", type=float, default=0.01)
-    ap.add_argument("--repeat", type=int, default=3, help="runs of the mesh stage (best kept)")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--frames-dir", type=Path, help="folder for the frames and the meshes")
+    ap.add_argument("--sizes", default="100k,723k,1M", help="particle counts of the frames")
+    ap.add_argument("--threads", default="1,2", help="thread counts to run")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians shown)")
+    ap.add_argument("--mesh-cells", type=int, default=256,
+                    help="cells per axis of the meshing comparison (0: skip it)")
+    ap.add_argument("--no-peers", action="store_true", help="mfsim only")
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--worker", choices=["splashsurf", "surfacenets"], help=argparse.SUPPRESS)
+    ap.add_argument("--worker-file", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    s = args.particles_spacing
-    h = 2 * s
-    pos, lab = three_fluid_frame(s)
-    pos = pos.astype(np.float32)
-    rows = []
-    # warm-up: compile every kernel once on a small grid
-    g = make_grid(np.zeros(3), np.ones(3), h, resolution=[24] * 3)
-    d = sample_density(pos[:1000], lab[:1000], 3, h, g)
-    m = extract_interfaces(d, label_vertices(d, 1.0), g, 1.0)
-    smooth(m, 1, "relax")
-    with tempfile.TemporaryDirectory() as tmp:
-        writers.write_obj(Path(tmp) / "w.obj", m.points.astype(np.float32), m.cells, "w", "w")
-        for n in (int(v) for v in args.sizes.split(",")):
-            grid = make_grid(np.zeros(3), np.ones(3), h, resolution=[n] * 3)
-            t0 = time.perf_counter()
-            dens = sample_density(pos, lab, 3, h, grid)
-            t1 = time.perf_counter()
-            thr = auto_threshold(dens)
-            labels = label_vertices(dens, thr)
-            t2 = time.perf_counter()
-            mesh_s = mesh_cpu_s = float("inf")
-            for _ in range(max(1, args.repeat)):
-                ifaces = None
-                w0, c0 = time.perf_counter(), time.process_time()
-                ifaces = extract_interfaces(dens, labels, grid, thr)
-                mesh_s = min(mesh_s, time.perf_counter() - w0)
-                mesh_cpu_s = min(mesh_cpu_s, time.process_time() - c0)
-            q0 = quality_histogram(ifaces.points, ifaces.cells)["under_10deg"]
-            t4 = time.perf_counter()
-            smooth(ifaces, 3, "relax")
-            t5 = time.perf_counter()
-            q1 = quality_histogram(ifaces.points, ifaces.cells)["under_10deg"]
-            t6 = time.perf_counter()
-            for pair in ifaces.pairs():
-                p, c, gid = ifaces.pair_mesh(pair)
-                p32 = p.astype(np.float32)
-                writers.write_obj(Path(tmp) / f"{n}_{pair}.obj", p32, c, "x", "x")
-                writers.write_vtu(Path(tmp) / f"{n}_{pair}.vtu", p32, c, pair,
-                                  ifaces.point_kind[gid])
-            t7 = time.perf_counter()
-            cubes = n ** 3
-            rows.append(dict(cells=f"{n}^3", particles=int(pos.shape[0]),
-                             density_s=t1 - t0, labels_s=t2 - t1, mesh_s=mesh_s,
-                             mesh_cpu_s=mesh_cpu_s,
-                             relax_s=t5 - t4, write_s=t7 - t6,
-                             triangles=ifaces.n_cells,
-                             interface_cubes=ifaces.stats["active_cells"] / ifaces.stats["cells"],
-                             under10_raw=q0, under10_relaxed=q1))
-            del dens, labels, ifaces
-    print(f"threads for density/labels: {numba.get_num_threads()}; mesh and relax: 1")
-    head = ("cells", "particles", "density_s", "labels_s", "mesh_s", "mesh_cpu_s", "relax_s",
-            "write_s",
-            "triangles", "interface_cubes", "under10_raw", "under10_relaxed")
-    print(" | ".join(f"{h:>15}" for h in head))
-    for r in rows:
-        cells = []
-        for k in head:
-            v = r[k]
-            if k.endswith("_s"):
-                cells.append(f"{v:15.3f}")
-            elif k in ("interface_cubes", "under10_raw", "under10_relaxed"):
-                cells.append(f"{v:15.2%}")
-            else:
-                cells.append(f"{v:>15}")
-        print(" | ".join(cells))
+    threads = [int(t) for t in args.threads.split(",")]
+    if args.worker:
+        fn = worker_splashsurf if args.worker == "splashsurf" else worker_surfacenets
+        print(json.dumps(fn(args.worker_file, threads[0])))
+        return
+    if args.frames_dir is None:
+        ap.error("--frames-dir is required")
+    args.frames_dir.mkdir(parents=True, exist_ok=True)
+    import numba
+
+    from mfsim.extract.density import make_grid, sample_density
+    from mfsim.extract.labels import auto_threshold, label_vertices
+
+    sizes = [s.strip() for s in args.sizes.split(",") if s.strip()]
+    paths = {s: frame_file(args.frames_dir, s) for s in sizes}
+    frames = {s: load(p) for s, p in paths.items()}
+    peers = {}
+    if not args.no_peers:
+        for name, mod in (("splashsurf", "pysplashsurf"), ("surfacenets", "vtk")):
+            try:
+                __import__(mod)
+                peers[name] = True
+            except ImportError:
+                print(f"{mod} not installed: {name} skipped (pip install mfsim[compare])")
+    # warm-up: compile every kernel once
+    p, l, h, _ = frames[sizes[0]]
+    for t in sorted(set(threads)):
+        run_mfsim(p[:20000], l[:20000], h, args.frames_dir / "warmup", t)
+    baseline_mb = resident_memory() / 2**20
+    rows: dict = {}
+    for rnd in range(args.rounds):
+        for size in sizes:
+            pos, lab, h, _ = frames[size]
+            for t in threads:
+                r = run_mfsim(pos, lab, h, args.frames_dir / f"out_{size}", t)
+                rows.setdefault((size, t, "mfsim"), []).append(r)
+                if "splashsurf" in peers:
+                    w = run_worker("splashsurf", paths[size], t)
+                    if w:
+                        rows.setdefault((size, t, "splashsurf"), []).append(w)
+        print(f"frames: round {rnd + 1}/{args.rounds} done", file=sys.stderr)
+    mesh_rows: dict = {}
+    # meshing comparison input: labels of the 723k-type frame at --mesh-cells
+    mesh_in = None
+    if args.mesh_cells:
+        pos, lab, h, _ = load(frame_file(args.frames_dir, "723k"))
+        grid = make_grid(np.zeros(3), np.ones(3), h, resolution=[args.mesh_cells] * 3)
+        dens = sample_density(pos, lab, 3, h, grid)
+        thr = auto_threshold(dens)
+        labels = label_vertices(dens, thr)
+        mesh_in = (dens, labels, grid, thr)
+        labels_file = args.frames_dir / f"labels_{args.mesh_cells}.npz"
+        np.savez(labels_file, labels=labels, origin=grid.origin, spacing=grid.spacing)
+    for rnd in range(args.rounds if mesh_in is not None else 0):
+        for t in threads:
+            r = mfsim_mesh(*mesh_in, t)
+            if rnd == 0:
+                r["open_edges"] = mfsim_open_edges(r["m"], 3)
+            del r["m"]
+            mesh_rows.setdefault((t, "mfsim"), []).append(r)
+            if "surfacenets" in peers:
+                w = run_worker("surfacenets", labels_file, t)
+                if w:
+                    mesh_rows.setdefault((t, "surfacenets"), []).append(w)
+        print(f"meshing: round {rnd + 1}/{args.rounds} done", file=sys.stderr)
+    numba.set_num_threads(max(threads))
+
+    print(f"\nmfsim extract, one frame, grid spacing h/4, OBJ + VTU of every interface; "
+          f"medians of {args.rounds} interleaved rounds, seconds (wall); peak MB: resident "
+          f"memory of the process during the frame ({baseline_mb:.0f} MB before the first)\n")
+    head = ["particles", "cells", "threads", "density", "labels", "mesh", "relax", "write",
+            "frame", "cpu/wall", "peak MB", "triangles"]
+    if "splashsurf" in peers:
+        head += ["splashsurf", "splash / frame", "splash / (dens+lab+mesh)"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "|".join("---" for _ in head) + "|")
+    table = []
+    for size in sizes:
+        n = frames[size][0].shape[0]
+        for t in threads:
+            rs = rows[(size, t, "mfsim")]
+            r = {k: med(rs, k) for k in ("density", "labels", "mesh", "relax", "write",
+                                           "frame", "cpu", "peak_mb")}
+            r.update(particles=n, threads=t, cells=rs[0]["cells"], triangles=rs[0]["triangles"])
+            cells = [f"{n:,}", r["cells"], str(t)] + [f"{r[k]:.3f}" for k in (
+                "density", "labels", "mesh", "relax", "write", "frame")]
+            cells += [f"{med([dict(x=q['cpu'] / q['frame']) for q in rs], 'x'):.2f}",
+                      f"{r['peak_mb']:.0f}", f"{r['triangles']:,}"]
+            ss = rows.get((size, t, "splashsurf"))
+            if ss:
+                sw = med(ss, "wall")
+                r["splashsurf"] = sw
+                r["splashsurf_triangles"] = ss[0]["triangles"]
+                core = r["density"] + r["labels"] + r["mesh"]
+                cells += [f"{sw:.3f}", f"{sw / r['frame']:.2f}", f"{sw / core:.2f}"]
+            elif "splashsurf" in peers:
+                cells += ["-", "-", "-"]
+            print("| " + " | ".join(cells) + " |")
+            table.append(r)
+    mesh_table = []
+    if mesh_rows:
+        c = args.mesh_cells
+        print(f"\nmeshing alone, {c}^3 cells (labels of the {N_AT_001:,}-particle frame), "
+              f"medians of {args.rounds} rounds, seconds (wall)\n")
+        print("| method | threads | mesh s | cpu/wall | triangles | open edges |")
+        print("|---|---|---|---|---|---|")
+        for t in threads:
+            for method in ("mfsim", "surfacenets"):
+                rs = mesh_rows.get((t, method))
+                if not rs:
+                    continue
+                w = med(rs, "wall")
+                name = "mfsim extract_interfaces" if method == "mfsim" else \
+                    "VTK SurfaceNets3D (smoothing off)"
+                opened = rs[0].get("open_edges", "-")
+                print(f"| {name} | {t} | {w:.3f} | {med(rs, 'cpu') / w:.2f} | "
+                      f"{rs[0]['triangles']:,} | {opened:,} |")
+                mesh_table.append(dict(method=method, threads=t, wall=w, cpu=med(rs, "cpu"),
+                                       triangles=rs[0]["triangles"], open_edges=opened))
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+        args.json.write_text(json.dumps(dict(frames=table, mesh=mesh_table), indent=2))
 
 
 if __name__ == "__main__":

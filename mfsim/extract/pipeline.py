@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,6 +26,32 @@ class FrameResult:
     interfaces: Interfaces
     threshold: float
     timings: dict  # seconds: density, labels, mesh, smooth
+    memory: dict = field(default_factory=dict)  # peak resident bytes during each stage
+
+
+def reset_peak_memory() -> bool:
+    """Restart the process's peak resident-memory count (Linux ``clear_refs``); False if the
+    system does not allow it (the peak then runs from the start of the process)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_memory() -> int:
+    """Peak resident bytes of this process since the last ``reset_peak_memory``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
 def extract_frame(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float,
@@ -38,22 +64,33 @@ def extract_frame(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: f
     of tangential relaxation (the triangle-quality fix, shape kept); smooth_iterations: Taubin
     smoothing iterations. Both keep junction curves on their curve and four-label points fixed.
     """
+    memory = {}
+
+    def mark(stage):
+        memory[stage] = peak_memory()
+        reset_peak_memory()
+
+    reset_peak_memory()
     t0 = time.perf_counter()
     dens = sample_density(positions, labels, n_fluids, h, grid)
     t1 = time.perf_counter()
+    mark("density")
     if threshold is None:
         threshold = auto_threshold(dens)
     lab = label_vertices(dens, threshold)
     t2 = time.perf_counter()
+    mark("labels")
     ifaces = extract_interfaces(dens, lab, grid, threshold, midpoint=midpoint)
     del dens, lab
     t3 = time.perf_counter()
+    mark("mesh")
     smooth(ifaces, relax, mode="relax")
     smooth(ifaces, smooth_iterations, mode="taubin")
     t4 = time.perf_counter()
+    mark("smooth")
     return FrameResult(ifaces, float(threshold),
                        {"density": t1 - t0, "labels": t2 - t1, "mesh": t3 - t2,
-                        "smooth": t4 - t3})
+                        "smooth": t4 - t3}, memory)
 
 
 # ---------------------------------------------------------------------------------------------
