@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from mfsim.extract import tetra
@@ -59,13 +60,75 @@ class Interfaces:
         return sorted(pairs, key=lambda p: (p[1] == tetra.EMPTY, p[0], p[1]))
 
     def pair_mesh(self, pair: tuple[int, int]):
-        """Mesh of one interface: (points (m, d), cells (c, k) local ids, global point ids (m,))."""
-        key = pair[0] * 256 + pair[1]
-        cells = self.cells[self.pair_keys() == key]
-        used = np.unique(cells)
-        local = np.empty(self.points.shape[0], np.int64)
-        local[used] = np.arange(used.shape[0])
-        return self.points[used], local[cells], used
+        """Mesh of one interface: (points (m, d), cells (c, k) local ids, global point ids (m,)).
+
+        Cells keep their order; local ids number the used points by increasing global id.
+        """
+        return _pair_submesh(self.cells, self.cell_pair, int(pair[0]), int(pair[1]),
+                             self.points, 4 * numba.get_num_threads())
+
+
+@kernel(parallel=True)
+def _pair_submesh(cells, cell_pair, a, b, points, nch):
+    """The cells of pair (a, b) on their own points: (points (m, d), cells (c, k), ids (m,)).
+
+    An order-keeping parallel compaction of the pair's cells, a mark of every point they use
+    and a prefix sum over the marks (the ids of ``np.unique`` over the cells, in time linear
+    in cells + points), in nch >= 1 chunks dealt to the threads; the result does not depend
+    on nch or on the number of threads.
+    """
+    n_cells = cells.shape[0]
+    k = cells.shape[1]
+    n_points = points.shape[0]
+    step = (n_cells + nch - 1) // nch
+    count = np.zeros(nch + 1, np.int64)
+    for ch in numba.prange(nch):
+        m = 0
+        for t in range(ch * step, min((ch + 1) * step, n_cells)):
+            if cell_pair[t, 0] == a and cell_pair[t, 1] == b:
+                m += 1
+        count[ch + 1] = m
+    for ch in range(nch):
+        count[ch + 1] += count[ch]
+    sel = np.empty(count[nch], np.int64)
+    for ch in numba.prange(nch):
+        m = count[ch]
+        for t in range(ch * step, min((ch + 1) * step, n_cells)):
+            if cell_pair[t, 0] == a and cell_pair[t, 1] == b:
+                sel[m] = t
+                m += 1
+    mark = np.zeros(n_points, np.uint8)
+    for i in numba.prange(sel.shape[0]):
+        for j in range(k):
+            mark[cells[sel[i], j]] = 1  # every writer stores the same value
+    pstep = (n_points + nch - 1) // nch
+    pcount = np.zeros(nch + 1, np.int64)
+    for ch in numba.prange(nch):
+        m = 0
+        for v in range(ch * pstep, min((ch + 1) * pstep, n_points)):
+            m += mark[v]
+        pcount[ch + 1] = m
+    for ch in range(nch):
+        pcount[ch + 1] += pcount[ch]
+    used = np.empty(pcount[nch], np.int64)
+    local = np.empty(n_points, np.int64)
+    for ch in numba.prange(nch):
+        m = pcount[ch]
+        for v in range(ch * pstep, min((ch + 1) * pstep, n_points)):
+            if mark[v]:
+                local[v] = m
+                used[m] = v
+                m += 1
+    out = np.empty((sel.shape[0], k), np.int64)
+    for i in numba.prange(sel.shape[0]):
+        for j in range(k):
+            out[i, j] = local[cells[sel[i], j]]
+    d = points.shape[1]
+    pts = np.empty((used.shape[0], d))
+    for i in numba.prange(used.shape[0]):
+        for c in range(d):
+            pts[i, c] = points[used[i], c]
+    return pts, out, used
 
 
 def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, threshold: float,
@@ -99,6 +162,10 @@ def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, thresho
     return _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint)
 
 
+#: Fewest active cubes per chunk of the parallel 3D meshing (the output does not depend on it).
+CUBES_PER_CHUNK = 1024
+
+
 def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint):
     nx, ny, nz = grid.shape
     active = tetra.find_active_cubes_3d(lab3)
@@ -106,12 +173,13 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
                    np.int64)
     corners, parity = tetra.KUHN_TABLES[:2]
     n_poly, poly, poly_vw, n_tri, n_junc, junc = tetra.TET_TABLE
+    nch = max(1, min(16 * numba.get_num_threads(), active.shape[0] // CUBES_PER_CHUNK))
     emask, fmask, tmask, counts = tetra.cube_masks_3d(
-        lab, active, off, tetra.FACE_D1, tetra.FACE_D2, corners, n_tri, n_junc)
-    bases = np.zeros((counts.shape[0] + 1, 3), np.int64)
-    np.cumsum(counts[:, :3], axis=0, out=bases[1:])
-    ne, nfc, ncl = (int(x) for x in bases[-1])
-    ntr, njs = (int(x) for x in counts[:, 3:].sum(axis=0))
+        lab, active, off, tetra.FACE_D1, tetra.FACE_D2, corners, n_tri, n_junc, nch)
+    na = active.shape[0]
+    bases = np.zeros((na + 1, 5), np.int64)  # prefix sums of the per-cube counts
+    np.cumsum(counts, axis=0, out=bases[1:])
+    ne, nfc, ncl, ntr, njs = (int(x) for x in bases[-1])
     ebase = bases[:-1, 0].copy()
     fbase = bases[:-1, 1] + ne
     cbase = bases[:-1, 2] + ne + nfc
@@ -122,12 +190,17 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
     tris = np.empty((ntr, 3), np.int64)
     tpair = np.empty((ntr, 2), np.uint8)
     jsegs = np.empty((njs, 2), np.int64)
-    nt, nj = tetra.mesh_cubes_3d(
+    # chunks of consecutive active cubes, each writing from the prefix sums of the counts
+    chunk = np.arange(nch + 1, dtype=np.int64) * na // nch
+    first = bases[:, 3:]
+    done = np.zeros((nch, 2), np.int64)
+    tetra.mesh_cubes_3d(
         lab, flat_dens, np.asarray(grid.shape, np.int64), active, off, emask, fmask, tmask,
         ebase, fbase, cbase, *tetra.CUBE_TABLES, corners, parity, n_poly, poly, poly_vw, n_junc,
         junc, origin, spacing, float(threshold), bool(midpoint), pts, plab, pkind, tris, tpair,
-        jsegs)
-    assert nt == ntr and nj == njs, "cube counts and emitted patches disagree"
+        jsegs, chunk, first[chunk[:-1], 0].copy(), first[chunk[:-1], 1].copy(), done)
+    assert np.array_equal(done, np.diff(first[chunk], axis=0)), \
+        "cube counts and emitted patches disagree"
     n_cubes = (nx - 1) * (ny - 1) * (nz - 1)
     return Interfaces(3, pts, plab, pkind, tris, tpair, jsegs,
                       {"active_cells": int(active.shape[0]), "cells": n_cubes})
@@ -138,73 +211,128 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
 # ---------------------------------------------------------------------------------------------
 
 
-@kernel
-def _csr(n, a, b):
-    """Compressed rows of the directed pairs a[i] -> b[i]: (start (n + 1,), nbr)."""
-    start = np.zeros(n + 1, np.int64)
-    for i in range(a.shape[0]):
-        start[a[i] + 1] += 1
-    for i in range(n):
-        start[i + 1] += start[i]
-    fill = start[:n].copy()
-    nbr = np.empty(a.shape[0], np.int64)
-    for i in range(a.shape[0]):
-        nbr[fill[a[i]]] = b[i]
-        fill[a[i]] += 1
-    return start, nbr
+@kernel(parallel=True)
+def _cell_rows(n, cells, ring, nch, proto):
+    """Compressed rows over the entries (t, c) of cells (C, k), built in parallel.
+
+    ring=True: entry i = c * C + t (column-major) keys point cells[t, c] and holds the next
+    corner cells[t, (c + 1) % k] (the directed edges of the cells); ring=False: entry
+    i = 3 t + c (row-major) keys cells[t, c] and holds the cell t. Returns (start (n + 1,),
+    val): the row of point v is val[start[v]:start[v + 1]], its entries in increasing i,
+    exactly as a serial counting sort in entry order gives them. The entries are cut into
+    nch chunks counted and placed in parallel (an (nch, n) table of per-chunk counts);
+    val has proto's integer type.
+    """
+    n_cells = cells.shape[0]
+    k = cells.shape[1]
+    m = n_cells * k
+    step = (m + nch - 1) // nch
+    cnt = np.zeros((nch, n), np.int32)
+    for ch in numba.prange(nch):
+        for i in range(ch * step, min((ch + 1) * step, m)):
+            if ring:
+                v = cells[i % n_cells, i // n_cells]
+            else:
+                v = cells[i // k, i % k]
+            cnt[ch, v] += 1
+    deg = np.empty(n, np.int64)
+    vstep = (n + nch - 1) // nch
+    for ch in numba.prange(nch):
+        for v in range(ch * vstep, min((ch + 1) * vstep, n)):
+            s = 0
+            for q in range(nch):
+                c = cnt[q, v]
+                cnt[q, v] = s  # offset of chunk q's entries inside the row
+                s += c
+            deg[v] = s
+    start = np.empty(n + 1, np.int64)
+    start[0] = 0
+    for v in range(n):
+        start[v + 1] = start[v] + deg[v]
+    val = np.empty(m, proto.dtype)
+    for ch in numba.prange(nch):
+        for i in range(ch * step, min((ch + 1) * step, m)):
+            if ring:
+                t = i % n_cells
+                c = i // n_cells
+                v = cells[t, c]
+                x = cells[t, (c + 1) % k]
+            else:
+                t = i // k
+                v = cells[t, i % k]
+                x = t
+            val[start[v] + cnt[ch, v]] = x
+            cnt[ch, v] += 1
+    return start, val
 
 
-@kernel
-def _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, tangential, out):
-    """One Jacobi step of constrained umbrella smoothing, into out (P, 3).
+def _rows(n: int, cells: np.ndarray, ring: bool):
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    proto = np.zeros(0, np.int32 if max(n, cells.size) < 2**31 else np.int64)
+    return _cell_rows(n, cells, ring, 4 * numba.get_num_threads(), proto)
+
+
+@kernel(parallel=True)
+def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam, tangential,
+                 out):
+    """One Jacobi step of constrained umbrella smoothing, into out (P, 3), parallel over points.
 
     kind 2 (one interface): move by lam x (ring mean - x); tangential=True drops the component
-    along the vertex normal (quality relaxation, shape kept). kind 3 (junction curve): only
-    along the curve, i.e. the step towards the mean of its two curve neighbours projected on
-    the chord between them. kind 4 (four labels) and anything irregular: fixed.
+    along the vertex normal (quality relaxation, shape kept), the normal being the sum of the
+    (unnormalised) normals of the point's triangles in triangle order (tstart/tri_of rows).
+    kind 3 (junction curve): only along the curve, i.e. the step towards the mean of its two
+    curve neighbours projected on the chord between them. kind 4 (four labels) and anything
+    irregular: fixed.
     """
     n = pts.shape[0]
-    vn = np.zeros((n, 3))
-    if tangential:
-        for t in range(tris.shape[0]):
-            a = tris[t, 0]
-            b = tris[t, 1]
-            c = tris[t, 2]
-            ux = pts[b, 0] - pts[a, 0]
-            uy = pts[b, 1] - pts[a, 1]
-            uz = pts[b, 2] - pts[a, 2]
-            wx = pts[c, 0] - pts[a, 0]
-            wy = pts[c, 1] - pts[a, 1]
-            wz = pts[c, 2] - pts[a, 2]
-            nx = uy * wz - uz * wy
-            ny = uz * wx - ux * wz
-            nz = ux * wy - uy * wx
-            for v in (a, b, c):
-                vn[v, 0] += nx
-                vn[v, 1] += ny
-                vn[v, 2] += nz
-    d = np.empty(3)
-    for v in range(n):
-        for c in range(3):
-            out[v, c] = pts[v, c]
+    for v in numba.prange(n):
+        out[v, 0] = pts[v, 0]
+        out[v, 1] = pts[v, 1]
+        out[v, 2] = pts[v, 2]
         k = kind[v]
         if k == 2:
             m = nstart[v + 1] - nstart[v]
             if m == 0:
                 continue
-            for c in range(3):
-                s = 0.0
-                for i in range(nstart[v], nstart[v + 1]):
-                    s += pts[nbr[i], c]
-                d[c] = s / m - pts[v, c]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for i in range(nstart[v], nstart[v + 1]):
+                s0 += pts[nbr[i], 0]
+            for i in range(nstart[v], nstart[v + 1]):
+                s1 += pts[nbr[i], 1]
+            for i in range(nstart[v], nstart[v + 1]):
+                s2 += pts[nbr[i], 2]
+            d0 = s0 / m - pts[v, 0]
+            d1 = s1 / m - pts[v, 1]
+            d2 = s2 / m - pts[v, 2]
             if tangential:
-                nn = vn[v, 0] ** 2 + vn[v, 1] ** 2 + vn[v, 2] ** 2
+                vn0 = 0.0
+                vn1 = 0.0
+                vn2 = 0.0
+                for i in range(tstart[v], tstart[v + 1]):
+                    t = tri_of[i]
+                    a = tris[t, 0]
+                    b = tris[t, 1]
+                    c = tris[t, 2]
+                    ux = pts[b, 0] - pts[a, 0]
+                    uy = pts[b, 1] - pts[a, 1]
+                    uz = pts[b, 2] - pts[a, 2]
+                    wx = pts[c, 0] - pts[a, 0]
+                    wy = pts[c, 1] - pts[a, 1]
+                    wz = pts[c, 2] - pts[a, 2]
+                    vn0 += uy * wz - uz * wy
+                    vn1 += uz * wx - ux * wz
+                    vn2 += ux * wy - uy * wx
+                nn = vn0 ** 2 + vn1 ** 2 + vn2 ** 2
                 if nn > 0.0:
-                    dn = (d[0] * vn[v, 0] + d[1] * vn[v, 1] + d[2] * vn[v, 2]) / nn
-                    for c in range(3):
-                        d[c] -= dn * vn[v, c]
-            for c in range(3):
-                out[v, c] = pts[v, c] + lam * d[c]
+                    dn = (d0 * vn0 + d1 * vn1 + d2 * vn2) / nn
+                    d0 -= dn * vn0
+                    d1 -= dn * vn1
+                    d2 -= dn * vn2
+            out[v, 0] = pts[v, 0] + lam * d0
+            out[v, 1] = pts[v, 1] + lam * d1
+            out[v, 2] = pts[v, 2] + lam * d2
         elif k == 3:
             if jstart[v + 1] - jstart[v] != 2:
                 continue
@@ -214,19 +342,19 @@ def _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, tangential, ou
             dd = 0.0
             for c in range(3):
                 ch = pts[b, c] - pts[a, c]
-                d[c] = 0.5 * (pts[a, c] + pts[b, c]) - pts[v, c]
+                dc = 0.5 * (pts[a, c] + pts[b, c]) - pts[v, c]
                 tt += ch * ch
-                dd += d[c] * ch
+                dd += dc * ch
             if tt > 0.0:
                 for c in range(3):
                     out[v, c] = pts[v, c] + lam * dd / tt * (pts[b, c] - pts[a, c])
 
 
-@kernel
+@kernel(parallel=True)
 def _smooth_step_2d(pts, kind, nstart, nbr, lam, along, out):
     """One Jacobi step on 2D curves, into out (P, 2): kind-2 points towards the mean of their
     two neighbours (along=True: only along the chord between them); triple points fixed."""
-    for v in range(pts.shape[0]):
+    for v in numba.prange(pts.shape[0]):
         out[v, 0] = pts[v, 0]
         out[v, 1] = pts[v, 1]
         if kind[v] != 2 or nstart[v + 1] - nstart[v] != 2:
@@ -263,10 +391,9 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
     if iterations <= 0 or ifaces.n_cells == 0:
         return
     steps = [0.5] if mode == "relax" else [0.5, -0.53]
+    n = ifaces.points.shape[0]
     if ifaces.dimensions == 2:
-        s = ifaces.cells
-        nstart, nbr = _csr(ifaces.points.shape[0], np.concatenate([s[:, 0], s[:, 1]]),
-                           np.concatenate([s[:, 1], s[:, 0]]))
+        nstart, nbr = _rows(n, ifaces.cells, ring=True)
         pts = np.ascontiguousarray(ifaces.points)
         out = np.empty_like(pts)
         for _ in range(int(iterations)):
@@ -275,20 +402,21 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
                 pts, out = out, pts
         ifaces.points = pts
         return
-    tris = ifaces.cells
-    n = ifaces.points.shape[0]
-    a = np.concatenate([tris[:, 0], tris[:, 1], tris[:, 2]])
-    b = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
+    tris = np.ascontiguousarray(ifaces.cells, dtype=np.int64)
     # edge points lie on one closed, oriented interface: each neighbour appears once as u -> v
-    nstart, nbr = _csr(n, a, b)
-    j = ifaces.junctions
-    jstart, jnbr = _csr(n, np.concatenate([j[:, 0], j[:, 1]]), np.concatenate([j[:, 1], j[:, 0]]))
+    nstart, nbr = _rows(n, tris, ring=True)
+    if mode == "relax":
+        tstart, tri_of = _rows(n, tris, ring=False)
+    else:
+        tstart, tri_of = np.zeros(n + 1, np.int64), np.zeros(0, nbr.dtype)
+    jstart, jnbr = _rows(n, ifaces.junctions, ring=True)
     kind = ifaces.point_kind
     pts = np.ascontiguousarray(ifaces.points)
     out = np.empty_like(pts)
     for _ in range(int(iterations)):
         for lam in steps:
-            _smooth_step(pts, kind, tris, nstart, nbr, jstart, jnbr, lam, mode == "relax", out)
+            _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam,
+                         mode == "relax", out)
             pts, out = out, pts
     ifaces.points = pts
 
