@@ -390,12 +390,10 @@ def test_mass_model_defaults_and_warnings(make_scene, base2d):
     assert "fluids[0]: blocks of 'water' have spacings 0.4, 0.5" in hints[1]
 
 
-def test_unit_model_density_warning_on_the_command_line(tmp_path, base2d):
-    from test_config import _toml
-
+def test_unit_model_density_warning_on_the_command_line(tmp_path, base2d, toml_text):
     base2d["fluids"][0]["density"] = 1000.0
     path = tmp_path / "s.toml"
-    path.write_text(_toml(base2d))
+    path.write_text(toml_text(base2d))
     r = CliRunner().invoke(main, ["validate", str(path)])
     assert r.exit_code == 0, r.output
     lines = [ln for ln in r.output.splitlines() if "density: ignored" in ln]
