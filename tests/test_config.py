@@ -79,14 +79,14 @@ BAD = [
     ("ddr.stiffness", -0.1, "ddr.stiffness:"),
     ("ddr.gravity_scaling", "mass", "ddr.gravity_scaling:"),
     ("ddr.interface_pairs", [{"fluids": ["water", "tar"], "strength": 0.1}],
-     "ddr.interface_pairs[0].fluids: unknown fluid 'tar'"),
+     "ddr.interface_pairs[0].fluids: unknown fluid \"tar\""),
     ("domain.max", [10.0], "domain.max: expected 2 entries"),
     ("domain.max", [10.0, -1.0], "domain.max[1]: must be greater than domain.min[1]"),
     ("domain", _DELETE, "domain: required key is missing"),
     ("domain.open", ["x_max", "up"],
-     "domain.open: unknown side 'up' (allowed: x_min, x_max, y_min, y_max)"),
-    ("domain.open", ["z_min"], "domain.open: 'z_min' is not a side of a 2D domain (allowed: "),
-    ("domain.open", ["x_min", "x_min"], "domain.open: side 'x_min' is listed twice (allowed: "),
+     "domain.open: unknown side \"up\" (allowed: x_min, x_max, y_min, y_max)"),
+    ("domain.open", ["z_min"], "domain.open: \"z_min\" is not a side of a 2D domain (allowed: "),
+    ("domain.open", ["x_min", "x_min"], "domain.open: side \"x_min\" is listed twice (allowed: "),
     ("domain.open", "x_max", "domain.open: Input should be a valid list"),
     ("domain.open", [1], "domain.open[0]:"),
     ("fluids", [], "fluids:"),
@@ -94,7 +94,7 @@ BAD = [
     ("fluids.0.viscosity", -1.0, "fluids[0].viscosity:"),
     ("fluids.0.name", "", "fluids[0].name:"),
     ("fluids.0.name", "has space", "fluids[0].name:"),
-    ("blocks.0.fluid", "oil", "blocks[0].fluid: unknown fluid 'oil'"),
+    ("blocks.0.fluid", "oil", "blocks[0].fluid: unknown fluid \"oil\""),
     ("blocks.0.spacing", 0.0, "blocks[0].spacing:"),
     ("blocks.0.spacing", -0.5, "blocks[0].spacing:"),
     ("blocks.0.spacing", 1e-4, "blocks[0].spacing: 0.0001 would seed"),
@@ -125,7 +125,7 @@ def test_bad_scene_is_one_line_naming_the_key(base2d, path, value, expected):
 
 def test_duplicate_fluid_names(base2d):
     base2d["fluids"].append({"name": "water", "rest_density": 1.0})
-    with pytest.raises(InputError, match=r"fluids\[1\]\.name: fluid name 'water' is used twice"):
+    with pytest.raises(InputError, match=r'fluids\[1\]\.name: fluid name "water" is used twice'):
         scene_from_dict(base2d)
 
 

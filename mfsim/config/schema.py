@@ -288,18 +288,18 @@ class Scene(_Strict):
         allowed = ", ".join(SIDES[:2 * d])
         for k, side in enumerate(self.domain.open):
             if side not in SIDES:
-                raise ValueError(f"domain.open: unknown side {side!r} (allowed: {allowed})")
+                raise ValueError(f"domain.open: unknown side \"{side}\" (allowed: {allowed})")
             if SIDES.index(side) >= 2 * d:
-                raise ValueError(f"domain.open: {side!r} is not a side of a {d}D domain "
+                raise ValueError(f"domain.open: \"{side}\" is not a side of a {d}D domain "
                                  f"(allowed: {allowed})")
             if side in self.domain.open[:k]:
-                raise ValueError(f"domain.open: side {side!r} is listed twice "
+                raise ValueError(f"domain.open: side \"{side}\" is listed twice "
                                  f"(allowed: {allowed})")
 
         names = [f.name for f in self.fluids]
         for i, n in enumerate(names):
             if n in names[:i]:
-                raise ValueError(f"fluids[{i}].name: fluid name {n!r} is used twice")
+                raise ValueError(f"fluids[{i}].name: fluid name \"{n}\" is used twice")
 
         h = self.simulation.kernel_radius
         lo, hi = self.domain.min, self.domain.max
@@ -307,7 +307,7 @@ class Scene(_Strict):
             p = f"blocks[{b}]"
             if blk.fluid not in names:
                 raise ValueError(
-                    f"{p}.fluid: unknown fluid {blk.fluid!r} (known: {', '.join(names)})"
+                    f"{p}.fluid: unknown fluid \"{blk.fluid}\" (known: {', '.join(names)})"
                 )
             for key in ("min", "max", "center", "velocity"):
                 vec(f"{p}.{key}", getattr(blk, key))
@@ -375,7 +375,7 @@ class Scene(_Strict):
             for name in pair.fluids:
                 if name not in names:
                     raise ValueError(
-                        f"ddr.interface_pairs[{k}].fluids: unknown fluid {name!r} "
+                        f"ddr.interface_pairs[{k}].fluids: unknown fluid \"{name}\" "
                         f"(known: {', '.join(names)})"
                     )
 
@@ -385,20 +385,27 @@ class Scene(_Strict):
                 for name in table:
                     if name not in names:
                         raise ValueError(
-                            f"sph.{key}.{name}: unknown fluid {name!r} (known: {', '.join(names)})"
+                            f"sph.{key}.{name}: unknown fluid \"{name}\" (known: {', '.join(names)})"
                         )
         for k, pair in enumerate(self.sph.interface_pairs):
             for name in pair.fluids:
                 if name not in names:
                     raise ValueError(
-                        f"sph.interface_pairs[{k}].fluids: unknown fluid {name!r} "
+                        f"sph.interface_pairs[{k}].fluids: unknown fluid \"{name}\" "
                         f"(known: {', '.join(names)})"
                     )
             if pair.fluids[0] == pair.fluids[1]:
                 raise ValueError(
                     f"sph.interface_pairs[{k}].fluids: needs two different fluids "
-                    f"(got {pair.fluids[0]!r} twice)"
+                    f"(got \"{pair.fluids[0]}\" twice)"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _check_runnable(self) -> "Scene":
+        from mfsim.config.checks import check_scene
+
+        check_scene(self)
         return self
 
     # -- derived values ------------------------------------------------------------------
