@@ -30,14 +30,26 @@ def _mb(b: float) -> str:
 
 @click.command("validate")
 @click.argument("scene", type=click.Path(path_type=str))
-def validate_command(scene: str) -> None:
-    """Check SCENE without running it: particles per fluid, memory, physics, a dt hint."""
+@click.option("-o", "--output", type=click.Path(path_type=str), default=None,
+              help="Output HDF5 file to check (as for mfsim run; overrides [output] path).")
+@click.option("--overwrite", is_flag=True, help="Check as for mfsim run --overwrite.")
+@click.option("--resume", is_flag=True, help="Check as for mfsim run --resume.")
+def validate_command(scene: str, output: str | None, overwrite: bool, resume: bool) -> None:
+    """Check SCENE without running it: particles per fluid, memory, disk, output, a dt hint.
+
+    Makes the checks of `mfsim run` (with the same options) in the same order, with the same
+    messages, before a particle is seeded: the scene, memory from the blocks' particle counts,
+    the output path (or the file to resume), the disk. Only then does it seed the blocks, to
+    count the particles of each fluid.
+    """
     from mfsim.config import load_scene
-    from mfsim.driver import seeding_hints
+    from mfsim.driver import preflight, seeding_hints
     from mfsim.scene import build_arrays
     from mfsim.solvers import make_solver
 
     sc = load_scene(scene)
+    pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene,
+                    lock=False)
     a = build_arrays(sc)
     solver = make_solver(a, sc.simulation.solver)
     click.echo(f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
@@ -45,6 +57,14 @@ def validate_command(scene: str) -> None:
     for k, name in enumerate(a.fluid_names):
         click.echo(f"  {name}: {int((a.labels == k).sum())} particles")
     click.echo(f"  total: {a.n} particles; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
+    if pre.resuming:
+        what = ("complete: nothing to resume" if pre.done is not None
+                else "resumable from its last checkpoint")
+        click.echo(f"  output: {pre.out} exists, same scene, {what}")
+    else:
+        state = "replaced (--overwrite)" if pre.out.exists() else "new"
+        click.echo(f"  output: {pre.out} ({state}; frames and checkpoints about "
+                   f"{_mb(pre.disk)})")
     click.echo(f"  plan: {solver.describe()}")
     # dt hint: how far the fastest particle may move per step, against h
     g = float(np.abs(a.gravity).max(initial=0.0) if a.gravity.size else 0.0)
@@ -54,7 +74,7 @@ def validate_command(scene: str) -> None:
     per_step = (v0 + v_fall) * a.dt / a.h
     verdict = "fine" if per_step < 0.5 else "large: consider a smaller dt"
     click.echo(f"  dt hint: fastest plausible motion (initial {v0:.3g} + free fall over the box "
-               f"{v_fall:.3g}) moves {per_step:.2f} h per step ({verdict})")
+               f"{v_fall:.3g}) moves {per_step:.3g} h per step ({verdict})")
     for hint in seeding_hints(sc):
         click.echo(f"  {hint}")
 
@@ -116,9 +136,46 @@ def schema_command(output: str | None) -> None:
 
     text = json.dumps(Scene.model_json_schema(), indent=2)
     if output:
-        Path(output).write_text(text + "\n")
+        p = Path(output)
+        if p.suffix.lower() != ".json":
+            raise InputError(f"-o {output}: the schema is JSON; give a file name ending in .json")
+        if p.is_dir():
+            raise InputError(f"-o {output}: is a folder; give a file name such as "
+                             f"{(p / 'scene.schema.json').as_posix()}")
+        if p.exists() and not _is_json(p):
+            raise InputError(f"-o {output}: exists and is not a JSON file; move it or give "
+                             "another name")
+        _write_atomic(p, (text + "\n").encode(), "-o")
+        click.echo(f"wrote the scene schema to {p}", err=True)
     else:
         click.echo(text)
+
+
+def _is_json(p: Path) -> bool:
+    try:
+        json.loads(p.read_text(encoding="utf-8"))
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+def _write_atomic(p: Path, data: bytes, key: str) -> None:
+    """Write ``p`` through a temporary file in its folder (one-line error if it cannot)."""
+    import os
+
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{key} {p}: the folder {parent} does not exist; create it first")
+    tmp = parent / f".{p.name}.{os.getpid()}.part"
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, p)
+    except OSError as exc:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise InputError(f"{key} {p}: cannot write it ({exc.strerror or exc})") from None
 
 
 @click.command("preview")
@@ -126,7 +183,7 @@ def schema_command(output: str | None) -> None:
 @click.option("--frame", "frame_index", type=int, default=-1, show_default=True,
               help="Frame to draw (negative counts from the end).")
 @click.option("-o", "--output", type=click.Path(path_type=str), default="preview.png",
-              show_default=True, help="PNG file to write.")
+              show_default=True, help="PNG file to write (.png is added to a name without a suffix).")
 @click.option("--axes", default="xy", show_default=True,
               help="3D: the two axes to project onto (xy, xz, zy...).")
 def preview_command(path: str, frame_index: int, output: str, axes: str) -> None:
@@ -143,9 +200,10 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         raise InputError("mfsim preview needs matplotlib: pip install 'mfsim[plot]'") from None
     from mfsim.io.hdf5 import open_run
 
+    png = _preview_path(output, path)
     names = "xyz"
     if len(axes) != 2 or any(c not in names for c in axes) or axes[0] == axes[1]:
-        raise InputError(f"--axes: {axes!r} is not two different letters of x, y, z")
+        raise InputError(f"--axes: \"{axes}\" is not two different letters of x, y, z")
     with open_run(path) as run:
         if run.n_frames == 0:
             raise InputError(f"{path}: has no complete frame to draw")
@@ -155,7 +213,7 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         fr = run.frame(k)
         ia, ib = names.index(axes[0]), names.index(axes[1])
         if max(ia, ib) >= run.dimensions:
-            raise InputError(f"--axes: {axes!r} needs 3D frames; this file is 2D")
+            raise InputError(f"--axes: \"{axes}\" needs 3D frames; this file is 2D")
         x, labels = fr.positions[fr.active], fr.labels[fr.active]  # not those that left
         lo, hi = run.domain_min, run.domain_max
         fig, ax = plt.subplots(figsize=(6, 6 * (hi[ib] - lo[ib]) / max(hi[ia] - lo[ia], 1e-9)),
@@ -177,6 +235,40 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         ax.set_title(f"{Path(path).name}: step {fr.step}, t = {fr.time:g}"
                      + (f" ({gone} particles left)" if gone else ""))
         fig.tight_layout()
-        fig.savefig(output)
+        import io
+
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
         plt.close(fig)
-    click.echo(f"wrote {output} (frame {k}, step {fr.step})")
+    _write_atomic(png, buf.getvalue(), "-o")
+    click.echo(f"wrote {png} (frame {k}, step {fr.step})")
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _preview_path(output: str, run_path: str) -> Path:
+    """The PNG file ``preview -o`` writes: ``output``, with ``.png`` added if it has no suffix.
+    Refuses other suffixes, folders, the run file and existing files that are not PNG."""
+    p = Path(output)
+    if output.endswith(("/", "\\")) or p.is_dir():
+        raise InputError(f"-o {output}: is a folder; give a file name such as "
+                         f"{(p / 'preview.png').as_posix()}")
+    if p.suffix == "":
+        p = p.with_name(p.name + ".png")
+    if p.suffix.lower() != ".png":
+        raise InputError(f"-o {output}: preview writes PNG images; give a name ending in .png")
+    try:
+        if p.exists() and Path(run_path).exists() and p.samefile(run_path):
+            raise InputError(f"-o {output}: is the run file itself")
+        if p.exists():
+            with open(p, "rb") as f:
+                if f.read(8) != PNG_SIGNATURE:
+                    raise InputError(f"-o {output}: exists and is not a PNG image; move it or "
+                                     "give another name")
+    except OSError as exc:
+        raise InputError(f"-o {output}: cannot read it ({exc.strerror or exc})") from None
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"-o {output}: the folder {parent} does not exist; create it first")
+    return p

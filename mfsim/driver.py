@@ -35,12 +35,12 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from tqdm import tqdm
 
 from mfsim.config.schema import Scene
 from mfsim.errors import BlowUpError, InputError, MfsimError
 from mfsim.io.hdf5 import FrameWriter, RunFile, frame_index, frames_planned, versions
 from mfsim.io.xdmf import write_xdmf
+from mfsim.progress import progress_bar
 from mfsim.scene.build import SceneArrays, build_arrays
 from mfsim.scene.calibrate import lattice_density, rest_density_at_rest, spacing_at_rest
 from mfsim.solvers import make_solver
@@ -129,6 +129,15 @@ def _short(v) -> str:
     return t if len(t) <= 40 else t[:37] + "..."
 
 
+def _block_list(ids: list[int]) -> str:
+    """``blocks[0]``, ``blocks[0], [3] and [7]``, ``blocks[0], [3], [7] and 12 more``."""
+    if len(ids) == 1:
+        return f"blocks[{ids[0]}]"
+    if len(ids) <= 3:
+        return "blocks" + ", ".join(f"[{i}]" for i in ids[:-1]) + f" and [{ids[-1]}]"
+    return "blocks" + ", ".join(f"[{i}]" for i in ids[:3]) + f" and {len(ids) - 3} more"
+
+
 def seeding_hints(scene: Scene) -> list[str]:
     """Warnings for DDR blocks seeded far from their fluid's rest density.
 
@@ -136,21 +145,24 @@ def seeding_hints(scene: Scene) -> list[str]:
     (:func:`lattice_density`; walls and free surfaces pull a fluid towards it) and the rest
     density at which its bulk pressure vanishes with the near pressure counted
     (:func:`rest_density_at_rest`). Warn when the fluid's rest_density lies outside both by more
-    than half, and name the spacing of zero bulk pressure.
+    than half, and name the spacing of zero bulk pressure. Blocks of one fluid and spacing
+    share one warning (each value is worked out once).
     """
     if scene.simulation.solver != "ddr" or scene.ddr.stiffness <= 0.0:
         return []
     d, h = scene.simulation.dimensions, scene.simulation.kernel_radius
     k, kn = scene.ddr.stiffness, scene.ddr.near_stiffness
     rho0 = {f.name: f.rest_density for f in scene.fluids}
-    out = []
+    groups: dict[tuple[float, str], list[int]] = {}
     for b, blk in enumerate(scene.blocks):
         spacing = blk.spacing if blk.spacing is not None else 0.5 * h
-        if spacing >= h:
-            continue
+        if spacing < h:
+            groups.setdefault((spacing, blk.fluid), []).append(b)
+    out = []
+    for (spacing, fluid), ids in groups.items():
         lattice = lattice_density(spacing, h, d)
         at_rest = rest_density_at_rest(spacing, h, d, k, kn)
-        want = rho0[blk.fluid]
+        want = rho0[fluid]
         lo, hi = min(lattice, at_rest) / 1.5, max(lattice, at_rest) * 1.5
         if not lo <= want <= hi:
             verb = "expand" if want < lo else "collapse"
@@ -159,9 +171,10 @@ def seeding_hints(scene: Scene) -> list[str]:
             except ValueError:
                 better = "no spacing between 0.15 h and 0.95 h starts at rest"
             out.append(
-                f"warning: blocks[{b}]: spacing {spacing:g} seeds kernel-sum density "
+                f"warning: {_block_list(ids)}: spacing {spacing:.4g} seeds kernel-sum density "
                 f"{lattice:.3g} (bulk at rest for rest_density {at_rest:.3g}), but "
-                f"{blk.fluid!r} has rest_density {want:g}: it will {verb} at the start ({better})"
+                f"\"{fluid}\" has rest_density {want:.4g}: it will {verb} at the start "
+                f"({better})"
             )
     return out
 
@@ -243,14 +256,80 @@ def check_memory(scene: Scene, source: str = "scene") -> float:
     return need
 
 
-def check_output_path(path: str | Path, overwrite: bool) -> Path:
-    """Fail early, before anything is computed or written, if ``path`` cannot be written."""
+#: suffixes an output run file may have
+RUN_SUFFIXES = (".h5", ".hdf5")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def _is_hdf5(path: Path) -> bool:
+    """Whether ``path`` starts with the HDF5 signature (at 0, 512, 1024, ...: a user block)."""
+    from mfsim.io.hdf5 import HDF5_SIGNATURE
+
+    try:
+        with open(path, "rb") as f:
+            for off in (0, 512, 1024, 2048, 4096):
+                f.seek(off)
+                if f.read(8) == HDF5_SIGNATURE:
+                    return True
+    except OSError:
+        return False
+    return False
+
+
+def _is_xdmf(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except OSError:
+        return False
+    return head.lstrip().startswith(b"<?xml") and b"<Xdmf" in head
+
+
+def check_output_path(path: str | Path, overwrite: bool, *, key: str = "output.path",
+                      scene_path: str | Path | None = None) -> Path:
+    """Fail early, before anything is computed or written, if ``path`` cannot be written.
+
+    ``key`` names where the path came from (``-o`` or ``output.path``) in the messages.
+    Refused even with ``overwrite``: the scene file itself, a folder, a name without an
+    HDF5 suffix (``.h5``, ``.hdf5``; its XDMF index would otherwise collide with it), an
+    existing file that is not an mfsim run file, and an XDMF index name taken by another file.
+    """
+    text = str(path)
     p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p}: output path is a directory; give a file name such as out.h5")
-    if p.exists() and not overwrite:
-        raise InputError(f"{p}: output file exists; pass --overwrite to replace it "
-                         "(or --resume to continue it)")
+    if text.endswith(("/", "\\")) or p.is_dir():
+        raise InputError(f"{key}: {text} is a directory; give a file name such as "
+                         f"{(p / 'out.h5').as_posix()}")
+    if scene_path and _same_file(p, Path(scene_path)):
+        raise InputError(f"{key}: {text} is the scene file itself; give the run file another "
+                         "name (such as out.h5)")
+    if p.suffix.lower() not in RUN_SUFFIXES:
+        raise InputError(f"{key}: {text} does not end in .h5 or .hdf5 (the run file is HDF5, "
+                         f"and its XDMF index goes beside it as {p.with_suffix('.xdmf').name})")
+    index = p.with_suffix(".xdmf")
+    if scene_path and _same_file(index, Path(scene_path)):
+        raise InputError(f"{key}: {text}'s XDMF index {index} would replace the scene file; "
+                         "give the run file another name")
+    if index.exists() and not _is_xdmf(index):
+        raise InputError(f"{key}: {text}'s XDMF index {index} exists and is not an XDMF "
+                         "file; move it or give the run file another name")
+    if p.exists():
+        if not overwrite:
+            raise InputError(f"{p}: output file exists; pass --overwrite to replace it "
+                             "(or --resume to continue it)")
+        if not _is_hdf5(p):
+            raise InputError(f"{p}: exists and is not an HDF5 file; --overwrite replaces only "
+                             "mfsim run files (move it, or give another output name)")
+        from mfsim.io.hdf5 import is_mfsim_file
+
+        if is_mfsim_file(p) is False:
+            raise InputError(f"{p}: is an HDF5 file not written by mfsim run; --overwrite "
+                             "replaces only mfsim run files (move it, or give another name)")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"{p}: output directory {parent} does not exist; create it first")
@@ -264,6 +343,17 @@ def check_output_path(path: str | Path, overwrite: bool) -> Path:
     return p
 
 
+def frames_bytes(scene: Scene, n: int) -> int:
+    """Bytes of the run file of n particles: every planned frame and the checkpoint slots."""
+    d = scene.simulation.dimensions
+    item = np.dtype(scene.output.precision).itemsize
+    store_active = bool(scene.domain.open)
+    per_frame = n * (d * item * (2 if scene.output.velocities else 1) + 1
+                     + (1 if store_active else 0)) + 16
+    return frames_planned(scene.simulation.n_steps, scene.output.every) * per_frame \
+        + 2 * n * (d * 32 + 32)
+
+
 def check_disk(path: Path, need: int) -> None:
     parent = path.parent if str(path.parent) else Path(".")
     try:
@@ -274,6 +364,56 @@ def check_disk(path: Path, need: int) -> None:
         raise InputError(f"{path}: the run's frames need about {need / 2**30:.3g} GiB, but only "
                          f"{free / 2**30:.3g} GiB are free there (store fewer frames: raise "
                          "output.every, or use output.precision = \"float32\")")
+
+
+@dataclass
+class Preflight:
+    """What :func:`preflight` found: the output path, whether an existing file is resumed
+    (``done``: its frame count when it is already complete), particle upper bounds per block,
+    the memory and disk estimates, and the lock (held when asked for)."""
+
+    out: Path
+    resuming: bool
+    done: int | None
+    counts: list[int]
+    memory: float
+    disk: int
+    lock: object | None = None
+
+
+def preflight(scene: Scene, output: str | Path | None = None, *, overwrite: bool = False,
+              resume: bool = False, scene_path: str = "", lock: bool = True) -> Preflight:
+    """Every check ``mfsim run`` makes before it seeds a particle, in the order it makes them:
+    memory (from the blocks' particle counts), the output path (or, resuming, the file's
+    stored scene), the output's lock (``lock``), the disk. ``mfsim validate`` calls it with
+    ``lock=False``. Allocates no particle array; raises :class:`InputError`.
+    """
+    from mfsim.io.lock import RunLock
+
+    src = scene_path or "scene"
+    key = "-o" if output is not None else "output.path"
+    given = output if output is not None else scene.output.path
+    out = Path(given)
+    if resume and overwrite:
+        raise InputError(f"{out}: give --resume or --overwrite, not both")
+    need = check_memory(scene, src)
+    counts = block_particle_counts(scene)
+    resuming = resume and out.exists()
+    held = None
+    if not resuming:
+        out = check_output_path(given, overwrite, key=key, scene_path=scene_path or None)
+    if lock:
+        held = RunLock(out).acquire()
+    try:
+        done = _check_resumable(scene, out, src) if resuming else None
+        disk = 0 if resuming else frames_bytes(scene, sum(counts))
+        if not resuming:
+            check_disk(out, disk)
+    except BaseException:
+        if held is not None:
+            held.release()
+        raise
+    return Preflight(out, resuming, done, counts, need, disk, held)
 
 
 def _fluid_columns(a: SceneArrays) -> dict:
@@ -367,35 +507,33 @@ def run_scene(
     numerical guard trips, :class:`RunInterrupted` after SIGINT or SIGTERM.
     """
     say = log or (lambda msg: None)
-    src = scene_path or "scene"
-    out = Path(output if output is not None else scene.output.path)
-    if resume and overwrite:
-        raise InputError(f"{out}: give --resume or --overwrite, not both")
-    check_memory(scene, src)
-    resuming = resume and out.exists()
-    steps, every = scene.simulation.n_steps, scene.output.every
-    if resuming:
-        done = _check_resumable(scene, out, src)
-        if done is not None:
-            say(f"{out} is already complete ({steps} steps, {done} frames); nothing to do")
-            return RunResult(out, 0, 0, done, 0.0, 0.0, resumed_from=steps)
-    else:
-        out = check_output_path(out, overwrite)
+    pre = preflight(scene, output, overwrite=overwrite, resume=resume, scene_path=scene_path)
+    try:
+        return _run_locked(scene, pre, say, progress=progress, scene_path=scene_path,
+                           handle_signals=handle_signals, after_step=after_step,
+                           verbose=verbose)
+    finally:
+        pre.lock.release()
 
-    arrays = build_arrays(scene)
+
+def _run_locked(scene: Scene, pre: Preflight, say, *, progress: bool, scene_path: str,
+                handle_signals: bool, after_step, verbose: bool) -> RunResult:
+    """:func:`run_scene` once the checks have passed and the output is locked."""
+    out, resuming = pre.out, pre.resuming
+    steps, every = scene.simulation.n_steps, scene.output.every
+    if resuming and pre.done is not None:
+        say(f"{out} is already complete ({steps} steps, {pre.done} frames); nothing to do")
+        return RunResult(out, 0, 0, pre.done, 0.0, 0.0, resumed_from=steps)
+
+    arrays = build_arrays(scene, progress=progress)
     solver = make_solver(arrays, scene.simulation.solver)
     n = arrays.n
     checkpoints = _can_checkpoint(solver)
     if resuming and not checkpoints:
-        raise InputError(f"{out}: cannot resume: solver {scene.simulation.solver!r} has no "
+        raise InputError(f"{out}: cannot resume: solver \"{scene.simulation.solver}\" has no "
                          "state()/set_state() (checkpoints unsupported)")
     n_frames_planned = frames_planned(steps, every)
     store_active = arrays.has_open_sides  # frames/active: only when particles can leave
-    if not resuming:
-        item = np.dtype(scene.output.precision).itemsize
-        per_frame = n * (arrays.d * item * (2 if scene.output.velocities else 1) + 1
-                         + (1 if store_active else 0)) + 16
-        check_disk(out, n_frames_planned * per_frame + 2 * n * (arrays.d * 32 + 32))
     counts = ", ".join(
         f"{name} {int((arrays.labels == k).sum())}" for k, name in enumerate(arrays.fluid_names)
     )
@@ -404,7 +542,7 @@ def run_scene(
     for hint in seeding_hints(scene):
         say(hint)
     if not checkpoints:
-        say(f"warning: solver {solver.name!r} cannot checkpoint; this run cannot be resumed")
+        say(f"warning: solver \"{solver.name}\" cannot checkpoint; this run cannot be resumed")
 
     t0 = time.perf_counter()
     solver.warm_up()
@@ -511,8 +649,7 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
           progress, after_step, last_ck, timed=False) -> float:
     n = solver.x.shape[0]
     store_active = writer.active is not None
-    bar = tqdm(total=steps, initial=start, unit="step", disable=not progress,
-               dynamic_ncols=True, mininterval=0.5, leave=False)
+    bar = progress_bar(steps, initial=start, unit="step", enabled=progress, desc="run")
     t_loop = time.perf_counter()
     t_post = t_index = t_loop
     s = start

@@ -20,6 +20,10 @@ Layout (all readable with plain h5py)::
                           ([domain] open); absent: every particle is active
     /frames/time          (F,) float64
     /frames/step          (F,) int64: -1 until frame k is complete (written last)
+
+Each dataset carries attributes saying what it holds (:data:`DATASET_ATTRS`): ``units`` of
+positions (scene length), velocities (scene length / scene time) and time, ``fluids =
+"/fluids"`` on labels (the table its values index), the meaning of ``step = -1``.
     /checkpoint/data      (2, capacity) uint8 and /checkpoint/meta (2,): two checkpoint slots
                           (see :mod:`mfsim.io.checkpoint`)
 
@@ -39,6 +43,7 @@ Particles are stored in seeding order in every frame. Version 1 files (one group
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 from dataclasses import dataclass
@@ -104,6 +109,31 @@ def _fluid_table(names, rest_density, tension, viscosity, quadratic_viscosity, c
     return table
 
 
+#: attributes of the datasets (written at creation, with the rest of the file's metadata)
+DATASET_ATTRS = {
+    "frames/positions": {"units": "scene length", "axes": "frame, particle, axis (x, y[, z])",
+                         "order": "particles in seeding order in every frame"},
+    "frames/velocities": {"units": "scene length / scene time",
+                          "axes": "frame, particle, axis (x, y[, z])"},
+    "frames/labels": {"fluids": "/fluids",
+                      "description": "row of /fluids (the fluid) of each particle"},
+    "frames/active": {"description": "1: in the simulation; 0: left through an open side "
+                                     "(position and velocity frozen where it left)"},
+    "frames/time": {"units": "scene time"},
+    "frames/step": {"description": "step of each frame; -1: the frame is not complete (not "
+                                   "written yet, or discarded by a resume)"},
+    "fluids": {"description": "one row per fluid; row k is label k of /frames/labels"},
+    "status": {"description": "running, complete, failed: ..., interrupted: ..."},
+}
+
+
+def _describe(f: h5py.File) -> None:
+    for name, attrs in DATASET_ATTRS.items():
+        if name in f:
+            for k, v in attrs.items():
+                f[name].attrs[k] = v
+
+
 def _decode(v) -> str:
     if isinstance(v, (bytes, np.bytes_)):
         return bytes(v).rstrip(b"\x00").decode("utf-8", "replace")
@@ -125,15 +155,152 @@ def _remove_stale_parts(path: Path) -> None:
             pass
 
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _superblock(path: Path) -> tuple[int, int] | None:
+    """(offset of the superblock, end-of-file address it records), or None if no signature.
+
+    The signature may follow a user block (at 0, 512, 1024, 2048, ...)."""
+    try:
+        with open(path, "rb") as f:
+            off = 0
+            while off <= 1 << 16:
+                f.seek(off)
+                head = f.read(64)
+                if head[:8] == HDF5_SIGNATURE:
+                    v = head[8]
+                    if v in (0, 1):  # sizes at 13, addresses after 24 (+4 in version 1)
+                        so, at = head[13], 24 + (4 if v == 1 else 0)
+                    else:  # versions 2, 3: sizes at 9, addresses from 12
+                        so, at = head[9], 12
+                    eof = int.from_bytes(head[at + 2 * so:at + 3 * so], "little")
+                    return off, eof
+                off = 512 if off == 0 else 2 * off
+    except (OSError, IndexError):
+        return None
+    return None
+
+
+class _Padded:
+    """A read-only file object that shows a truncated file at its recorded length, the
+    missing tail read as zeros (to read what survives of a truncated HDF5 file)."""
+
+    def __init__(self, path: Path, size: int):
+        self.f = open(path, "rb")
+        self.real = os.fstat(self.f.fileno()).st_size
+        self.size = max(size, self.real)
+        self.pos = 0
+
+    def seek(self, pos: int, whence: int = 0) -> int:
+        self.pos = pos if whence == 0 else (self.pos + pos if whence == 1 else self.size + pos)
+        return self.pos
+
+    def tell(self) -> int:
+        return self.pos
+
+    def read(self, n: int = -1) -> bytes:
+        n = self.size - self.pos if n < 0 else min(n, self.size - self.pos)
+        self.f.seek(self.pos)
+        got = self.f.read(max(n, 0))
+        out = got + b"\x00" * (max(n, 0) - len(got))
+        self.pos += len(out)
+        return out
+
+    def readinto(self, b) -> int:
+        data = self.read(len(b))
+        b[:len(data)] = data
+        return len(data)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def recoverable_frames(path: str | Path) -> list[int] | None:
+    """Frames of a truncated run file whose every byte is still in the file and that were
+    complete (``step >= 0``) when it was cut; None if even its structure is lost."""
+    path = Path(path)
+    sb = _superblock(path)
+    if sb is None:
+        return None
+    raw = _Padded(path, sb[0] + sb[1])
+    try:
+        with h5py.File(raw, "r") as f:
+            g = f["frames"]
+            real = raw.real
+
+            def within(ds, k: int) -> bool:
+                off = ds.id.get_offset()
+                if off is None:
+                    return False
+                row = ds.dtype.itemsize * int(np.prod(ds.shape[1:], dtype=np.int64))
+                return off + (k + 1) * row <= real
+
+            steps = g["step"]
+            out = []
+            parts = [g[name] for name in ("positions", "velocities", "labels", "active", "time")
+                     if name in g]
+            for k in range(int(steps.shape[0])):
+                if not within(steps, k) or int(steps[k]) < 0:
+                    break
+                if not all(within(ds, k) for ds in parts):
+                    break
+                out.append(k)
+            return out
+    except Exception:  # noqa: BLE001 - whatever HDF5 makes of the damage: nothing to recover
+        return None
+    finally:
+        raw.close()
+
+
+def _frames_text(frames: list[int] | None) -> str:
+    if not frames:
+        return "no frame can be recovered from it"
+    if len(frames) == 1:
+        return "frame 0 is complete in it (recoverable)"
+    return f"frames 0..{frames[-1]} are complete in it (recoverable)"
+
+
+def diagnose(path: Path, exc: BaseException) -> str:
+    """One line saying why HDF5 could not open ``path``: a run still writing it, another
+    program's HDF5 lock, not an HDF5 file, truncated (with the frames still complete in it),
+    or corrupt."""
+    from mfsim.io.lock import writer_pid
+
+    pid = writer_pid(path)
+    if pid is not None and pid != os.getpid():
+        who = f"process {pid}" if pid else "another process"
+        return (f"{path}: {who} is writing this run file (mfsim run or resume); wait for it to "
+                "finish")
+    text = str(exc)
+    if "unable to lock file" in text.lower():
+        return (f"{path}: another program holds it open for writing (HDF5 file lock); close it "
+                "there first")
+    sb = _superblock(path)
+    if sb is None:
+        return f"{path}: not an HDF5 file (expected the output of mfsim run)"
+    size = path.stat().st_size
+    if size < sb[0] + sb[1]:
+        return (f"{path}: truncated HDF5 file ({size} of its {sb[0] + sb[1]} bytes); "
+                f"{_frames_text(recoverable_frames(path))}")
+    return f"{path}: corrupt HDF5 file (HDF5 cannot read its structure); it cannot be read"
+
+
 def _open_h5(path: Path, mode: str) -> h5py.File:
     try:
         return h5py.File(path, mode)
     except (OSError, BlockingIOError) as exc:
-        text = str(exc)
-        if "lock" in text.lower():
-            raise InputError(f"{path}: the file is open in another process (a run still going?)") \
-                from None
-        raise InputError(f"{path}: not an HDF5 file (expected the output of mfsim run)") from None
+        raise InputError(diagnose(path, exc)) from None
+
+
+def is_mfsim_file(path: str | Path) -> bool | None:
+    """True for an mfsim run file, False for another HDF5 file, None if HDF5 cannot open it
+    (truncated, corrupt, or held by a writer)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return _decode(f.attrs.get("format", "")) == FORMAT
+    except (OSError, RuntimeError, KeyError, ValueError):
+        return None
 
 
 class FrameWriter:
@@ -202,6 +369,7 @@ class FrameWriter:
                 contiguous_dataset(g, "active", (frames, n), np.uint8)
             contiguous_dataset(g, "time", (frames,), np.float64, fill=np.nan)
             contiguous_dataset(g, "step", (frames,), np.int64, fill=-1)
+            _describe(f)
             if state_template is not None:
                 CheckpointSlots.create(f, state_template, n)
             f.flush()
@@ -234,14 +402,18 @@ class FrameWriter:
         f = _open_h5(path, "r+")
         try:
             if f.attrs.get("format") != FORMAT:
-                raise InputError(f"{path}: not an mfsim frame file (no format={FORMAT!r} attribute)")
+                raise InputError(f"{path}: not an mfsim frame file (no format = \"{FORMAT}\" attribute)")
             version = int(f.attrs.get("format_version", 0))
             if version != FORMAT_VERSION:
                 raise InputError(
                     f"{path}: format version {version} cannot be resumed by this mfsim "
                     f"(version {FORMAT_VERSION} files only; version 1 files have no checkpoints)"
                 )
-            return cls(f, path, None)
+            try:
+                return cls(f, path, None)
+            except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+                raise InputError(f"{path}: damaged mfsim frame file ({_short_error(exc)})") \
+                    from None
         except BaseException:
             f.close()
             raise
@@ -323,6 +495,36 @@ class Frame:
         return int(np.count_nonzero(self.active))
 
 
+def _short_error(exc: BaseException) -> str:
+    """An exception as a short phrase (KeyError's repr of its key is not one)."""
+    if isinstance(exc, KeyError) and exc.args:
+        return f"no {exc.args[0]}"
+    text = str(exc).split("(")[0].strip() or type(exc).__name__
+    return text[:80]
+
+
+def _missing_items(f: h5py.File, version: int) -> str | None:
+    """The first attribute or dataset a readable frame file of ``version`` lacks, or None."""
+    for key in ("dimensions", "kernel_radius", "domain_min", "domain_max", "scene_json"):
+        if key not in f.attrs:
+            return f"the root attribute {key}"
+    if not isinstance(f.get("fluids"), h5py.Dataset):
+        return "/fluids"
+    names = f["fluids"].dtype.names or ()
+    for col in ("name", "color", "rest_density"):
+        if col not in names:
+            return f"the column {col} of /fluids"
+    if not isinstance(f.get("frames"), h5py.Group):
+        return "/frames"
+    if version >= 2:
+        if not isinstance(f.get("status"), h5py.Dataset):
+            return "/status"
+        for name in ("positions", "labels", "time", "step"):
+            if not isinstance(f["frames"].get(name), h5py.Dataset):
+                return f"/frames/{name}"
+    return None
+
+
 class RunFile:
     """Read access to an ``mfsim run`` output file (see :func:`open_run`)."""
 
@@ -333,28 +535,65 @@ class RunFile:
         if self.path.is_dir():
             raise InputError(f"{self.path}: is a directory, expected an mfsim frame file")
         self.file = _open_h5(self.path, "r")
-        f = self.file
-        if f.attrs.get("format") != FORMAT:
+        try:
+            self._read_layout()
+        except InputError:
             self.file.close()
-            raise InputError(f"{self.path}: not an mfsim frame file (no format={FORMAT!r} attribute)")
+            raise
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError, IndexError) as exc:
+            self.file.close()
+            raise InputError(f"{self.path}: damaged mfsim frame file ({_short_error(exc)})") \
+                from None
+
+    def _read_layout(self) -> None:
+        f = self.file
+        if _decode(f.attrs.get("format", "")) != FORMAT:
+            raise InputError(f"{self.path}: not an mfsim frame file (no format = \"{FORMAT}\" "
+                             "attribute)")
         self.format_version = int(f.attrs.get("format_version", 0))
         if self.format_version > FORMAT_VERSION:
-            self.file.close()
             raise InputError(
                 f"{self.path}: format version {self.format_version} is newer than this "
                 f"mfsim reads ({FORMAT_VERSION}); upgrade mfsim"
             )
+        missing = _missing_items(f, self.format_version)
+        if missing:
+            raise InputError(f"{self.path}: damaged mfsim frame file: {missing} is missing")
         self.dimensions = int(f.attrs["dimensions"])
+        if self.dimensions not in (2, 3):
+            raise InputError(f"{self.path}: damaged mfsim frame file: attribute dimensions is "
+                             f"{self.dimensions}, not 2 or 3")
         self.kernel_radius = float(f.attrs["kernel_radius"])
         self.domain_min = np.asarray(f.attrs["domain_min"], dtype=np.float64)
         self.domain_max = np.asarray(f.attrs["domain_max"], dtype=np.float64)
+        if self.domain_min.shape != (self.dimensions,) or \
+                self.domain_max.shape != (self.dimensions,) or \
+                not np.all(np.isfinite(self.domain_min)) or \
+                not np.all(self.domain_max > self.domain_min) or \
+                not (math.isfinite(self.kernel_radius) and self.kernel_radius > 0):
+            raise InputError(f"{self.path}: damaged mfsim frame file: domain_min, domain_max or "
+                             "kernel_radius is not a valid box and radius")
         table = f["fluids"][()]
         self.fluid_names = [n.decode() if isinstance(n, bytes) else str(n) for n in table["name"]]
         self.fluid_colors = np.asarray(table["color"], dtype=np.float64)
         self.fluids = table
         if self.format_version >= 2:
             self.status = _decode(f["status"][()])
-            steps = f["frames/step"][()]
+            g = f["frames"]
+            nf = int(g["step"].shape[0])
+            for name in ("positions", "velocities", "labels", "active", "time"):
+                if name in g and (g[name].ndim < 1 or int(g[name].shape[0]) != nf):
+                    raise InputError(f"{self.path}: damaged mfsim frame file: /frames/{name} "
+                                     f"holds {g[name].shape[0] if g[name].ndim else 0} frames, "
+                                     f"/frames/step {nf}")
+            pos = g["positions"]
+            if pos.ndim != 3 or int(pos.shape[2]) != self.dimensions or \
+                    g["labels"].shape != pos.shape[:2]:
+                raise InputError(f"{self.path}: damaged mfsim frame file: /frames/positions "
+                                 f"{tuple(pos.shape)} and /frames/labels "
+                                 f"{tuple(g['labels'].shape)} do not fit {self.dimensions}D "
+                                 "frames")
+            steps = g["step"][()]
             self._n = int(np.argmin(steps >= 0)) if np.any(steps < 0) else len(steps)
             self._names: list[str] = []
         else:
@@ -367,7 +606,15 @@ class RunFile:
     @property
     def scene(self) -> dict:
         """The validated scene the run used, as a dict (TOML-shaped)."""
-        return json.loads(self.file.attrs["scene_json"])
+        try:
+            data = json.loads(_decode(self.file.attrs["scene_json"]))
+        except (KeyError, ValueError) as exc:
+            raise InputError(f"{self.path}: damaged mfsim frame file: its stored scene "
+                             f"(attribute scene_json) is not JSON ({_short_error(exc)})") from None
+        if not isinstance(data, dict):
+            raise InputError(f"{self.path}: damaged mfsim frame file: its stored scene "
+                             "(attribute scene_json) is not a table")
+        return data
 
     @property
     def attrs(self) -> dict:
@@ -391,12 +638,28 @@ class RunFile:
         """Steps of the valid checkpoints in the file, newest first (empty for version 1)."""
         if self.format_version < 2 or "checkpoint" not in self.file:
             return []
-        return CheckpointSlots(self.file).valid_steps()
+        try:
+            return CheckpointSlots(self.file).valid_steps()
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError):
+            return []  # damaged slots hold no valid checkpoint
 
     def frame(self, k: int) -> Frame:
         """Frame k (0 <= k < n_frames), read into numpy arrays."""
         if not 0 <= k < self._n:
             raise InputError(f"{self.path}: frame {k} out of range (file has {self.n_frames})")
+        try:
+            fr = self._read_frame(k)
+        except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+            raise InputError(f"{self.path}: frame {k} cannot be read (damaged file: "
+                             f"{_short_error(exc)})") from None
+        nf = len(self.fluid_names)
+        if fr.labels.size and (int(fr.labels.max()) >= nf or int(fr.labels.min()) < 0):
+            raise InputError(f"{self.path}: frame {k} has fluid labels up to "
+                             f"{int(fr.labels.max())}, but the /fluids table has {nf} row"
+                             f"{'s' if nf != 1 else ''} (a damaged file)")
+        return fr
+
+    def _read_frame(self, k: int) -> Frame:
         if self.format_version >= 2:
             g = self.file["frames"]
             return Frame(

@@ -110,13 +110,25 @@ def _decode(v) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
-def xdmf_text(f: h5py.File, h5_name: str) -> str:
-    """The XDMF document for the open frame file ``f``, referring to it as ``h5_name``."""
+def xdmf_text(f: h5py.File, h5_name: str, ref: str | None = None) -> str:
+    """The XDMF document for the open frame file ``f`` (named ``h5_name`` in messages),
+    referring to it as ``ref`` (default ``h5_name``)."""
+    try:
+        return _xdmf_text(f, h5_name, h5_name if ref is None else ref)
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        what = f"no {exc.args[0]}" if isinstance(exc, KeyError) and exc.args else \
+            str(exc).split("(")[0].strip()[:80]
+        raise InputError(f"{h5_name}: damaged mfsim frame file ({what})") from None
+
+
+def _xdmf_text(f: h5py.File, h5_name: str, ref: str) -> str:
     if _decode(f.attrs.get("format", "")) != "mfsim-frames":
-        raise InputError(f"{h5_name}: not an mfsim frame file (no format='mfsim-frames' attribute)")
-    if ":" in h5_name:
+        raise InputError(f"{h5_name}: not an mfsim frame file (no format = \"mfsim-frames\" "
+                         "attribute)")
+    if ":" in ref:
         # XDMF splits "file:/dataset" at the first colon
-        raise InputError(f"{h5_name}: XDMF cannot name an HDF5 file whose path contains ':'")
+        raise InputError(f"{h5_name}: XDMF cannot name an HDF5 file whose path contains a "
+                         "colon")
     version = int(f.attrs.get("format_version", 0))
     d = int(f.attrs["dimensions"])
     grids = []
@@ -126,11 +138,11 @@ def xdmf_text(f: h5py.File, h5_name: str) -> str:
         n = int(pos.shape[1])
         steps = g["step"][()]
         times = g["time"][()]
-        pos_k = _slab(f"{h5_name}:/frames/positions", pos)
-        vel_k = None if vel is None else _slab(f"{h5_name}:/frames/velocities", vel)
-        lab_k = _slab(f"{h5_name}:/frames/labels", lab)
+        pos_k = _slab(f"{ref}:/frames/positions", pos)
+        vel_k = None if vel is None else _slab(f"{ref}:/frames/velocities", vel)
+        lab_k = _slab(f"{ref}:/frames/labels", lab)
         act = g.get("active")
-        act_k = None if act is None else _slab(f"{h5_name}:/frames/active", act)
+        act_k = None if act is None else _slab(f"{ref}:/frames/active", act)
         for k in np.flatnonzero(steps >= 0).tolist():
             grids.append(_grid(f"frame_{k:06d}", times[k], n, d, pos_k(k),
                                None if vel_k is None else vel_k(k), lab_k(k),
@@ -140,7 +152,7 @@ def xdmf_text(f: h5py.File, h5_name: str) -> str:
                        if "step" in grp.attrs and "positions" in grp)
         for k, name in enumerate(names):
             grp = f["frames"][name]
-            base = f"{h5_name}:/frames/{name}"
+            base = f"{ref}:/frames/{name}"
             n = int(grp["positions"].shape[0])
             grids.append(_grid(
                 f"frame_{k:06d}", float(grp.attrs["time"]), n, d,
@@ -154,6 +166,15 @@ def xdmf_text(f: h5py.File, h5_name: str) -> str:
             'CollectionType="Temporal">\n')
     tail = "</Grid>\n</Domain>\n</Xdmf>\n"
     return head + "".join(s + "\n" for s in grids) + tail
+
+
+def _looks_like_xdmf(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except OSError:
+        return False
+    return head.lstrip().startswith(b"<?xml") and b"<Xdmf" in head
 
 
 def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None, *,
@@ -174,25 +195,30 @@ def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None, *,
     if h5file is not None:
         text = xdmf_text(h5file, rel)
     else:
+        from mfsim.io.hdf5 import _open_h5
+
         if not h5_path.exists():
             raise InputError(f"{h5_path}: file not found")
-        try:
-            f = h5py.File(h5_path, "r")
-        except OSError as exc:
-            if "lock" in str(exc).lower():
-                raise InputError(f"{h5_path}: the file is open in another process (a run still "
-                                 f"going? it writes {xdmf.name} itself)") from None
-            raise InputError(f"{h5_path}: not an HDF5 file (expected the output of mfsim run)") \
-                from None
-        with f:
-            text = xdmf_text(f, rel)
+        if h5_path.is_dir():
+            raise InputError(f"{h5_path}: is a directory, expected an mfsim frame file")
+        if xdmf.suffix.lower() not in (".xdmf", ".xmf"):
+            raise InputError(f"{xdmf}: an XDMF index is named .xdmf (or .xmf); give such a name")
+        if xdmf.exists() and not _looks_like_xdmf(xdmf):
+            raise InputError(f"{xdmf}: exists and is not an XDMF file; move it or give "
+                             "another name")
+        with _open_h5(h5_path, "r") as f:
+            text = xdmf_text(f, str(h5_path), rel)
     tmp = folder / f".{xdmf.name}.{os.getpid()}.tmp"
     try:
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, xdmf)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise InputError(f"{xdmf}: cannot write the XDMF file ({exc})") from None
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        raise InputError(f"{xdmf}: cannot write the XDMF file ({exc.strerror or exc})") \
+            from None
     return xdmf
 
 

@@ -92,8 +92,11 @@ _PALETTE = [
 ]
 
 
-def build_arrays(scene: Scene) -> SceneArrays:
-    """Seed the blocks and gather every parameter the solver needs into arrays."""
+def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
+    """Seed the blocks and gather every parameter the solver needs into arrays.
+
+    ``progress``: report seeding progress on stderr when it takes more than a second.
+    """
     sim, ddr = scene.simulation, scene.ddr
     d = sim.dimensions
     names = [f.name for f in scene.fluids]
@@ -118,7 +121,7 @@ def build_arrays(scene: Scene) -> SceneArrays:
          for i, f in enumerate(scene.fluids)],
         dtype=np.float64,
     )
-    pos, vel, lab = seed_blocks(scene)
+    pos, vel, lab = seed_blocks(scene, progress=progress)
     kinds = {"sphere": 0, "box": 1, "plane": 2}
     m = len(scene.obstacles)
     oa, ob = np.zeros((m, d)), np.zeros((m, d))

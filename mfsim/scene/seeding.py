@@ -45,40 +45,112 @@ def _inside(blk: Block, x: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", r, r) <= blk.radius * blk.radius
 
 
-def seed_blocks(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _bounds(blk: Block) -> tuple[np.ndarray, np.ndarray]:
+    if blk.shape == "box":
+        return np.asarray(blk.min, np.float64), np.asarray(blk.max, np.float64)
+    c = np.asarray(blk.center, np.float64)
+    return c - blk.radius, c + blk.radius
+
+
+def _survivors(blocks: list[Block], pos: np.ndarray, owner: np.ndarray, bar=None) -> np.ndarray:
+    """(n,) bool: False for the particles that a later block's shape covers.
+
+    pos (n, d) positions, owner (n,) the block index of each. Particles are binned on a grid
+    of cells (about four particles a cell), so each block tests only the particles in the
+    cells its bounding box touches: the work grows with the particles and blocks, not with
+    their product.
+    """
+    n, d = pos.shape
+    keep = np.ones(n, dtype=np.bool_)
+    if len(blocks) < 2 or n == 0:
+        return keep
+    bounds = [_bounds(b) for b in blocks]
+    lo = np.minimum(pos.min(axis=0), np.min([b[0] for b in bounds], axis=0))
+    hi = np.maximum(pos.max(axis=0), np.max([b[1] for b in bounds], axis=0))
+    ext = np.maximum(hi - lo, 1e-300)
+    target = min(max(n / 4.0, 1.0), float(1 << 22))
+    cell = float(np.prod(ext)) ** (1.0 / d) / target ** (1.0 / d)
+    cell = max(cell, float(ext.max()) / (1 << 20))
+    nc = np.minimum(np.floor(ext / cell).astype(np.int64) + 1, 1 << 20)
+    ci = np.clip(np.floor((pos - lo) / cell).astype(np.int64), 0, nc - 1)
+    stride = np.ones(d, np.int64)
+    for a in range(d - 2, -1, -1):
+        stride[a] = stride[a + 1] * nc[a + 1]
+    cid = ci @ stride
+    order = np.argsort(cid, kind="stable")
+    start = np.zeros(int(np.prod(nc)) + 1, np.int64)
+    np.cumsum(np.bincount(cid, minlength=start.shape[0] - 1), out=start[1:])
+    for b in range(1, len(blocks)):
+        if bar is not None:
+            bar.update(1)
+        blo, bhi = bounds[b]
+        c0 = np.clip(np.floor((blo - lo) / cell).astype(np.int64), 0, nc - 1)
+        c1 = np.clip(np.floor((bhi - lo) / cell).astype(np.int64), 0, nc - 1)
+        # rows of cells along the last axis are contiguous in the cell order
+        rows = np.zeros(1, np.int64)
+        for a in range(d - 1):
+            rows = (rows[:, None] + stride[a] * np.arange(c0[a], c1[a] + 1)[None, :]).ravel()
+        first = start[rows + c0[d - 1]]
+        last = start[rows + c1[d - 1] + 1]
+        lens = last - first
+        total = int(lens.sum())
+        if total == 0:
+            continue
+        idx = np.repeat(first - np.cumsum(lens) + lens, lens) + np.arange(total)
+        cand = order[idx]
+        cand = cand[owner[cand] < b]
+        if cand.size:
+            keep[cand[_inside(blocks[b], pos[cand])]] = False
+    return keep
+
+
+def seed_blocks(scene: Scene, progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Particles of all blocks.
 
     Returns ``(positions (n, d) float64, velocities (n, d) float64, labels (n,) int32)``, labels
     being indices into ``scene.fluids``. Positions are clipped into the domain after jitter.
+    ``progress``: show progress on stderr when seeding takes more than a second.
     """
+    from mfsim.progress import progress_bar
+
     d = scene.simulation.dimensions
     h = scene.simulation.kernel_radius
-    names = [f.name for f in scene.fluids]
+    names = {f.name: k for k, f in enumerate(scene.fluids)}
     rng = np.random.Generator(np.random.PCG64(scene.simulation.seed))
+    blocks = scene.blocks
     xs: list[np.ndarray] = []
     vs: list[np.ndarray] = []
     ls: list[np.ndarray] = []
-    for blk in scene.blocks:
-        spacing = blk.spacing if blk.spacing is not None else 0.5 * h
-        if blk.shape == "box":
-            x = _lattice_box(blk.min, blk.max, spacing)
-        else:
-            x = _lattice_sphere(blk.center, blk.radius, spacing)
-        if blk.jitter > 0.0:
-            x = x + rng.uniform(-blk.jitter * spacing, blk.jitter * spacing, size=x.shape)
+    bar = progress_bar(2 * len(blocks) - 1, enabled=progress, unit="block", desc="seeding",
+                       delay=1.0)
+    try:
+        for blk in blocks:
+            spacing = blk.spacing if blk.spacing is not None else 0.5 * h
+            if blk.shape == "box":
+                x = _lattice_box(blk.min, blk.max, spacing)
+            else:
+                x = _lattice_sphere(blk.center, blk.radius, spacing)
+            if blk.jitter > 0.0:
+                x = x + rng.uniform(-blk.jitter * spacing, blk.jitter * spacing, size=x.shape)
+            v = np.zeros_like(x)
+            if blk.velocity is not None:
+                v[:] = np.asarray(blk.velocity, dtype=np.float64)
+            xs.append(x)
+            vs.append(v)
+            ls.append(np.full(len(x), names[blk.fluid], dtype=np.int32))
+            bar.update(1)
+        sizes = [len(x) for x in xs]
+        pos = np.concatenate(xs).reshape(-1, d) if xs else np.zeros((0, d))
+        vel = np.concatenate(vs).reshape(-1, d) if vs else np.zeros((0, d))
+        lab = np.concatenate(ls) if ls else np.zeros(0, dtype=np.int32)
+        del xs, vs, ls
         # a later block replaces earlier ones where they overlap
-        for k in range(len(xs)):
-            keep = ~_inside(blk, xs[k])
-            xs[k], vs[k], ls[k] = xs[k][keep], vs[k][keep], ls[k][keep]
-        v = np.zeros_like(x)
-        if blk.velocity is not None:
-            v[:] = np.asarray(blk.velocity, dtype=np.float64)
-        xs.append(x)
-        vs.append(v)
-        ls.append(np.full(len(x), names.index(blk.fluid), dtype=np.int32))
-    pos = np.concatenate(xs).reshape(-1, d) if xs else np.zeros((0, d))
-    vel = np.concatenate(vs).reshape(-1, d) if vs else np.zeros((0, d))
-    lab = np.concatenate(ls) if ls else np.zeros(0, dtype=np.int32)
+        owner = np.repeat(np.arange(len(blocks), dtype=np.int64), sizes)
+        keep = _survivors(blocks, pos, owner, bar)
+    finally:
+        bar.close()
+    if not keep.all():
+        pos, vel, lab = pos[keep], vel[keep], lab[keep]
     lo = np.asarray(scene.domain.min, dtype=np.float64)
     hi = np.asarray(scene.domain.max, dtype=np.float64)
     np.clip(pos, lo, hi, out=pos)
