@@ -172,7 +172,7 @@ def parse_frames(spec: str | None, n_frames: int, path: str) -> list[int]:
         try:
             k = int(text)
         except ValueError:
-            raise InputError(f"--frames {spec!r}: {what} {text!r} is not an integer") from None
+            raise InputError(f"--frames \"{spec}\": {what} \"{text}\" is not an integer") from None
         if k < 0:
             k += n_frames
         return k
@@ -183,22 +183,68 @@ def parse_frames(spec: str | None, n_frames: int, path: str) -> list[int]:
         if ":" in part:
             bits = part.split(":")
             if len(bits) > 3:
-                raise InputError(f"--frames {spec!r}: use START:STOP:STEP")
+                raise InputError(f"--frames \"{spec}\": use START:STOP:STEP")
             start = index(bits[0], "start") if bits[0] else 0
             stop = index(bits[1], "stop") if len(bits) > 1 and bits[1] else n_frames
-            step = int(bits[2]) if len(bits) > 2 and bits[2] else 1
+            try:
+                step = int(bits[2]) if len(bits) > 2 and bits[2] else 1
+            except ValueError:
+                raise InputError(f"--frames \"{spec}\": step \"{bits[2]}\" is not an "
+                                 "integer") from None
             if step <= 0:
-                raise InputError(f"--frames {spec!r}: the step must be positive")
+                raise InputError(f"--frames \"{spec}\": the step must be positive")
+            if 0 <= start < n_frames and 0 <= stop <= n_frames and stop <= start:
+                raise InputError(f"--frames \"{spec}\": {part} selects no frame (STOP is "
+                                 "exclusive: give a STOP greater than START)")
             if not 0 <= start < n_frames or not start < stop <= n_frames:
-                raise InputError(f"--frames {spec!r}: outside the file's frames 0:{n_frames} "
+                raise InputError(f"--frames \"{spec}\": outside the file's frames 0:{n_frames} "
                                  f"({path} has {n_frames})")
             out.extend(range(start, stop, step))
         else:
             k = index(part, "frame")
             if not 0 <= k < n_frames:
-                raise InputError(f"--frames {spec!r}: frame {part} outside 0..{n_frames - 1} "
+                raise InputError(f"--frames \"{spec}\": frame {part} outside 0..{n_frames - 1} "
                                  f"({path} has {n_frames})")
             out.append(k)
+    out = list(dict.fromkeys(out))  # each frame once, in the order given
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The run's threshold, the output folder's mesh files
+# ---------------------------------------------------------------------------------------------
+
+
+def run_threshold(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float,
+                  grid: Grid) -> float:
+    """The automatic eq. (11) threshold of a whole run: ``auto_threshold`` of its first frame.
+
+    positions (n, d), labels (n,) of frame 0 (particles in the simulation, finite positions).
+    Taken from frame 0 whatever frames are extracted, so a frame's meshes do not depend on
+    which other frames are extracted with it.
+    """
+    dens = sample_density(positions, labels, n_fluids, h, grid)
+    return float(auto_threshold(dens))
+
+
+#: names of the per-frame mesh files: ``<frame>_<pair>.<format>``
+MESH_FILE = re.compile(r"^(\d+)_[^/\\]+\.(obj|vtk|vtu)$")
+
+#: the extraction's record in its output folder
+RECORD_NAME = "extraction.json"
+
+
+def mesh_files(folder) -> dict[int, list[str]]:
+    """Mesh files (names) already in ``folder``, by frame index."""
+    out: dict[int, list[str]] = {}
+    try:
+        entries = sorted(os.listdir(folder))
+    except OSError:
+        return out
+    for name in entries:
+        m = MESH_FILE.match(name)
+        if m and os.path.isfile(os.path.join(folder, name)):
+            out.setdefault(int(m.group(1)), []).append(name)
     return out
 
 

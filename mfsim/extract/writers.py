@@ -1,4 +1,4 @@
-"""Mesh files: OBJ (fast, own writer), legacy VTK and VTU (through meshio), ParaView .pvd.
+"""Mesh files: OBJ (fast, own writer), legacy VTK (own writer), VTU (through meshio), .pvd.
 
 Coordinates are written as float32 in every format, and the OBJ text holds each float32 with
 enough digits (9 significant) to read back bit-for-bit, so a junction vertex shared by two
@@ -17,8 +17,11 @@ material of the pair's first-named fluid, the side the face normals point out of
 surface carries its fluid's material; the second side's faces are the same faces seen from
 behind). Blender's OBJ importer turns these into one material slot per file.
 
-2D interfaces (curves) are written as VTK polylines (legacy POLYDATA ``LINES``, own writer;
-meshio has no polyline cell), as OBJ ``l`` elements, or as VTU line segments.
+Legacy ``.vtk`` files come from an own writer (unstructured grids; data arrays are FIELD arrays
+of 32-bit ``int``, which VTK 9 and meshio both read). 2D interfaces (curves) are written as
+line segments in order along each curve with a ``curve`` index (``.vtk``), as OBJ ``l``
+elements, or as VTU line segments. meshio's OBJ reader reads faces only: it skips ``l``
+elements, so read 2D curves with meshio from the ``.vtk`` or ``.vtu`` files.
 """
 
 from __future__ import annotations
@@ -237,9 +240,57 @@ def _mesh(points, cells, pair, kind):
     )
 
 
+#: VTK cell types of the legacy files: VTK_LINE, VTK_TRIANGLE
+VTK_LINE, VTK_TRIANGLE = 3, 5
+
+
+def _write_legacy(path: Path, title: str, points: np.ndarray, cells: np.ndarray,
+                  cell_fields: dict, point_fields: dict) -> None:
+    """Legacy binary VTK UNSTRUCTURED_GRID (version 4.2: CELLS and CELL_TYPES) of one cell
+    kind, triangles (C, 3) or line segments (C, 2); points (P, 3) float32.
+
+    Data arrays are FIELD arrays of type ``int`` (32-bit): every legacy reader reads all of
+    them, VTK 9's included (it drops arrays of the ``vtktypeint32`` type that meshio writes,
+    and reads only the first of several SCALARS unless told otherwise), and so does meshio.
+    """
+    pts = np.ascontiguousarray(points, ">f4")
+    cells = np.asarray(cells, np.int64)
+    c, k = cells.shape
+    conn = np.empty((c, k + 1), ">i4")
+    conn[:, 0] = k
+    conn[:, 1:] = cells
+    ctype = VTK_TRIANGLE if k == 3 else VTK_LINE
+    with open(path, "wb") as f:
+        f.write(f"# vtk DataFile Version 4.2\n{title}\nBINARY\nDATASET UNSTRUCTURED_GRID\n"
+                f"POINTS {pts.shape[0]} float\n".encode())
+        f.write(pts.tobytes())
+        f.write(f"\nCELLS {c} {c * (k + 1)}\n".encode())
+        f.write(conn.tobytes())
+        f.write(f"\nCELL_TYPES {c}\n".encode())
+        f.write(np.full(c, ctype, ">i4").tobytes())
+        for section, count, fields in (("CELL_DATA", c, cell_fields),
+                                       ("POINT_DATA", pts.shape[0], point_fields)):
+            f.write(f"\n{section} {count}\nFIELD FieldData {len(fields)}\n".encode())
+            for i, (name, values) in enumerate(fields.items()):
+                f.write(f"{'' if i == 0 else chr(10)}{name} 1 {count} int\n".encode())
+                f.write(np.ascontiguousarray(values, ">i4").tobytes())
+        f.write(b"\n")
+
+
+def _xyz(points) -> np.ndarray:
+    pts = np.asarray(points, np.float32)
+    if pts.shape[1] == 2:
+        pts = np.concatenate([pts, np.zeros((pts.shape[0], 1), np.float32)], axis=1)
+    return pts
+
+
 def write_vtk(path: Path, points, cells, pair, kind) -> None:
-    """Legacy binary VTK (unstructured grid of triangles or line segments) through meshio."""
-    meshio.write(str(path), _mesh(points, cells, pair, kind), file_format="vtk", binary=True)
+    """Legacy binary VTK unstructured grid of triangles (T, 3) or line segments (S, 2): cell
+    data ``label_a``, ``label_b``, point data ``kind``, all 32-bit ``int``."""
+    n = np.asarray(cells).shape[0]
+    _write_legacy(path, f"mfsim interface {pair[0]}-{pair[1]}", _xyz(points), cells,
+                  {"label_a": np.full(n, pair[0]), "label_b": np.full(n, pair[1])},
+                  {"kind": np.asarray(kind)})
 
 
 def write_vtu(path: Path, points, cells, pair, kind) -> None:
@@ -250,54 +301,34 @@ def write_vtu(path: Path, points, cells, pair, kind) -> None:
 
 def write_vtk_polylines(path: Path, points: np.ndarray, polylines: list[np.ndarray], pair,
                         kind) -> None:
-    """Legacy VTK POLYDATA with one polyline cell per curve (2D interfaces), binary.
+    """Legacy binary VTK of 2D interfaces: one line segment per cell, in order along each
+    curve, with cell data ``curve`` (the curve's index) beside ``label_a`` and ``label_b``.
 
     points (P, 2) or (P, 3); polylines: index arrays (a closed curve repeats its first index).
+    An unstructured grid of segments is what both VTK's and meshio's legacy readers read
+    (meshio reads no POLYDATA); :func:`read_vtk_polylines` chains the curves back.
     """
-    pts = np.asarray(points, np.float32)
-    if pts.shape[1] == 2:
-        pts = np.concatenate([pts, np.zeros((pts.shape[0], 1), np.float32)], axis=1)
-    size = sum(len(p) + 1 for p in polylines)
-    conn = np.empty(size, np.int32)
-    pos = 0
-    for p in polylines:
-        conn[pos] = len(p)
-        conn[pos + 1: pos + 1 + len(p)] = p
-        pos += len(p) + 1
-    nl = len(polylines)
-    with open(path, "wb") as f:
-        f.write(f"# vtk DataFile Version 4.2\nmfsim interface {pair[0]}-{pair[1]}\nBINARY\n"
-                f"DATASET POLYDATA\nPOINTS {pts.shape[0]} float\n".encode())
-        f.write(pts.astype(">f4").tobytes())
-        f.write(f"\nLINES {nl} {size}\n".encode())
-        f.write(conn.astype(">i4").tobytes())
-        f.write(f"\nCELL_DATA {nl}\nFIELD FieldData 2\nlabel_a 1 {nl} int\n".encode())
-        f.write(np.full(nl, pair[0], ">i4").tobytes())
-        f.write(f"\nlabel_b 1 {nl} int\n".encode())
-        f.write(np.full(nl, pair[1], ">i4").tobytes())
-        f.write(f"\nPOINT_DATA {pts.shape[0]}\nSCALARS kind int 1\nLOOKUP_TABLE default\n"
-                .encode())
-        f.write(np.asarray(kind, ">i4").tobytes())
-        f.write(b"\n")
+    segs = [np.stack([p[:-1], p[1:]], axis=1) for p in polylines if len(p) > 1]
+    cells = np.concatenate(segs).astype(np.int64) if segs else np.zeros((0, 2), np.int64)
+    curve = np.concatenate([np.full(len(sg), i) for i, sg in enumerate(segs)]) if segs \
+        else np.zeros(0, np.int64)
+    n = cells.shape[0]
+    _write_legacy(path, f"mfsim interface {pair[0]}-{pair[1]}", _xyz(points), cells,
+                  {"label_a": np.full(n, pair[0]), "label_b": np.full(n, pair[1]),
+                   "curve": curve},
+                  {"kind": np.asarray(kind)})
 
 
 def read_vtk_polylines(path: Path):
     """Read back what ``write_vtk_polylines`` wrote: (points (P, 3), list of index arrays)."""
-    data = Path(path).read_bytes()
-    i = data.index(b"POINTS ")
-    j = data.index(b"\n", i)
-    npts = int(data[i:j].split()[1])
-    pts = np.frombuffer(data, ">f4", npts * 3, j + 1).reshape(npts, 3).astype(np.float32)
-    i = data.index(b"\nLINES ", j + 1 + npts * 12)
-    j = data.index(b"\n", i + 1)
-    _, nl, size = data[i + 1:j].split()
-    conn = np.frombuffer(data, ">i4", int(size), j + 1).astype(np.int64)
-    lines, pos = [], 0
-    for _ in range(int(nl)):
-        n = conn[pos]
-        lines.append(conn[pos + 1: pos + 1 + n])
-        pos += n + 1
-    return pts, lines
+    m = meshio.read(str(path), file_format="vtk")
+    segs = m.cells_dict.get("line", np.zeros((0, 2), np.int64))
+    curve = np.asarray(m.cell_data_dict["curve"]["line"]) if len(segs) else np.zeros(0)
+    lines = []
+    for c in np.unique(curve):
+        s = segs[curve == c]
+        lines.append(np.concatenate([s[:, 0], s[-1:, 1]]).astype(np.int64))
+    return m.points.astype(np.float32), lines
 
 
 def write_pvd(path: Path, entries: list[tuple[float, int, str, str]]) -> None:
