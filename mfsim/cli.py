@@ -8,6 +8,7 @@ SIGTERM writes a checkpoint and exits with 130 or 143 (128 + the signal number).
 
 from __future__ import annotations
 
+import re
 import sys
 
 import click
@@ -22,6 +23,13 @@ class _Group(click.Group):
     def invoke(self, ctx: click.Context):
         try:
             return super().invoke(ctx)
+        except click.UsageError as exc:
+            # a bad option of a command (parsed here, in the group): one line, not click's
+            # usage block
+            where = f"mfsim {exc.ctx.info_name}" if exc.ctx is not None else "mfsim"
+            msg = re.sub(r"'([^'\n]*)'", r'"\1"', exc.format_message()).replace("\n", " ")
+            click.echo(f"error: {where}: {msg} (see {where} --help)", err=True)
+            sys.exit(exc.exit_code)
         except MfsimError as exc:
             prefix = "" if getattr(exc, "signum", None) else "error: "  # interrupts: no "error:"
             click.echo(f"{prefix}{exc}", err=True)

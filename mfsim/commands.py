@@ -85,14 +85,15 @@ def info_command(path: str) -> None:
     """Summarise an HDF5 file written by mfsim run."""
     from mfsim.io.hdf5 import open_run
 
+    out: list[str] = []  # printed once everything is read: no half report before an error
     with open_run(path) as run:
         at = run.attrs
         n = int(at.get("n_particles", 0))
-        click.echo(f"{path}: {at.get('format')} v{at.get('format_version')}, "
+        out.append(f"{path}: {at.get('format')} v{at.get('format_version')}, "
                    f"solver {at.get('solver')}, {run.dimensions}D, {n} particles")
-        click.echo(f"  scene: {at.get('scene_path') or '(not from a file)'}; "
+        out.append(f"  scene: {at.get('scene_path') or '(not from a file)'}; "
                    f"status: {run.status}")
-        click.echo(f"  plan: {at.get('plan', '')}")
+        out.append(f"  plan: {at.get('plan', '')}")
         last = run.frame(run.n_frames - 1) if run.n_frames else None
         # particles per fluid still in the simulation in the last frame
         counts = (np.bincount(last.labels[last.active], minlength=len(run.fluid_names))
@@ -100,31 +101,33 @@ def info_command(path: str) -> None:
         for k, name in enumerate(run.fluid_names):
             row = run.fluids[k]
             extra = f", {int(counts[k])} particles" if counts is not None else ""
-            click.echo(f"  fluid {k} {name}: rest_density {float(row['rest_density']):g}{extra}")
+            out.append(f"  fluid {k} {name}: rest_density {float(row['rest_density']):g}{extra}")
         if run.has_active:
             sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
             if last is not None:
-                click.echo(f"  outflow: open at {sides}; {last.n_active} of {n} particles remain "
+                out.append(f"  outflow: open at {sides}; {last.n_active} of {n} particles remain "
                            f"in the last frame (step {last.step}), {n - last.n_active} left")
             else:
-                click.echo(f"  outflow: open at {sides}")
+                out.append(f"  outflow: open at {sides}")
         if run.n_frames:
             first = run.frame(0)
-            click.echo(f"  frames: {run.n_frames}, steps {first.step}..{last.step}, "
+            out.append(f"  frames: {run.n_frames}, steps {first.step}..{last.step}, "
                        f"time {first.time:g}..{last.time:g} (planned {at.get('steps_planned')} "
                        f"steps, every {at.get('every')})")
         else:
-            click.echo("  frames: none")
+            out.append("  frames: none")
         steps_ck = run.checkpoint_steps() if hasattr(run, "checkpoint_steps") else []
-        click.echo(f"  checkpoints: {', '.join(f'step {s}' for s in steps_ck) or 'none'}"
+        out.append(f"  checkpoints: {', '.join(f'step {s}' for s in steps_ck) or 'none'}"
                    + (f" (resume with: mfsim resume {path})"
                       if steps_ck and str(run.status) != "complete" else ""))
         vers = ", ".join(f"{k.removesuffix('_version')} {at[k]}" for k in
                          ("mfsim_version", "numpy_version", "numba_version", "h5py_version")
                          if k in at)
-        click.echo(f"  versions: {vers}; created {at.get('created', '?')}")
+        out.append(f"  versions: {vers}; created {at.get('created', '?')}")
         complete = str(run.status) == "complete"
-        click.echo(f"  completed: {'yes' if complete else 'no'}")
+        out.append(f"  completed: {'yes' if complete else 'no'}")
+    for line in out:
+        click.echo(line)
 
 
 @click.command("schema")
@@ -137,11 +140,11 @@ def schema_command(output: str | None) -> None:
     text = json.dumps(Scene.model_json_schema(), indent=2)
     if output:
         p = Path(output)
-        if p.suffix.lower() != ".json":
-            raise InputError(f"-o {output}: the schema is JSON; give a file name ending in .json")
         if p.is_dir():
             raise InputError(f"-o {output}: is a folder; give a file name such as "
                              f"{(p / 'scene.schema.json').as_posix()}")
+        if p.suffix.lower() != ".json":
+            raise InputError(f"-o {output}: the schema is JSON; give a file name ending in .json")
         if p.exists() and not _is_json(p):
             raise InputError(f"-o {output}: exists and is not a JSON file; move it or give "
                              "another name")

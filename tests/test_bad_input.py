@@ -31,7 +31,7 @@ CORPUS = sorted((Path(__file__).parent / "bad_scenes").glob("*.toml"))
 
 
 def expected(path: Path) -> str:
-    first = path.read_bytes().split(b"\n", 1)[0].decode()
+    first = path.read_bytes().split(b"\n", 1)[0].decode().removeprefix("\ufeff")
     assert first.startswith("# expect: "), path
     return first[len("# expect: "):].strip()
 

@@ -205,8 +205,8 @@ def _finite_particles(fr, k: int, say) -> tuple:
 
 
 @click.command("extract")
-@click.argument("run_file", type=click.Path(dir_okay=False, path_type=str))
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=str),
+@click.argument("run_file", type=click.Path(path_type=str))
+@click.option("-o", "--output", "out_dir", type=click.Path(path_type=str),
               default=None, help="Output folder [default: RUN_FILE without .h5 + '_meshes'].")
 @click.option("--frames", default=None, metavar="SPEC",
               help="Frames to extract: START:STOP:STEP (stop exclusive), N, or N,M,... "
@@ -274,6 +274,7 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
     _check_max_memory(max_memory)
     with open_run(run_file) as run:
         indices = parse_frames(frames, run.n_frames, run_file)
+        run.check_labels(indices)
         grid = _build_grid(run, spacing, resolution)
         names = list(run.fluid_names)
         nf = len(names)

@@ -503,21 +503,28 @@ def _short_error(exc: BaseException) -> str:
     return text[:80]
 
 
-def _missing_items(f: h5py.File, version: int) -> str | None:
-    """The first attribute or dataset a readable frame file of ``version`` lacks, or None."""
-    for key in ("dimensions", "kernel_radius", "domain_min", "domain_max", "scene_json"):
+#: root attributes every reader of a frame file needs
+ROOT_ATTRS = ("dimensions", "kernel_radius", "domain_min", "domain_max", "scene_json")
+
+
+def _missing_items(f: h5py.File, version: int, attrs: tuple = ROOT_ATTRS,
+                   tables: bool = True) -> str | None:
+    """The first attribute or dataset a readable frame file of ``version`` lacks, or None.
+    ``tables``: also ask for /fluids and /status (the XDMF index needs neither)."""
+    for key in attrs:
         if key not in f.attrs:
             return f"the root attribute {key}"
-    if not isinstance(f.get("fluids"), h5py.Dataset):
-        return "/fluids"
-    names = f["fluids"].dtype.names or ()
-    for col in ("name", "color", "rest_density"):
-        if col not in names:
-            return f"the column {col} of /fluids"
+    if tables:
+        if not isinstance(f.get("fluids"), h5py.Dataset):
+            return "/fluids"
+        names = f["fluids"].dtype.names or ()
+        for col in ("name", "color", "rest_density"):
+            if col not in names:
+                return f"the column {col} of /fluids"
     if not isinstance(f.get("frames"), h5py.Group):
         return "/frames"
     if version >= 2:
-        if not isinstance(f.get("status"), h5py.Dataset):
+        if tables and not isinstance(f.get("status"), h5py.Dataset):
             return "/status"
         for name in ("positions", "labels", "time", "step"):
             if not isinstance(f["frames"].get(name), h5py.Dataset):
@@ -658,6 +665,24 @@ class RunFile:
                              f"{int(fr.labels.max())}, but the /fluids table has {nf} row"
                              f"{'s' if nf != 1 else ''} (a damaged file)")
         return fr
+
+    def check_labels(self, frames: list[int]) -> None:
+        """Raise InputError if a frame of ``frames`` has labels past the /fluids table (reads
+        the labels only: tools that write one file per frame check before writing any)."""
+        nf = len(self.fluid_names)
+        for k in frames:
+            if not 0 <= k < self._n:
+                continue
+            try:
+                lab = (self.file["frames"]["labels"][k] if self.format_version >= 2
+                       else self.file["frames"][self._names[k]]["labels"][()])
+            except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
+                raise InputError(f"{self.path}: frame {k} cannot be read (damaged file: "
+                                 f"{_short_error(exc)})") from None
+            if lab.size and int(lab.max()) >= nf:
+                raise InputError(f"{self.path}: frame {k} has fluid labels up to "
+                                 f"{int(lab.max())}, but the /fluids table has {nf} row"
+                                 f"{'s' if nf != 1 else ''} (a damaged file)")
 
     def _read_frame(self, k: int) -> Frame:
         if self.format_version >= 2:

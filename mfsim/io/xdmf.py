@@ -125,6 +125,12 @@ def _xdmf_text(f: h5py.File, h5_name: str, ref: str) -> str:
     if _decode(f.attrs.get("format", "")) != "mfsim-frames":
         raise InputError(f"{h5_name}: not an mfsim frame file (no format = \"mfsim-frames\" "
                          "attribute)")
+    from mfsim.io.hdf5 import _missing_items
+
+    missing = _missing_items(f, int(f.attrs.get("format_version", 0)), ("dimensions",),
+                             tables=False)
+    if missing:
+        raise InputError(f"{h5_name}: damaged mfsim frame file: {missing} is missing")
     if ":" in ref:
         # XDMF splits "file:/dataset" at the first colon
         raise InputError(f"{h5_name}: XDMF cannot name an HDF5 file whose path contains a "
@@ -223,7 +229,7 @@ def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None, *,
 
 
 @click.command("xdmf")
-@click.argument("run_file", type=click.Path(dir_okay=False, path_type=str))
+@click.argument("run_file", type=click.Path(path_type=str))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=str), default=None,
               help="XDMF file to write [default: RUN_FILE with suffix .xdmf].")
 def xdmf_command(run_file: str, output: str | None) -> None:
