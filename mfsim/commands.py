@@ -101,7 +101,9 @@ def info_command(path: str) -> None:
         for k, name in enumerate(run.fluid_names):
             row = run.fluids[k]
             extra = f", {int(counts[k])} particles" if counts is not None else ""
-            out.append(f"  fluid {k} {name}: rest_density {float(row['rest_density']):g}{extra}")
+            rho = (f"rest_density {float(row['rest_density']):g}"
+                   if "rest_density" in (row.dtype.names or ()) else "(no rest_density)")
+            out.append(f"  fluid {k} {name}: {rho}{extra}")
         if run.has_active:
             sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
             if last is not None:

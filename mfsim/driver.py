@@ -3,9 +3,10 @@
 :func:`run_scene` is what ``mfsim run`` (and ``mfsim resume``) calls and what scripts and
 notebooks can call directly. A run:
 
-1. checks, before computing or writing anything, that the scene fits in memory, that the
-   output can be written (and that the disk holds it), or, when resuming, that the file's
-   stored scene is the scene given;
+1. checks, before computing or writing anything (:func:`preflight`, which ``mfsim validate``
+   runs too), that the scene fits in memory, that the output can be written or, when
+   resuming, that the file's stored scene is the scene given, then takes the output's lock
+   (:mod:`mfsim.io.lock`; held to the end) and checks that the disk holds the frames;
 2. seeds the particles, builds the solver and compiles its kernels;
 3. creates the frame file under a temporary name, writes frame 0 and the checkpoint of step 0,
    and renames it into place (or, resuming, restores the newest valid checkpoint and marks the

@@ -24,8 +24,9 @@ class LineProgress:
         self.desc, self.interval, self.file = desc, interval, file or sys.stderr
         self.postfix = ""
         self._start = time.monotonic()
-        self._last = self._start + delay - interval  # first line after `delay` seconds
-        self._printed = False
+        # the first line after `delay` seconds (or one interval), then one every interval
+        self._next = self._start + (delay if delay > 0 else interval)
+        self._printed: int | None = None  # the count of the last line shown
         self._closed = False
 
     def _line(self) -> str:
@@ -40,13 +41,13 @@ class LineProgress:
 
     def _emit(self) -> None:
         print(self._line(), file=self.file, flush=True)
-        self._printed = True
+        self._printed = self.n
 
     def update(self, n: int = 1) -> None:
         self.n += n
         now = time.monotonic()
-        if now - self._last >= self.interval:
-            self._last = now
+        if now >= self._next:
+            self._next = now + self.interval
             self._emit()
 
     def set_postfix_str(self, s: str, refresh: bool = True) -> None:
@@ -56,8 +57,8 @@ class LineProgress:
         if self._closed:
             return
         self._closed = True
-        if self._printed:  # a last line only where earlier ones were shown
-            self._emit()
+        if self._printed is not None and self._printed != self.n:
+            self._emit()  # a last line only where earlier ones were shown
 
     def __enter__(self) -> "LineProgress":
         return self

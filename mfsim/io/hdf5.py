@@ -518,7 +518,7 @@ def _missing_items(f: h5py.File, version: int, attrs: tuple = ROOT_ATTRS,
         if not isinstance(f.get("fluids"), h5py.Dataset):
             return "/fluids"
         names = f["fluids"].dtype.names or ()
-        for col in ("name", "color", "rest_density"):
+        for col in ("name", "color"):
             if col not in names:
                 return f"the column {col} of /fluids"
     if not isinstance(f.get("frames"), h5py.Group):
