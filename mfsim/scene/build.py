@@ -99,8 +99,11 @@ _PALETTE = [
 ]
 
 
-def build_arrays(scene: Scene) -> SceneArrays:
-    """Seed the blocks and gather every parameter the solver needs into arrays."""
+def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
+    """Seed the blocks and gather every parameter the solver needs into arrays.
+
+    ``progress``: report seeding progress on stderr when it takes more than a second.
+    """
     sim, ddr = scene.simulation, scene.ddr
     d = sim.dimensions
     names = [f.name for f in scene.fluids]
@@ -125,7 +128,7 @@ def build_arrays(scene: Scene) -> SceneArrays:
          for i, f in enumerate(scene.fluids)],
         dtype=np.float64,
     )
-    pos, vel, lab, spc = seed_blocks_with_spacing(scene)
+    pos, vel, lab, spc = seed_blocks_with_spacing(scene, progress=progress)
     dens = np.array([f.density if f.density is not None else f.rest_density
                      for f in scene.fluids], dtype=np.float64)
     mass = None
