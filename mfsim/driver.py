@@ -361,7 +361,8 @@ def run_scene(
     ``output`` overrides ``[output] path``. ``resume``: continue the output file from its
     newest checkpoint (a new run if the file does not exist; refused if its scene differs).
     ``log`` receives one-line status messages. ``after_step(step)`` is called after each step
-    is stored (for tests and monitoring). ``verbose`` times every pass and logs the split at
+    is stored (for tests and monitoring); a signal number it returns stops the run as that
+    signal would (checkpoint, status, :class:`RunInterrupted`): how Dask workers stop. ``verbose`` times every pass and logs the split at
     the end. Raises :class:`InputError` before writing anything if
     the input or output is bad, :class:`BlowUpError` (after marking the file's status) if a
     numerical guard trips, :class:`RunInterrupted` after SIGINT or SIGTERM.
@@ -537,7 +538,9 @@ def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every
                 _add_seconds(solver, "output", time.perf_counter() - t_out)
             bar.update(1)
             if after_step is not None:
-                after_step(s)
+                asked = after_step(s)  # a signal number: stop as that signal does
+                if asked and stop.signum is None:
+                    stop.signum = int(asked)
             if stop.signum is not None:
                 checkpoint(s)
                 name = signal.Signals(stop.signum).name

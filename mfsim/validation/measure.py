@@ -161,3 +161,38 @@ def growth_rate(t: np.ndarray, amp: np.ndarray, lo: float, hi: float) -> tuple[f
         return float("nan"), int(len(tt))
     slope = np.polyfit(tt, np.log(aa), 1)[0]
     return float(slope), int(len(tt))
+
+
+def bulk_density_deviation(x: np.ndarray, labels: np.ndarray, rest_density: np.ndarray,
+                           h: float, lo: np.ndarray, hi: np.ndarray, up: int = 1) -> float:
+    """Mean |rho_i / rho0_i - 1| over bulk particles, rho_i the kernel sum of Sakamoto eq. (1)
+    over the other particles within h: sum (1 - r / h)^2 (density units of ``rest_density``).
+
+    x (n, d) positions, labels (n,) fluid index, rest_density (F,), lo / hi (d,) the domain.
+    Bulk: every neighbour of the particle's own fluid (so eq. (1)'s same-fluid sum is the whole
+    sum), more than h from every wall and more than 1.5 h below the highest particle along
+    axis ``up``. nan when no particle qualifies.
+    """
+    from mfsim.solvers.neighbours import build_verlet_lists, grid_for
+
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    n = x.shape[0]
+    if n == 0:
+        return float("nan")
+    glo, cell, dims = grid_for(x, float(h))
+    offsets, indices, _ = build_verlet_lists(x, float(h), glo, cell, dims)
+    rows = np.repeat(np.arange(n), np.diff(offsets))
+    cols = indices.astype(np.int64)
+    r = np.linalg.norm(x[cols] - x[rows], axis=1)
+    keep = r < h
+    rows, cols, r = rows[keep], cols[keep], r[keep]
+    mixed = np.zeros(n, dtype=bool)
+    np.logical_or.at(mixed, rows, labels[rows] != labels[cols])
+    wall = np.min(np.minimum(x - np.asarray(lo), np.asarray(hi) - x), axis=1)
+    bulk = (~mixed) & (wall > h) & (x[:, up] < x[:, up].max() - 1.5 * h)
+    if not bulk.any():
+        return float("nan")
+    rho = np.zeros(n)
+    np.add.at(rho, rows, (1.0 - r / h) ** 2)
+    rho0 = np.asarray(rest_density, dtype=np.float64)[labels]
+    return float(np.mean(np.abs(rho[bulk] / rho0[bulk] - 1.0)))
