@@ -123,8 +123,14 @@ def _write_pair(out_dir: Path, stem: str, fmts, ifaces, pair, names,
 @click.option("--max-memory", type=float, default=None, metavar="GB",
               help="Memory the extraction may use [default: 90% of what is available].")
 @click.option("-q", "--quiet", is_flag=True, help="No per-frame summary lines.")
+@click.option("--workers", type=int, default=None, metavar="N",
+              help="Extract frames in parallel on a local Dask cluster of N worker processes "
+                   "(same meshes; needs mfsim[dask]).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Extract frames in parallel on a running Dask scheduler's workers (files on "
+                   "storage they all see).")
 def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, vertices, relax,
-            smooth, check, quality, max_memory, quiet):
+            smooth, check, quality, max_memory, quiet, workers=None, scheduler=None):
     """Extract the interface meshes between all fluids and empty space from RUN_FILE.
 
     One mesh per interface pair and frame, e.g. 0040_water-oil.obj, 0040_water-air.vtu, all
@@ -141,6 +147,15 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
     from mfsim.io.hdf5 import open_run
 
     fmts = _parse_formats(formats)
+    parallel = workers is not None or scheduler is not None
+    if parallel:  # Dask present, sizes sane: before anything is read or written
+        from mfsim.sweep.cluster import local_shape, machine_cores, require_dask
+
+        require_dask()
+        if scheduler is not None and workers is not None:
+            raise InputError("--scheduler and --workers: give one of them")
+        if workers is not None:
+            local_shape(machine_cores(), None, workers, None)
     if threshold.strip().lower() == "auto":
         thr = None
     else:
@@ -156,7 +171,7 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
         names = list(run.fluid_names)
         nf = len(names)
         n_particles = max(int(run.frame(indices[0]).labels.shape[0]), 1)
-        need = estimate_memory(grid, nf, n_particles)
+        need = estimate_memory(grid, nf, n_particles) * (workers or 1)  # a frame per worker
         limit = max_memory * 2**30 if max_memory is not None else 0.9 * available_memory()
         if need > limit:
             raise InputError(
@@ -180,6 +195,14 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
             click.echo(f"{run_file}: {len(indices)} frame(s), grid "
                        f"{'x'.join(str(c) for c in grid.cells)} cells of "
                        f"{'x'.join(f'{s:.4g}' for s in grid.spacing)}, -> {out}/", err=True)
+        if parallel:
+            from mfsim.sweep.extract import extract_parallel
+
+            extract_parallel(run_file, out, indices, grid, thr, fmts=fmts,
+                             midpoint=(vertices == "midpoint"), relax=relax, smooth=smooth,
+                             check=check, quality=quality, scheduler=scheduler, workers=workers,
+                             echo=None if quiet else (lambda msg: click.echo(msg, err=True)))
+            return
         total_tris = 0
         for k in indices:
             fr = run.frame(k)
