@@ -9,6 +9,7 @@ writes them as markdown and JSON:
     python scripts/validate.py --markdown docs/validation.md --json docs/validation.json
     python scripts/validate.py --large               # every case at 1.5x the lengths
     python scripts/validate.py --only dam_break      # one case (names: see CASES)
+    python scripts/validate.py --workers 2           # each run one task on a local Dask cluster
 
 Cases: 1 hydrostatic stratification (two and three fluids), 2 square -> circle (2D) and cube ->
 sphere (3D), 3 dam break against Martin and Moyce (1952), 4 Rayleigh-Taylor early growth,
@@ -31,52 +32,76 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from mfsim.errors import InputError  # noqa: E402
 from mfsim.validation import cases as C  # noqa: E402
 
 BEGIN, END = "<!-- validate.py results -->", "<!-- /validate.py results -->"
 CASES = ["hydrostatic", "droplet", "dam_break", "rayleigh_taylor", "bubble"]
 
 
-def run_cases(size: float, only: list[str] | None) -> tuple[list, list]:
-    results, conv = [], []
+def case_calls(size: float, only: list[str] | None) -> list[tuple[str, object, tuple, dict]]:
+    """Every run of the selected cases as (role, function, args, kwargs), in table order; role
+    "result" is a row of the results table, "dam_conv" one of the dam break's convergence."""
+    calls = []
     want = set(only or CASES)
     if "hydrostatic" in want:
-        results.append(C.hydrostatic("hydrostatic_two", size=size))
-        results.append(C.hydrostatic("hydrostatic_three", size=size))
+        calls.append(("result", C.hydrostatic, ("hydrostatic_two",), {"size": size}))
+        calls.append(("result", C.hydrostatic, ("hydrostatic_three",), {"size": size}))
     if "droplet" in want:
-        results.append(C.droplet("droplet_2d", size=size))
-        results.append(C.droplet("droplet_3d", size=size))
+        calls.append(("result", C.droplet, ("droplet_2d",), {"size": size}))
+        calls.append(("result", C.droplet, ("droplet_3d",), {"size": size}))
     if "dam_break" in want:
-        results.append(C.dam_break(size=size))
-        conv += dam_break_convergence(size)
+        calls.append(("result", C.dam_break, (), {"size": size}))
+        # RMS of Z - Z_exp at a / h = 5, 10, 20 (dt 0.2) and dt = 0.4, 0.2, 0.1 (a / h = 10)
+        for s in (0.5 * size, size, 2.0 * size):
+            calls.append(("dam_conv:a / h", C.dam_break, (), {"size": s}))
+        for dt in (0.4, 0.2, 0.1):
+            calls.append((f"dam_conv:dt:{dt!r}", C.dam_break, (), {"size": size, "dt": dt}))
     if "rayleigh_taylor" in want:
-        results.append(C.rayleigh_taylor(size=size))
+        calls.append(("result", C.rayleigh_taylor, (), {"size": size}))
     if "bubble" in want:
-        b = C.bubble_convergence(sizes=tuple(size * s for s in (2 / 3, 1.0, 4 / 3)),
-                                 dt_size=size * 2 / 3)
-        results.append(b)
-        for series, key, label in (("by_size", "R", "R / h"), ("by_dt", "dt", "dt")):
-            runs = b.extra[series]
-            ref = runs[-1]["Fr"]
-            for r in runs:
-                conv.append({"case": "5 bubble rise", "varied": label, "value": r[key],
-                             "particles": r["n"], "dt": r["dt"], "measured": r["Fr"],
-                             "quantity": "Fr = U / sqrt(g R)",
-                             "error": abs(r["Fr"] - ref) / abs(ref) if ref else float("nan"),
-                             "error_vs": "finest run (relative)"})
+        calls.append(("bubble", C.bubble_convergence, (),
+                      {"sizes": tuple(size * s for s in (2 / 3, 1.0, 4 / 3)),
+                       "dt_size": size * 2 / 3}))
+    return calls
+
+
+def run_cases(size: float, only: list[str] | None, workers: int | None = None,
+              scheduler: str | None = None) -> tuple[list, list]:
+    """Run the cases in this process, or, given workers or a scheduler, each run as one task
+    on a Dask cluster (mfsim.sweep.DaskPool, the pool `mfsim sweep` uses)."""
+    calls = case_calls(size, only)
+    if workers is None and scheduler is None:
+        outs = [fn(*a, **kw) for _, fn, a, kw in calls]
+    else:
+        from mfsim.sweep import DaskPool
+
+        with DaskPool(scheduler=scheduler, workers=workers, tasks=len(calls),
+                      log=lambda m: print(m, file=sys.stderr)) as pool:
+            outs = pool.run_calls([(fn, a, kw) for _, fn, a, kw in calls], progress=True,
+                                  desc="validation runs")
+    results, conv = [], []
+    for (role, _, _, _), r in zip(calls, outs):
+        if role == "result":
+            results.append(r)
+        elif role.startswith("dam_conv:"):
+            parts = role.split(":")
+            if parts[1] == "dt":
+                conv.append(_conv_row(r, "dt", float(parts[2])))
+            else:
+                conv.append(_conv_row(r, "a / h", r.extra.get("a", float("nan"))))
+        else:  # the bubble's convergence runs: a result row, and convergence rows
+            results.append(r)
+            for series, key, label in (("by_size", "R", "R / h"), ("by_dt", "dt", "dt")):
+                runs = r.extra[series]
+                ref = runs[-1]["Fr"]
+                for b in runs:
+                    conv.append({"case": "5 bubble rise", "varied": label, "value": b[key],
+                                 "particles": b["n"], "dt": b["dt"], "measured": b["Fr"],
+                                 "quantity": "Fr = U / sqrt(g R)",
+                                 "error": abs(b["Fr"] - ref) / abs(ref) if ref else float("nan"),
+                                 "error_vs": "finest run (relative)"})
     return results, conv
-
-
-def dam_break_convergence(size: float) -> list[dict]:
-    """RMS of Z - Z_exp at a / h = 5, 10, 20 (dt 0.2) and dt = 0.4, 0.2, 0.1 (a / h = 10)."""
-    out = []
-    for s in (0.5 * size, size, 2.0 * size):
-        r = C.dam_break(size=s)
-        out.append(_conv_row(r, "a / h", r.extra.get("a", float("nan"))))
-    for dt in (0.4, 0.2, 0.1):
-        r = C.dam_break(size=size, dt=dt)
-        out.append(_conv_row(r, "dt", dt))
-    return out
 
 
 def _conv_row(r, label, value) -> dict:
@@ -162,13 +187,22 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="write every number as JSON here")
     ap.add_argument("--render", type=Path, metavar="JSON",
                     help="run nothing: rewrite --markdown's tables from a JSON this script wrote")
+    ap.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="run the cases as tasks on a local Dask cluster of N worker processes "
+                    "(needs mfsim[dask]; see docs/sweeps.md)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run the cases as tasks on a running Dask scheduler's workers")
     args = ap.parse_args(argv)
     if args.render:
         return render(args)
     if args.size is None:
         args.size = 1.5 if args.large else 1.0
     t0 = time.perf_counter()
-    results, conv = run_cases(args.size, args.only)
+    try:
+        results, conv = run_cases(args.size, args.only, args.workers, args.scheduler)
+    except InputError as exc:  # no Dask, a bad cluster size or address
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     seconds = time.perf_counter() - t0
     tl, cl = table_lines(results), conv_lines(conv)
     print("\n".join(tl))
