@@ -29,13 +29,15 @@ IR and a scalar cut, for AVX2) and ``"0"`` (plain numba). :func:`vector_path` pi
 process, the first time a kernel is compiled or loaded from the cache:
 
 - the environment variable ``MFSIM_SIMD``: ``0`` for the plain code, ``4`` or ``8`` for that
-  path on any CPU, unset (or ``auto``) to choose by the CPU numba compiles for (its host, or
-  ``NUMBA_CPU_NAME`` / ``NUMBA_CPU_FEATURES``): ``8`` with AVX-512 (``avx512f``), ``4`` with
-  AVX2, else ``0``;
+  path on any CPU, unset (or ``1``, ``auto``) to choose by the CPU features numba compiles
+  for (:func:`target_features`): ``8`` with AVX-512 (``avx512f``), ``4`` with AVX2, else
+  ``0``;
 - a vector path is then probed (:func:`mfsim.solvers.simd.probe`: its helpers compiled and run
-  on a small case against the plain ones); if they fail to compile (the IR spells intrinsics
-  as one LLVM version names them) or disagree, a warning says so once and the plain path runs.
-  A crash inside LLVM cannot be caught: ``MFSIM_SIMD=0`` never builds the IR at all.
+  on a small case against the plain ones; the first time, while numba's cache holds no build
+  of the probe, in a child process, since an LLVM that does not know an intrinsic crashes
+  rather than raising: the IR spells them as one LLVM version names them). If they fail to
+  compile or run, or disagree, a warning says so once and the plain path runs.
+  ``MFSIM_SIMD=0`` never builds the IR at all.
 
 The kernels that call the helpers are compiled for the chosen path, and numba's cache keys
 only on a kernel's own source file, bytecode and target CPU: so every kernel made by
@@ -58,19 +60,14 @@ PATHS = ("8", "4", "0")
 _path: str | None = None
 
 
-def _target_features() -> str:
-    """The CPU features numba compiles for, as LLVM spells them (``+avx2,-avx512f,...``): its
-    ``NUMBA_CPU_FEATURES``, else the host's unless ``NUMBA_CPU_NAME`` names another CPU (whose
-    features are not known here: "")."""
+def target_features() -> str:
+    """The CPU features numba compiles for, as LLVM spells them (``+avx2,-avx512f,...``), as
+    numba works them out: ``NUMBA_CPU_FEATURES`` if set (``NUMBA_CPU_NAME=generic``: none),
+    else the host's (less AVX with ``NUMBA_ENABLE_AVX=0``)."""
     from numba.core import config
+    from numba.core.codegen import get_host_cpu_features
 
-    if config.CPU_FEATURES:
-        return config.CPU_FEATURES
-    if config.CPU_NAME and config.CPU_NAME != "host":
-        return ""
-    import llvmlite.binding as ll
-
-    return ll.get_host_cpu_features().flatten()
+    return config.CPU_FEATURES if config.CPU_FEATURES is not None else get_host_cpu_features()
 
 
 def auto_path(features: str) -> str:
@@ -91,13 +88,13 @@ def vector_path() -> str:
     if _path is None:
         want = os.environ.get("MFSIM_SIMD", "").strip().lower()
         if want in ("", "auto", "1"):
-            path = auto_path(_target_features())
+            path = auto_path(target_features())
         elif want in PATHS:
             path = want
         else:
             warnings.warn(f"MFSIM_SIMD={want!r} is not one of 0, 4, 8, auto: choosing by the CPU",
                           RuntimeWarning, stacklevel=2)
-            path = auto_path(_target_features())
+            path = auto_path(target_features())
         if path != "0":
             from mfsim.solvers.simd import probe
 

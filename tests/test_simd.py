@@ -194,7 +194,7 @@ def test_bad_mfsim_simd_value_warns_and_chooses_by_cpu(monkeypatch):
     monkeypatch.setenv("MFSIM_SIMD", "avx9")
     monkeypatch.setattr(simd, "probe", lambda path: None)
     with pytest.warns(RuntimeWarning, match="MFSIM_SIMD='avx9' is not one of"):
-        assert jit.vector_path() == jit.auto_path(jit._target_features())
+        assert jit.vector_path() == jit.auto_path(jit.target_features())
 
 
 # ------------------------------------------------------------------- whole runs, every path
@@ -239,7 +239,7 @@ def test_every_path_gives_the_same_frames_each_cached_under_its_own_key(tmp_path
     (tmp_path / "scenes.json").write_text(json.dumps(scenes))
     (tmp_path / "worker.py").write_text(_WORKER)
     cache = tmp_path / "numba-cache"
-    auto = jit.auto_path(jit._target_features())
+    auto = jit.auto_path(jit.target_features())
     # the vector path the CPU does not choose runs the 3D scenes only (2D calls no helper)
     runs = [("auto", None)] + [(p, p) for p in ("0", "8", "4") if p != auto] + [("again", "0")]
     (tmp_path / "scenes3d.json").write_text(json.dumps(
