@@ -63,7 +63,7 @@ _path: str | None = None
 def target_features() -> str:
     """The CPU features numba compiles for, as LLVM spells them (``+avx2,-avx512f,...``), as
     numba works them out: ``NUMBA_CPU_FEATURES`` if set (``NUMBA_CPU_NAME=generic``: none),
-    else the host's (less AVX with ``NUMBA_ENABLE_AVX=0``)."""
+    else those of the CPU it runs on (less AVX with ``NUMBA_ENABLE_AVX=0``)."""
     from numba.core import config
     from numba.core.codegen import get_host_cpu_features
 
