@@ -109,11 +109,28 @@ def slab_sort(positions, origin0, spacing0, n_slabs):
 
 
 @kernel(parallel=True)
-def density_3d(positions, labels, order, start, origin, spacing, h, n_threads, out):
+def footprints(positions, origin, spacing, h, shape, out):
+    """Per particle, the vertex index ranges its kernel support can reach on axes 1..d-1.
+
+    positions (n, d); shape (d,) vertex counts; out (n, 2 (d - 1)) int32 filled with the
+    first and last index on each of those axes, clamped to the grid (empty if first > last).
+    Computed once here instead of in every slab the particle reaches.
+    """
+    d = positions.shape[1]
+    for p in numba.prange(positions.shape[0]):
+        for a in range(1, d):
+            x = positions[p, a]
+            out[p, 2 * a - 2] = max(int(np.ceil((x - h - origin[a]) / spacing[a])), 0)
+            out[p, 2 * a - 1] = min(int(np.floor((x + h - origin[a]) / spacing[a])),
+                                    shape[a] - 1)
+
+
+@kernel(parallel=True)
+def density_3d(positions, labels, order, start, foot, origin, spacing, h, n_threads, out):
     """Sakamoto eq. (9) on a 3D grid, parallel over x-slabs.
 
     positions (n, 3) float; labels (n,) int 0-based fluid index; order/start from slab_sort;
-    origin, spacing (3,); h kernel radius; n_threads the number of threads slabs are dealt to;
+    foot (n, 4) from ``footprints``; origin, spacing (3,); h kernel radius; n_threads the number of threads slabs are dealt to;
     out (nx, ny, nz, n_fluids) float32 (vertex-major, so the meshing reads all fluids of a
     vertex from one cache line), overwritten with D_L.
     """
@@ -145,10 +162,10 @@ def density_3d(positions, labels, order, start, origin, spacing, h, n_threads, o
                 continue
             py = positions[pj, 1]
             pz = positions[pj, 2]
-            j0 = max(int(np.ceil((py - h - origin[1]) / spacing[1])), 0)
-            j1 = min(int(np.floor((py + h - origin[1]) / spacing[1])), ny - 1)
-            k0 = max(int(np.ceil((pz - h - origin[2]) / spacing[2])), 0)
-            k1 = min(int(np.floor((pz + h - origin[2]) / spacing[2])), nz - 1)
+            j0 = foot[pj, 0]
+            j1 = foot[pj, 1]
+            k0 = foot[pj, 2]
+            k1 = foot[pj, 3]
             for j in range(j0, j1 + 1):
                 dy = origin[1] + spacing[1] * j - py
                 rxy2 = rx2 + dy * dy
@@ -167,7 +184,7 @@ def density_3d(positions, labels, order, start, origin, spacing, h, n_threads, o
 
 
 @kernel(parallel=True)
-def density_2d(positions, labels, order, start, origin, spacing, h, n_threads, out):
+def density_2d(positions, labels, order, start, foot, origin, spacing, h, n_threads, out):
     """Sakamoto eq. (9) on a 2D grid, parallel over x-columns; out (nx, ny, n_fluids) float32."""
     nx, ny, nf = out.shape
     reach = int(np.ceil(h / spacing[0]))
@@ -195,8 +212,8 @@ def density_2d(positions, labels, order, start, origin, spacing, h, n_threads, o
             if f < 0 or f >= nf:
                 continue
             py = positions[pj, 1]
-            j0 = max(int(np.ceil((py - h - origin[1]) / spacing[1])), 0)
-            j1 = min(int(np.floor((py + h - origin[1]) / spacing[1])), ny - 1)
+            j0 = foot[pj, 0]
+            j1 = foot[pj, 1]
             for j in range(j0, j1 + 1):
                 dy = origin[1] + spacing[1] * j - py
                 r2 = rx2 + dy * dy
@@ -221,8 +238,11 @@ def sample_density(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: 
     spacing = np.asarray(grid.spacing, np.float64)
     out = np.empty((*grid.shape, n_fluids), np.float32)
     order, start = slab_sort(pos, origin[0], spacing[0], grid.shape[0])
+    foot = np.empty((pos.shape[0], 2 * (grid.dimensions - 1)), np.int32)
+    footprints(pos, origin, spacing, float(h), np.asarray(grid.shape, np.int64), foot)
     kernel = density_3d if grid.dimensions == 3 else density_2d
-    kernel(pos, lab, order, start, origin, spacing, float(h), numba.get_num_threads(), out)
+    kernel(pos, lab, order, start, foot, origin, spacing, float(h), numba.get_num_threads(),
+           out)
     return out
 
 
