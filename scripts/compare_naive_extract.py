@@ -323,6 +323,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="timing: best of this many")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    numba.set_num_threads(1)  # the meshing runs in parallel: time every method on one thread
     try:
         import scipy  # noqa: F401
     except ImportError:

@@ -215,13 +215,13 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
 def _cell_rows(n, cells, ring, nch, proto):
     """Compressed rows over the entries (t, c) of cells (C, k), built in parallel.
 
-    ring=True: entry i = c * C + t (column-major) keys point cells[t, c] and holds the next
-    corner cells[t, (c + 1) % k] (the directed edges of the cells); ring=False: entry
-    i = 3 t + c (row-major) keys cells[t, c] and holds the cell t. Returns (start (n + 1,),
-    val): the row of point v is val[start[v]:start[v + 1]], its entries in increasing i,
-    exactly as a serial counting sort in entry order gives them. The entries are cut into
-    nch chunks counted and placed in parallel (an (nch, n) table of per-chunk counts);
-    val has proto's integer type.
+    ring=1: entry i = c * C + t (column-major) keys point cells[t, c] and holds the next
+    corner cells[t, (c + 1) % k] (the directed edges of the cells); ring=2: the same rows
+    holding the entry index i itself; ring=0: entry i = k t + c (row-major) keys cells[t, c]
+    and holds the cell t. Returns (start (n + 1,), val): the row of point v is
+    val[start[v]:start[v + 1]], its entries in increasing i, exactly as a serial counting
+    sort in entry order gives them. The entries are cut into nch chunks counted and placed
+    in parallel (an (nch, n) table of per-chunk counts); val has proto's integer type.
     """
     n_cells = cells.shape[0]
     k = cells.shape[1]
@@ -256,7 +256,7 @@ def _cell_rows(n, cells, ring, nch, proto):
                 t = i % n_cells
                 c = i // n_cells
                 v = cells[t, c]
-                x = cells[t, (c + 1) % k]
+                x = cells[t, (c + 1) % k] if ring == 1 else i
             else:
                 t = i // k
                 v = cells[t, i % k]
@@ -266,10 +266,32 @@ def _cell_rows(n, cells, ring, nch, proto):
     return start, val
 
 
-def _rows(n: int, cells: np.ndarray, ring: bool):
+def _rows(n: int, cells: np.ndarray, ring: int):
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     proto = np.zeros(0, np.int32 if max(n, cells.size) < 2**31 else np.int64)
     return _cell_rows(n, cells, ring, 4 * numba.get_num_threads(), proto)
+
+
+@kernel(parallel=True)
+def _split_ring_rows(tris, start, entry, nbr, tri_of):
+    """Ring neighbours and triangles of every point from one set of ring rows.
+
+    start, entry: ``_cell_rows(ring=2)`` of tris (T, 3) (entry i = c T + t). Fills nbr with
+    the neighbours (the rows of ring=1) and tri_of with each row's triangles sorted by
+    triangle (the rows of ring=0): the same entries, so one counting sort serves both.
+    """
+    n_cells = tris.shape[0]
+    for v in numba.prange(start.shape[0] - 1):
+        a = start[v]
+        for i in range(a, start[v + 1]):
+            e = entry[i]
+            t = e % n_cells
+            nbr[i] = tris[t, (e // n_cells + 1) % 3]
+            j = i  # insertion sort of the row's triangles (rows are short)
+            while j > a and tri_of[j - 1] > t:
+                tri_of[j] = tri_of[j - 1]
+                j -= 1
+            tri_of[j] = t
 
 
 @kernel(parallel=True)
@@ -377,7 +399,7 @@ def _smooth_step_2d(pts, kind, nstart, nbr, lam, along, out):
 
 
 def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
-    """Constrained smoothing of all interfaces at once, in place (issue 3 item 6).
+    """Constrained smoothing of all interfaces at once, in place.
 
     mode "taubin": Taubin's lambda|mu umbrella smoothing (lambda 0.5, mu -0.53), which smooths
     without shrinking; mode "relax": tangential umbrella relaxation (lambda 0.5) that evens out
@@ -393,7 +415,7 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
     steps = [0.5] if mode == "relax" else [0.5, -0.53]
     n = ifaces.points.shape[0]
     if ifaces.dimensions == 2:
-        nstart, nbr = _rows(n, ifaces.cells, ring=True)
+        nstart, nbr = _rows(n, ifaces.cells, ring=1)
         pts = np.ascontiguousarray(ifaces.points)
         out = np.empty_like(pts)
         for _ in range(int(iterations)):
@@ -404,12 +426,17 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
         return
     tris = np.ascontiguousarray(ifaces.cells, dtype=np.int64)
     # edge points lie on one closed, oriented interface: each neighbour appears once as u -> v
-    nstart, nbr = _rows(n, tris, ring=True)
-    if mode == "relax":
-        tstart, tri_of = _rows(n, tris, ring=False)
+    if mode == "relax":  # the ring rows and the triangles of each point, one sort for both
+        nstart, entry = _rows(n, tris, ring=2)
+        nbr = np.empty_like(entry)
+        tri_of = np.empty_like(entry)
+        _split_ring_rows(tris, nstart, entry, nbr, tri_of)
+        del entry
+        tstart = nstart
     else:
+        nstart, nbr = _rows(n, tris, ring=1)
         tstart, tri_of = np.zeros(n + 1, np.int64), np.zeros(0, nbr.dtype)
-    jstart, jnbr = _rows(n, ifaces.junctions, ring=True)
+    jstart, jnbr = _rows(n, ifaces.junctions, ring=1)
     kind = ifaces.point_kind
     pts = np.ascontiguousarray(ifaces.points)
     out = np.empty_like(pts)
