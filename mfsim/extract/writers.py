@@ -4,11 +4,12 @@ Coordinates are written as float32 in every format, and the OBJ text holds each 
 enough digits (9 significant) to read back bit-for-bit, so a junction vertex shared by two
 interfaces has identical coordinates in both files, in any format.
 
-OBJ text is produced by a numba kernel into one byte buffer (``np.savetxt`` takes ~12 s for
-4.6M triangles). Each file carries its pair's labels: OBJ in an ``o`` name and a
-``# mfsim-interface`` comment line, VTK/VTU as cell data ``label_a`` and ``label_b`` (extraction
-labels: 0 empty space, k + 1 fluid k of the run file) and point data ``kind`` (2 on one
-interface, 3 on a junction curve, 4 where four labels meet).
+OBJ text is produced by a numba kernel, in chunks formatted in parallel into one byte buffer;
+VTU arrays go to the file as they lie in memory (raw appended data). Each file carries its
+pair's labels: OBJ in an ``o`` name and a ``# mfsim-interface`` comment line, VTK/VTU as cell
+data ``label_a`` and ``label_b`` (extraction labels: 0 empty space, k + 1 fluid k of the run
+file) and point data ``kind`` (2 on one interface, 3 on a junction curve, 4 where four labels
+meet).
 
 OBJ files name a material library beside them (``mtllib materials.mtl``, written once per
 output folder by :func:`write_mtl`: one material per fluid, ``Kd`` = the fluid's colour from
