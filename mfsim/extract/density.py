@@ -130,9 +130,9 @@ def density_3d(positions, labels, order, start, foot, origin, spacing, h, n_thre
     """Sakamoto eq. (9) on a 3D grid, parallel over x-slabs.
 
     positions (n, 3) float; labels (n,) int 0-based fluid index; order/start from slab_sort;
-    foot (n, 4) from ``footprints``; origin, spacing (3,); h kernel radius; n_threads the number of threads slabs are dealt to;
-    out (nx, ny, nz, n_fluids) float32 (vertex-major, so the meshing reads all fluids of a
-    vertex from one cache line), overwritten with D_L.
+    foot (n, 4) from ``footprints``; origin, spacing (3,); h kernel radius; n_threads the
+    number of threads slabs are dealt to; out (nx, ny, nz, n_fluids) float32 (vertex-major,
+    so the meshing reads all fluids of a vertex from one cache line), overwritten with D_L.
     """
     nx, ny, nz, nf = out.shape
     reach = int(np.ceil(h / spacing[0]))

@@ -131,9 +131,9 @@ def _obj_chunks(points, cells, tag, nch):
     """'v x y z' lines, then one 'f'/'l' line per cell (1-based), as bytes in chunks.
 
     points (P, 3) float32; cells (C, k) int; tag 102 ('f') or 108 ('l'). The lines are cut
-    into nch >= 1 chunks of vertices and nch of cells, formatted in parallel, each into its own stretch of one buffer (sized by the
-    per-line bounds); returns (buf uint8, start (n,), stop (n,)): the text is the
-    concatenation of buf[start[i]:stop[i]].
+    into nch >= 1 chunks of vertices and nch of cells, formatted in parallel, each into its
+    own stretch of one buffer (sized by the per-line bounds); returns (buf uint8, start (2 nch,),
+    stop (2 nch,)): the text is the concatenation of buf[start[i]:stop[i]].
     """
     n = points.shape[0]
     c = cells.shape[0]
