@@ -4,11 +4,12 @@ Coordinates are written as float32 in every format, and the OBJ text holds each 
 enough digits (9 significant) to read back bit-for-bit, so a junction vertex shared by two
 interfaces has identical coordinates in both files, in any format.
 
-OBJ text is produced by a numba kernel into one byte buffer (``np.savetxt`` takes ~12 s for
-4.6M triangles). Each file carries its pair's labels: OBJ in an ``o`` name and a
-``# mfsim-interface`` comment line, VTK/VTU as cell data ``label_a`` and ``label_b`` (extraction
-labels: 0 empty space, k + 1 fluid k of the run file) and point data ``kind`` (2 on one
-interface, 3 on a junction curve, 4 where four labels meet).
+OBJ text is produced by a numba kernel, in chunks formatted in parallel into one byte buffer;
+VTU arrays go to the file as they lie in memory (raw appended data). Each file carries its
+pair's labels: OBJ in an ``o`` name and a ``# mfsim-interface`` comment line, VTK/VTU as cell
+data ``label_a`` and ``label_b`` (extraction labels: 0 empty space, k + 1 fluid k of the run
+file) and point data ``kind`` (2 on one interface, 3 on a junction curve, 4 where four labels
+meet).
 
 OBJ files name a material library beside them (``mtllib materials.mtl``, written once per
 output folder by :func:`write_mtl`: one material per fluid, ``Kd`` = the fluid's colour from
@@ -133,9 +134,9 @@ def _obj_chunks(points, cells, tag, nch):
     """'v x y z' lines, then one 'f'/'l' line per cell (1-based), as bytes in chunks.
 
     points (P, 3) float32; cells (C, k) int; tag 102 ('f') or 108 ('l'). The lines are cut
-    into nch >= 1 chunks of vertices and nch of cells, formatted in parallel, each into its own stretch of one buffer (sized by the
-    per-line bounds); returns (buf uint8, start (n,), stop (n,)): the text is the
-    concatenation of buf[start[i]:stop[i]].
+    into nch >= 1 chunks of vertices and nch of cells, formatted in parallel, each into its
+    own stretch of one buffer (sized by the per-line bounds); returns (buf uint8, start (2 nch,),
+    stop (2 nch,)): the text is the concatenation of buf[start[i]:stop[i]].
     """
     n = points.shape[0]
     c = cells.shape[0]
