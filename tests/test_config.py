@@ -224,8 +224,8 @@ def _toml(d: dict) -> str:
 
 
 def test_readme_reference_scene_is_valid():
-    """The README's commented reference scene (every key) validates as written."""
-    readme = Path(__file__).resolve().parents[1] / "README.md"
+    """The scene reference's commented scene (every key) validates as written."""
+    readme = Path(__file__).resolve().parents[1] / "docs" / "scene.md"
     text = readme.read_text()
     start = text.index("```toml\n# reference scene")
     body = text[start + len("```toml\n"):text.index("```", start + 7)]

@@ -30,7 +30,7 @@ def _one_line(err: dict[str, Any]) -> str:
     path = _key_path(tuple(err.get("loc", ())))
     kind = err.get("type", "")
     if kind == "extra_forbidden":
-        return f"{path}: unknown key (check its spelling against the README's scene reference)"
+        return f"{path}: unknown key (check its spelling against docs/scene.md)"
     if kind == "missing":
         return f"{path}: required key is missing"
     if "input" in err and kind not in ("model_type",) and not isinstance(err["input"], dict):

@@ -56,7 +56,7 @@ class Simulation(_Strict):
         "once a particle has moved more than half of it (in the parallel order, before the "
         "impulse passes, a few such particles are patched instead). In the sequential order "
         "only speed depends on it; in the parallel order it also sets the grid cells, so the "
-        "particle order (0.05 and 0.1 were fastest of 0.05-0.25 on scripts/bench_run.py).",
+        "particle order (scripts/bench_run.py --skins compares values).",
     )
     order: Literal["parallel", "sequential"] = Field(
         "parallel",
@@ -85,8 +85,10 @@ class Simulation(_Strict):
 class InterfacePair(_Strict):
     """``[[ddr.interface_pairs]]``: k_interface for one pair of fluids (Sakamoto eq. (5))."""
 
-    fluids: Annotated[list[str], Field(min_length=2, max_length=2)]
-    strength: NonNegFloat
+    fluids: Annotated[list[str], Field(min_length=2, max_length=2)] = Field(
+        description="The two fluids' names (order does not matter)."
+    )
+    strength: NonNegFloat = Field(description="k_interface between these two fluids.")
 
 
 class DDR(_Strict):
@@ -116,8 +118,10 @@ PerFluid = NonNegFloat | dict[str, NonNegFloat]
 class SPHInterfacePair(_Strict):
     """``[[sph.interface_pairs]]``: interface tension sigma_i of one fluid pair (MSKG05 eq. (11))."""
 
-    fluids: Annotated[list[str], Field(min_length=2, max_length=2)]
-    tension: NonNegFloat
+    fluids: Annotated[list[str], Field(min_length=2, max_length=2)] = Field(
+        description="Two different fluids' names (order does not matter)."
+    )
+    tension: NonNegFloat = Field(description="sigma_i between these two fluids.")
 
 
 class SPH(_Strict):
@@ -170,8 +174,8 @@ SIDES = ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max")
 class Domain(_Strict):
     """``[domain]``: the box container; closed on every side unless ``open`` lists some."""
 
-    min: Vector
-    max: Vector
+    min: Vector = Field(description="Lower corner of the box.")
+    max: Vector = Field(description="Upper corner of the box.")
     open: list[str] = Field(
         default_factory=list,
         description="Sides of the box that are open (outflow): any of x_min, x_max, y_min, "
@@ -191,7 +195,9 @@ class Obstacle(_Strict):
     the tangential velocity loses the fraction ``friction``.
     """
 
-    shape: Literal["sphere", "box", "plane"]
+    shape: Literal["sphere", "box", "plane"] = Field(
+        description='"sphere" (center, radius), "box" (min, max) or "plane" (point, normal).'
+    )
     center: Vector | None = Field(None, description="sphere: centre")
     radius: PositiveFloat | None = Field(None, description="sphere: radius")
     min: Vector | None = Field(None, description="box: lower corner")
@@ -200,18 +206,28 @@ class Obstacle(_Strict):
     normal: Vector | None = Field(
         None, description="plane: normal pointing into the fluid side (the solid is behind it)"
     )
-    friction: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
-    restitution: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    friction: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        0.0, description="Fraction of the tangential velocity lost on contact."
+    )
+    restitution: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        0.0, description="Fraction of the normal velocity into the solid bounced back."
+    )
 
 
 class Fluid(_Strict):
     """``[[fluids]]``: one fluid and its material parameters."""
 
-    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.+-]+$")]
-    rest_density: PositiveFloat = Field(10.0, description="rho0, kernel-sum units of eq. (1).")
+    name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.+-]+$")] = (
+        Field(description="Unique name (letters, digits, _ . + -); blocks and tables use it.")
+    )
+    rest_density: PositiveFloat = Field(
+        10.0, description="rho0, kernel-sum units of Sakamoto eq. (1)."
+    )
     tension: NonNegFloat = Field(1.0, description="k_tension, Sakamoto eqs. (3) and (4).")
     viscosity: NonNegFloat = Field(0.0, description="alpha (linear), Sakamoto eq. (7).")
-    quadratic_viscosity: NonNegFloat = Field(0.0, description="beta (quadratic), eq. (7).")
+    quadratic_viscosity: NonNegFloat = Field(
+        0.0, description="beta (quadratic), Sakamoto eq. (7)."
+    )
     color: Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]], Field(min_length=3, max_length=3)] | None = Field(
         None, description="RGB in [0, 1], for meshes and previews."
     )
@@ -223,12 +239,14 @@ class Block(_Strict):
     A later block replaces earlier ones where they overlap.
     """
 
-    fluid: str
-    shape: Literal["box", "sphere"] = "box"
-    min: Vector | None = None
-    max: Vector | None = None
-    center: Vector | None = None
-    radius: PositiveFloat | None = None
+    fluid: str = Field(description="Name of a [[fluids]] entry.")
+    shape: Literal["box", "sphere"] = Field(
+        "box", description='"box" (min, max) or "sphere" (center, radius).'
+    )
+    min: Vector | None = Field(None, description="box: lower corner (inside the domain).")
+    max: Vector | None = Field(None, description="box: upper corner (inside the domain).")
+    center: Vector | None = Field(None, description="sphere: centre.")
+    radius: PositiveFloat | None = Field(None, description="sphere: radius.")
     spacing: PositiveFloat | None = Field(None, description="Lattice spacing (default h/2).")
     velocity: Vector | None = Field(None, description="Initial velocity (default zero).")
     jitter: Annotated[float, Field(ge=0.0, le=0.5)] = Field(
@@ -239,7 +257,9 @@ class Block(_Strict):
 class Output(_Strict):
     """``[output]``: where and how often frames are stored."""
 
-    path: Annotated[str, Field(min_length=1)] = "out.h5"
+    path: Annotated[str, Field(min_length=1)] = Field(
+        "out.h5", description="HDF5 frame file; the command line's -o overrides it."
+    )
     every: Annotated[int, Field(ge=1)] = Field(10, description="Steps per stored frame.")
     precision: Literal["float32", "float64"] = Field(
         "float32", description="Floating type of stored frames."
