@@ -1,6 +1,6 @@
 """Hand-computed two- and three-particle cases for Sakamoto eqs. (1)-(8), kernel by kernel.
 
-Numbers in comments are worked by hand from the equations in METHOD.md; the tests compare the
+Numbers in comments are worked by hand from the equations in docs/method.md; the tests compare the
 numba kernels against them.
 """
 
@@ -93,7 +93,7 @@ def test_three_particles_per_label_sums():
 
 
 def sakamoto_relax_oracle(x, labels, rho0, kt, k, kn, h, dt, stop_after=None):
-    """Plain implementation of METHOD.md section 2: per-label sums, brute-force neighbours."""
+    """Plain implementation of docs/method.md section 4: per-label sums, brute-force neighbours."""
     n, d = x.shape
     for i in range(n if stop_after is None else stop_after):
         rho_l = {}

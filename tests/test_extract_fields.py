@@ -1,4 +1,4 @@
-"""Interfaces of density fields with known answers (no particles): METHOD.md section 4.
+"""Interfaces of density fields with known answers (no particles): docs/method.md section 9.
 
 Sphere (area and volume), flat layers (planar at the right height), three fluids meeting on a
 line, four fluids meeting at a point (the 1-1-1-1 case), 2D circle and triple point; the

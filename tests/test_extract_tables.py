@@ -1,6 +1,6 @@
 """The lookup tables and the fast meshing kernels against an independent brute-force oracle.
 
-The oracle re-implements METHOD.md section 4 steps 3-4 directly: it walks every cube and every
+The oracle re-implements docs/method.md (M16)-(M17) directly: it walks every cube and every
 Kuhn tetrahedron, keys points by the grid vertices of the simplex they lie on (a dict, no
 bitmask tables), builds the patches from the groups of equal labels, and orients each polygon
 geometrically (normal towards the higher-ranked label's vertex). The fast path must produce

@@ -1,4 +1,4 @@
-"""Stage 5 of the data flow: HDF5 frames -> consistent interface meshes (METHOD.md section 4).
+"""Stage 5 of the data flow: HDF5 frames -> consistent interface meshes (docs/method.md section 9).
 
 * :mod:`~mfsim.extract.density`   eq. (9) per-fluid density on a grid (numba, parallel)
 * :mod:`~mfsim.extract.labels`    eqs. (10)-(11) vertex labels

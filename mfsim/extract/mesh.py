@@ -3,7 +3,7 @@
 All interfaces of a frame live on one point set (``Interfaces.points``): a point on a grid
 edge, face or tetrahedron exists once and every patch that touches it refers to it, so the
 per-pair meshes split out of it share their junction vertices exactly, and any smoothing done
-on the shared set keeps them attached (METHOD.md section 4, step 4).
+on the shared set keeps them attached (docs/method.md (M19)).
 
 Orientation: a triangle of pair (a, b) has its normal (right-hand rule) pointing from label a
 to label b, where a ranks before b in ``label_rank`` order: fluids by index, empty space (0)
@@ -70,7 +70,7 @@ class Interfaces:
 
 def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, threshold: float,
                        midpoint: bool = False) -> Interfaces:
-    """Interfaces between all labels of a labelled grid (METHOD.md section 4, steps 3-5).
+    """Interfaces between all labels of a labelled grid (docs/method.md (M16)-(M18)).
 
     dens (*grid.shape, F) per-fluid densities (eq. (9)) used to place edge points; labels
     (*grid.shape) uint8 with an empty (0) outer layer (``labels.label_vertices`` does that);

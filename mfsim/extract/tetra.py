@@ -1,6 +1,6 @@
 """Interface patches from vertex labels: Kuhn split of the grid and a lookup table per simplex.
 
-METHOD.md section 4, steps 3-4 (Sakamoto section 5.1 and 5.3, after H. Mueller 1994).
+docs/method.md (M16)-(M18) (Sakamoto sec. 5.1 and 5.3, after H. Mueller 1994).
 
 Grid cubes are split into the 6 tetrahedra of the Kuhn (Freudenthal) triangulation, all along
 the main diagonal (0,0,0)-(1,1,1) of the cube. Every edge, triangle and tetrahedron of that
@@ -64,7 +64,7 @@ import numpy as np
 
 from mfsim.jit import kernel
 
-#: Label of empty space in extraction (METHOD.md eq. (11)); fluid k of the file is label k + 1.
+#: Label of empty space in extraction (Sakamoto eq. (11)); fluid k of the file is label k + 1.
 EMPTY = 0
 #: Padding value in point label sets.
 NO_LABEL = 255
@@ -377,7 +377,7 @@ def _dens_sum(dens, u):
 def _edge_t(dens, u, v, lu, lv, threshold, midpoint):
     """Parameter t in [0, 1] of the crossing on grid edge u -> v (flat vertex ids).
 
-    Fluid-fluid (lu, lv > 0): where D_lu - D_lv = 0 (METHOD.md eq. (10));
+    Fluid-fluid (lu, lv > 0): where D_lu - D_lv = 0 (Sakamoto eq. (10));
     fluid-empty: where sum_L D_L = threshold (eq. (11)). Linear interpolation of that
     difference between the two vertices, whose signs the labelling guarantees.
     dens: (n_vertices, F) per-fluid density, eq. (9), vertex-major.
@@ -775,7 +775,7 @@ def find_active_squares_2d(labels):
 
 @kernel
 def mesh_2d(lab, dens, shape, active, origin, spacing, threshold, midpoint, n_seg, seg, seg_vw):
-    """All 2D interface segments (METHOD.md section 4 on triangles).
+    """All 2D interface segments (docs/method.md (M16)-(M17) on triangles).
 
     lab (n_vertices,) uint8 flat labels of a (nx, ny) grid; dens (n_vertices, F).
     Returns pts (P, 2), plab (P, 4) uint8, pkind (P,) uint8 (2 edge point, 3 triple point),

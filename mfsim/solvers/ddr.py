@@ -4,7 +4,7 @@
 kernel variant that fits it. Physics a scene does not use is not in the plan (no interface pass
 when every k_interface is 0, no viscosity pass when every alpha and beta is 0, no gravity pass
 without gravity, the one-fluid kernels with no label reads when there is one fluid). One step
-runs the plan in order, which is METHOD.md section 1:
+runs the plan in order, which is docs/method.md section 1:
 
     1 gravity      v += dt g_L                 (rest-density scaling, Sakamoto sec. 4.1)
     2 interface    pair impulses, eqs. (5)-(6)

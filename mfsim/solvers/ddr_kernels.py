@@ -1,4 +1,4 @@
-"""Numba kernels of the multi-fluid double density relaxation step (METHOD.md sections 1-2).
+"""Numba kernels of the multi-fluid double density relaxation step (docs/method.md sections 1-4).
 
 Every kernel takes arrays and scalars only. Shapes: x, v, x_prev (n, d) float64; labels (n,)
 int32 (fluid index); per-fluid arrays (f,); neighbour lists in CSR form from

@@ -1,6 +1,6 @@
 """The fluid-fluid SPH baseline: Müller, Solenthaler, Keiser, Gross 2005 ("MSKG05").
 
-METHOD.md section 3; the seed paper's point of comparison. :class:`SPHSolver` assembles a plan
+docs/method.md section 8; the seed paper's point of comparison. :class:`SPHSolver` assembles a plan
 of the passes a scene needs, like :class:`mfsim.solvers.ddr.DDRSolver`:
 
     neighbours   refresh the Verlet lists (skin)

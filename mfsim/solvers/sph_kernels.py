@@ -1,6 +1,6 @@
 """Numba kernels of the Müller, Solenthaler, Keiser, Gross 2005 fluid-fluid SPH step (MSKG05).
 
-METHOD.md section 3. Kernels take arrays and scalars only. Shapes: x, v, f (n, d) float64;
+docs/method.md section 8. Kernels take arrays and scalars only. Shapes: x, v, f (n, d) float64;
 labels (n,) int32; per-particle arrays m, mu, rho, p, vol (n,) float64; per-fluid arrays (F,);
 neighbour lists in CSR form from :mod:`mfsim.solvers.neighbours` (``offsets`` (n+1,),
 ``indices``), rows holding every j != i closer than h + skin; each kernel tests ``r < h``.
