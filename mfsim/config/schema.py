@@ -3,7 +3,7 @@
 This module only describes and checks a scene; it never touches numpy arrays. Turning a
 validated :class:`Scene` into particle arrays is ``mfsim.scene.build``'s job.
 
-Key names are a user-facing contract (issue 2): do not rename them. Every model forbids
+Key names are a user-facing contract: do not rename them. Every model forbids
 unknown keys, and every field is strict (no string-to-number coercion), so a typo or a quoted
 number is an error naming its key path instead of being silently ignored.
 
