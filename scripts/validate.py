@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Validation of mfsim's DDR solver against analytic and experimental references (issue 8).
+"""Validation of mfsim's DDR solver against analytic and experimental references.
 
 Runs the cases of ``configs/validation/`` in-process (mfsim.validation.cases), prints a table
 (case, quantity, measured, reference, error, tolerance, pass/fail) and a convergence table, and
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -149,8 +150,25 @@ def conv_lines(conv) -> list[str]:
 def run_info(results, seconds: float, args) -> str:
     n = sum(r.n_particles for r in results)
     return (f"size {args.size:g}{' (--large)' if args.large else ''}; {len(results)} runs "
-            f"(+ convergence runs), {seconds:.0f} s wall on {platform.machine()} "
-            f"({platform.python_version()}); DDR in its default parallel order")
+            f"(+ convergence runs), {seconds:.0f} s wall on {cpu_name()}, python "
+            f"{platform.python_version()}; DDR in its default parallel order")
+
+
+def cpu_name() -> str:
+    """The CPU's model name, family and model (from /proc/cpuinfo where there is one), count."""
+    info = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            info.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    name = info.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in info and "model" in info:
+        name += f" (family {info['cpu family']} model {info['model']})"
+    flags = info.get("flags", "").split()
+    simd = "AVX-512" if "avx512f" in flags else ("AVX2" if "avx2" in flags else "")
+    return f"{name}, {os.cpu_count()} CPUs" + (f", {simd}" if simd else "")
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,4 @@
-"""Validation of mfsim against analytic and experimental references (issue 8).
+"""Validation of mfsim against analytic and experimental references.
 
 * :mod:`mfsim.validation.sim`: run a scene dict in-process and keep snapshots;
 * :mod:`mfsim.validation.units`: kernel-sum rest density <-> lattice spacing <-> physical

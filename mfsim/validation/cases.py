@@ -1,4 +1,4 @@
-"""The validation cases of issue 8: scene, measurement, reference and tolerance.
+"""The validation cases: scene, measurement, reference and tolerance.
 
 Every case reads its scene from ``configs/validation/<name>.toml``, may scale it (``size``:
 every length of the domain and blocks, not h or the spacings, so a larger size is a finer
@@ -190,7 +190,7 @@ def droplet(name: str = "droplet_2d", size: float = 1.0, dt: float | None = None
     t_settle = float(times[hit[0]]) if len(hit) else float("nan")
     rows = [
         Row(case, "radius (second moment)", r_fin, r_ref, (r_fin - r_ref) / r_ref, "rel",
-            TOL["drop_radius"], "h", f"{side:.3g} h {'square' if d == 2 else 'cube'} (the issue's 0.3 square at "
+            TOL["drop_radius"], "h", f"{side:.3g} h {'square' if d == 2 else 'cube'} (a side of 0.3 at "
             f"{side / 0.3:.3g} h per unit)"),
         Row(case, "roundness (min/max outer radius)", rnd_fin, 1.0, rnd_fin - 1.0, "abs",
             TOL["drop_round"][d], "", f"initial {rnd[0]:.2f}"),
