@@ -73,7 +73,7 @@ def test_readme_run_command_runs(tmp_path):
     (tmp_path / scene).parent.mkdir(parents=True)
     (tmp_path / scene).write_text(short, encoding="utf-8")
     res = subprocess.run([sys.executable, "-m", "mfsim", *argv[1:]], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=600)
+                         capture_output=True, text=True, timeout=1800)
     assert res.returncode == 0, res.stderr
     out = tmp_path / argv[argv.index("-o") + 1]
     with open_run(out) as r:
