@@ -1,6 +1,6 @@
 """Hand-computed two- and three-particle cases for Sakamoto eqs. (1)-(8), kernel by kernel.
 
-Numbers in comments are worked by hand from the equations in METHOD.md; the tests compare the
+Numbers in comments are worked by hand from the equations in docs/method.md; the tests compare the
 numba kernels against them.
 """
 
