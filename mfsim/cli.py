@@ -105,9 +105,11 @@ from mfsim.commands import (  # noqa: E402
 )
 from mfsim.extract.cli import extract  # noqa: E402
 from mfsim.io.xdmf import xdmf_command  # noqa: E402
+from mfsim.validation.calibration import calibrate_command  # noqa: E402
 
 main.add_command(extract)
 main.add_command(xdmf_command)
+main.add_command(calibrate_command)
 for _cmd in (validate_command, info_command, schema_command, preview_command):
     main.add_command(_cmd)
 

@@ -5,6 +5,8 @@
   density, and the scene <-> SI unit mapping;
 * :mod:`mfsim.validation.measure`: interface heights, radius and roundness, surge front,
   growth rates, rise velocity;
+* :mod:`mfsim.validation.calibration`: the stiffness for a target compression of a scene's
+  hydrostatic column, the one stability test and the stable-dt bisection (``mfsim calibrate``);
 * :mod:`mfsim.validation.cases`: the five cases, each a scene under ``configs/validation/``,
   a measurement and a reference with a tolerance (run by ``scripts/validate.py``).
 """
