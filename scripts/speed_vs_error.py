@@ -1,60 +1,72 @@
 #!/usr/bin/env python
-"""Speed against error: the DDR solver (Sakamoto et al.) and the MSKG05 SPH baseline, side by side.
+"""Speed against error at matched compression: DDR, the MSKG05 SPH baseline and SPlisHSPlasH.
 
-For each scene and solver, a sweep of dt from small to past the solver's stability limit. Each
-run simulates the same time T and reports: wall seconds per simulated time unit (stepping only;
-kernels are compiled before timing), whether it stayed stable, and its errors against a
-reference run of the same solver at the smallest dt and against the physics.
+The protocol (docs/speed_vs_error.md has the results and the reading):
 
-Scenes (default, 2D cross-sections in the x-y plane of the shipped 3D scenes, z dropped):
+1. **One physical scene per case, realised per solver.** A physical scene fixes the box, the
+   gravity, the fluid volumes (blocks) and the fluids' mass densities (``density``, default their
+   ``rest_density``), and the particle spacing of the densest fluid (the resolution). Each solver
+   gets it at its own equilibrium spacing, without jitter (no start-up kick):
 
-* ``bubbles``: configs/bubbles.toml (seed Figure 7): a water tank with three gas bubbles.
-* ``three_fluids``: configs/three_fluids.toml (seed Figure 8): a Latin square of three fluids.
-* ``ratio10``: a light fluid (rest density 1/10 of the heavy one) under a heavy layer; they
-  must swap.
+   * DDR, the paper's model (``--ddr-model unit``): unit particle masses, ``gravity_scaling =
+     "uniform"``; a fluid's mass density is then its number density 1 / s^d, so the densest
+     fluid keeps its rest_density and at-rest spacing s_ref (``spacing_at_rest``) and a fluid of
+     mass density rho_f gets s_f = s_ref (rho_ref / rho_f)^(1/d) and the rest_density at which
+     that lattice is at rest (``rest_density_at_rest``): its effective density ratio
+     (n_a rho0_a) / (n_b rho0_b) under rest-density gravity becomes n_a / n_b = the scene's.
+     ``--ddr-model density``: ``[ddr] particle_mass = "density"`` (where the scene format has it):
+     one spacing s_ref and rest_density for every fluid, masses from ``density``.
+   * SPH (MSKG05): one spacing s_ref for every fluid, kernel radius s_ref / (1/3 in 2D, 1/2 in
+     3D), ``particle_mass = "lattice"`` (a bulk lattice starts exactly at its rest density),
+     rest density = the mass density; viscosity mu_f = rho_f nu with one nu for every level,
+     nu = 0.02 h sqrt(|g| H / 0.01) (Monaghan's alpha = 0.5 equivalence at the sound speed of a
+     1 % column of depth H); interface and surface tension 0.5 rho_max |g| h^2.
 
-``--large`` runs the shipped 3D scenes themselves (and a 3D ratio10), with a shorter sweep.
+2. **Stiffness per solver and compression level** (``--levels``, default 10 %, 3 %, 1 %) from
+   :func:`mfsim.validation.calibration.calibrate_stiffness`: the compression of the scene's own
+   hydrostatic column (the mean density excess of its bottom layer over the at-rest lattice,
+   module docstring there), to within 10 % of the target. DDR scales k and k_near together.
 
-Per-solver seeding and parameters (DDR and SPH use different units, so each solver gets its own
-derivation of the same physical scene):
+3. **Largest stable dt** by bisection to 5 % (:func:`largest_stable_dt`) with the one stability
+   test of :func:`run_checked`, on the scene itself, to its end time. Every stable run of the
+   bisection, and the runs at ``--curve`` fractions of the largest stable dt, are points of the
+   error-against-wall-time curves.
 
-* DDR: the scene's [ddr] table and [[fluids]] values as shipped; in 2D every block's spacing is
-  the one whose DDR lattice kernel sum equals its fluid's rest_density
-  (``spacing_for_density``), so every block starts at rest, as the 3D scenes do.
-* SPH (MSKG05): one spacing for every fluid (h/3 in 2D, h/2 in 3D), m_f = rho0_f spacing^d,
-  rest densities the scene's rest_density values (only their ratios matter), the same gravity
-  vector (as the body force rho g); stiffness k = |g| H / 0.01 for a 1 % hydrostatic
-  compression at the bottom of the fluid of height H (the usual weakly compressible target);
-  viscosity mu_f = rho0_f * nu with nu = 0.5 * h * c / 8 (Monaghan's equivalence of an
-  artificial viscosity alpha = 0.5 at sound speed c = sqrt(k)); interface and surface tension
-  sigma = 0.5 * rho0_max |g| h^2 (MSKG05 use equal sigma_i and sigma_s).
+4. **Errors against references nobody here chose**:
 
-Stability test (the same for both solvers), checked after every step: every position and
-velocity finite; mean kinetic energy per unit mass below v_ff^2 / 2, where
-v_ff = sqrt(2 |g| H_box) is the free-fall speed from the lid to the floor (more than that is
-energy from nowhere); no particle moving more than h in one step (it would skip the
-interactions that should stop it); at the end, no particle touching the lid (the
-fluids never reach it in these scenes: a particle there was thrown by an explosion and pinned).
+   * ``height`` (bubbles): the fluids' height, twice the volume-weighted mean height above the
+     floor (each particle weighted by its seeded volume s_f^d; mean over the last 20 % of the
+     run), against the height the seeded volumes give, sum_f N_f s_f^d / W: incompressible
+     fluids that fill the box's width from the floor keep it whatever the bubbles do; as a
+     fraction of it;
+   * ``front`` (dam break): RMS over Martin and Moyce's 15 points of the surge front
+     Z = x / a against their experiment (:data:`MARTIN_MOYCE`), T = t sqrt(2 g / a); the front is
+     the 3rd-largest x of the particles within 4 spacings of the floor plus half a spacing;
+   * ``density``: DFSPH's measure of compression error (Bender and Koschier 2015), the mean
+     over all particles of max(n_i / n_lattice - 1, 0), with one number density for every code
+     (:func:`density_ratio`: a smooth kernel over 3 spacings in 2D, 2.5 in 3D, own fluid's
+     neighbours only, against its value on the fluid's seeded lattice; free-surface and wall
+     deficits clipped away), averaged over the samples of the run (bubbles: the last 20 %).
 
-Errors:
+5. **Wall seconds per simulated time unit**, stepping only (kernels compiled before, guard checks
+   not timed), on ``--threads`` threads (default 2: both cores; the SPH baseline's kernels are
+   serial). The dam break's time unit is put in seconds at Martin and Moyce's a = 2.25 in.
 
-* ``ref``: time-averaged distance between each fluid's centre of mass and the reference run's,
-  sampled every time unit, max over fluids, in units of h (same solver, smallest dt).
-* ``order``: at the end, the fluids' mean heights sort by rest density (heavy lowest).
-* ``height``: max over fluids of |mean height - analytic|, in h; the analytic mean height of a
-  fluid in a settled stack is H_below + V_f / (2 W), V_f its seeded volume (particles times
-  spacing^d), W the box's cross-section.
-* ``residual``: RMS speed over the last 20 % of T (spurious currents once settled).
-* ``density``: mean |rho / rho0 - 1| over bulk particles at the end (every neighbour of the
-  same fluid, more than h from walls and 1.5 h below the top of the fluid), in each solver's
-  own density (DDR: the kernel sum of Sakamoto eq. (1); SPH: MSKG05 eq. (2)).
+6. **SPlisHSPlasH** (DFSPH, where ``scripts/splash_peer.py`` finds it): the same 3D dam break
+   (same a in particles, same depth and tank in units of a) at a = 2.25 in, water, its shipped
+   DFSPH settings (adaptive CFL step, 0.01 % average density error), free-slip walls.
 
-    python scripts/speed_vs_error.py                          # 2D scenes, a few minutes
-    python scripts/speed_vs_error.py --markdown docs/speed_vs_error_table.md --json sve.json \
+Scenes: ``bubbles`` (the x-y cross-section of configs/bubbles.toml, 2D: the stable dt ratio lines)
+and ``dam_break`` (Martin and Moyce's n^2 = 2 column in 3D: a wide, 2a high, ``--dam-depth`` a
+deep in a 6a x 3a tank, about ``--dam-particles`` particles).
+
+    python scripts/speed_vs_error.py --quick --out speed_vs_error_quick
+    python scripts/speed_vs_error.py --out sve_full --doc docs/speed_vs_error.md \\
         --plot docs/speed_vs_error.png
-    python scripts/speed_vs_error.py --large                  # the 3D scenes (much longer)
 
-Single-threaded both (DDR in its sequential order), so wall times compare the methods.
+Every result goes to ``--out`` (``results.json``, updated after each case, so a run that is
+stopped resumes where it was with ``--resume``). :func:`run_one` is the per-run function: a
+plain scene dict in, a plain result dict out.
 """
 
 from __future__ import annotations
@@ -64,33 +76,42 @@ import copy
 import json
 import math
 import os
+import platform
 import sys
 import time
 import tomllib
 from pathlib import Path
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "2")
 
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
 
-SPH_SPACING = {2: 1.0 / 3.0, 3: 0.5}  # times h
-SPH_COMPRESSION = 0.01  # hydrostatic compression at the bottom: k = |g| H / this
-SPH_NU = 0.02  # kinematic viscosity, times h c (MSKG05 themselves: about 0.25; that traps the bubbles)
-SPH_SIGMA = 0.5  # tension coefficients, times rho0_max |g| h^2
-SPH_DENSITY = "mass"  # MSKG05 eq. (2)
-DT_SWEEP = {
-    "ddr": [0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.2, 1.6],
-    "sph": [0.0125, 0.025, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4],
-}
-DT_SWEEP_LARGE = {
-    "ddr": [0.1, 0.2, 0.4, 0.8, 1.2],
-    "sph": [0.025, 0.05, 0.1, 0.2, 0.3],
-}
+from mfsim.validation import calibration as C  # noqa: E402
+
+#: Martin, J. C. and Moyce, W. J. (1952), "Part IV. An experimental study of the collapse of
+#: liquid columns on a rigid horizontal plane", Phil. Trans. R. Soc. Lond. A 244 (882), 312-324:
+#: the column of width a = 2.25 in and height 2a (n^2 = 2); surge front Z = x / a (steps of half
+#: an inch, 1 + k / 4.5) against T = t sqrt(2 g / a) (their n t sqrt(g / a), n^2 = 2).
+MARTIN_MOYCE = np.array([
+    (0.41, 1.11), (0.84, 1.22), (1.19, 1.44), (1.43, 1.67), (1.63, 1.89), (1.83, 2.11),
+    (1.98, 2.33), (2.20, 2.56), (2.32, 2.78), (2.51, 3.00), (2.65, 3.22), (2.83, 3.44),
+    (2.98, 3.67), (3.11, 3.89), (3.33, 4.11),
+])
+MARTIN_MOYCE_A = 0.05715  #: m, their 2.25 in column
+G_PHYS = 9.81
+
+SPH_SPACING = {2: 1.0 / 3.0, 3: 0.5}  #: particle spacing, in kernel radii
+SPH_NU = 0.02  #: kinematic viscosity, times h c_1% (c_1% = sqrt(|g| H / 0.01))
+SPH_SIGMA = 0.5  #: tension coefficients, times rho_max |g| h^2
+LEVELS = (0.10, 0.03, 0.01)
+FRONT_BAND = 4.0  #: spacings above the floor that count as the surge front's layer
 
 
-# ----------------------------------------------------------------------------------- scenes
+# ----------------------------------------------------------------------------- scenes
 def _to_2d(data: dict) -> dict:
     """The x-y cross-section of a 3D scene dict: third entries dropped, spheres -> discs."""
     out = copy.deepcopy(data)
@@ -106,254 +127,488 @@ def _to_2d(data: dict) -> dict:
     return out
 
 
-def _ratio10(d: int) -> dict:
-    """Light fluid (rest density 0.3) below a heavy one (3.0): a 1:10 density ratio."""
-    lo = [0.0] * d
-    hi = [8.0, 12.0, 4.0][:d]
+def _densest(phys: dict) -> dict:
+    return max(phys["fluids"], key=lambda f: f.get("density", f.get("rest_density", 10.0)))
+
+
+def bubbles_physical(t_end: float = 60.0) -> dict:
+    """configs/bubbles.toml's x-y cross-section: a water tank (mass density 3.0) with three gas
+    discs (1.2: the fluids' rest_density values taken as mass densities), resolution the water's
+    at-rest DDR spacing."""
+    from mfsim.scene.calibrate import spacing_at_rest
+
+    data = tomllib.loads((ROOT / "configs" / "bubbles.toml").read_text())
+    data.pop("output", None)
+    phys = _to_2d(data)
+    for f in phys["fluids"]:
+        f.setdefault("density", f["rest_density"])
+    for b in phys["blocks"]:
+        b.pop("spacing", None)
+        b.pop("jitter", None)
+    ddr = phys["ddr"]
+    ref = _densest(phys)
+    phys["resolution"] = spacing_at_rest(ref["rest_density"], 1.0, 2, ddr["stiffness"],
+                                         ddr["near_stiffness"])
+    phys["simulation"].pop("steps", None)
+    phys["simulation"]["end_time"] = float(t_end)
+    phys["protocol"] = {"kind": "bubbles"}
+    return phys
+
+
+def dam_break_physical(particles: int = 100_000, depth: float = 0.5, d: int = 3,
+                       t_star_end: float = 3.5) -> dict:
+    """Martin and Moyce's n^2 = 2 column in DDR units (h = 1, |g| = 0.05): n particles across
+    its width a, 2n up, ``depth`` a deep (3D; the flow is along x), in a 6a x 3a tank; water
+    (rest_density 3.0, the validation case's DDR parameters); n from ``particles``."""
+    from mfsim.scene.calibrate import spacing_at_rest
+
+    k, kn = 1.0, 2.5
+    s = spacing_at_rest(3.0, 1.0, d, k, kn)
+    if d == 3:
+        n = max(4, int(round((particles / (2.0 * depth)) ** (1.0 / 3.0))))
+        nz = max(2, int(round(depth * n)))
+    else:
+        n = max(4, int(round(math.sqrt(particles / 2.0))))
+        nz = 1
+    a = n * s
+    g = 0.05
+    lo = [0.0, 0.0, 0.0][:d]
+    hi = [6.0 * a, 3.0 * a, nz * s][:d]
+    t_end = t_star_end / math.sqrt(2.0 * g / a)
     return {
-        "simulation": {"solver": "ddr", "dimensions": d, "dt": 0.2, "kernel_radius": 1.0,
-                       "gravity": [0.0, -0.05, 0.0][:d], "seed": 0},
-        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.3,
-                "gravity_scaling": "rest_density"},
+        "simulation": {"solver": "ddr", "dimensions": d, "dt": 0.2, "end_time": t_end,
+                       "kernel_radius": 1.0, "gravity": [0.0, -g, 0.0][:d], "seed": 0},
+        "ddr": {"stiffness": k, "near_stiffness": kn},
         "domain": {"min": lo, "max": hi},
-        "fluids": [
-            {"name": "heavy", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.1},
-            {"name": "light", "rest_density": 0.3, "viscosity": 0.1, "quadratic_viscosity": 0.1},
-        ],
-        "blocks": [
-            {"fluid": "light", "min": lo, "max": [8.0, 3.0, 4.0][:d], "jitter": 0.05},
-            {"fluid": "heavy", "min": [0.0, 3.0, 0.0][:d], "max": [8.0, 7.0, 4.0][:d],
-             "jitter": 0.05},
-        ],
-        "output": {"every": 1000},
+        "fluids": [{"name": "water", "rest_density": 3.0, "density": 3.0, "viscosity": 0.3,
+                    "quadratic_viscosity": 0.1}],
+        "blocks": [{"fluid": "water", "min": lo, "max": [a, 2.0 * a, nz * s][:d]}],
+        "resolution": s,
+        "protocol": {"kind": "dam_break", "a": a, "n_across": n, "n_depth": nz,
+                     "t_star_end": t_star_end},
     }
 
 
-def base_scenes(large: bool) -> dict[str, dict]:
-    out = {}
-    for name in ("bubbles", "three_fluids"):
-        data = tomllib.loads((ROOT / "configs" / f"{name}.toml").read_text())
-        data.pop("output", None)
-        out[name] = data if large else _to_2d(data)
-    out["ratio10"] = _ratio10(3 if large else 2)
-    return out
+def realise(phys: dict, solver: str, ddr_model: str = "unit") -> dict:
+    """The physical scene as a scene dict for ``solver`` (module docstring, item 1)."""
+    from mfsim.scene.calibrate import rest_density_at_rest
 
-
-def solver_scene(data: dict, solver: str, dt: float, t_end: float) -> dict:
-    """The scene dict for one solver and dt (seeding and parameters derived per solver)."""
-    from mfsim.scene.calibrate import spacing_for_density
-
-    s = copy.deepcopy(data)
+    s = copy.deepcopy(phys)
     d = s["simulation"]["dimensions"]
-    h = s["simulation"].get("kernel_radius", 1.0)
-    sim = s["simulation"]
-    sim["solver"], sim["dt"] = solver, dt
-    sim.pop("steps", None)
-    sim["end_time"] = t_end
-    rho0 = {f["name"]: f.get("rest_density", 10.0) for f in s["fluids"]}
-    g = float(np.linalg.norm(sim.get("gravity", [0.0, -0.02, 0.0][:d])))
+    s_ref = float(s.pop("resolution"))
+    s["simulation"]["solver"] = solver
+    dens = {f["name"]: float(f.get("density", f.get("rest_density", 10.0))) for f in s["fluids"]}
+    ref = _densest(phys)["name"]
+    g = float(np.linalg.norm(s["simulation"]["gravity"]))
+    spacing = {}
     if solver == "ddr":
-        sim["order"] = "sequential"
-        if d == 2:
-            for blk in s["blocks"]:
-                blk["spacing"] = spacing_for_density(rho0[blk["fluid"]], h, 2)
-        return s
-    sp = SPH_SPACING[d] * h
-    for blk in s["blocks"]:
-        blk["spacing"] = sp
-    top = max((b["max"][1] if "max" in b else b["center"][1] + b["radius"]) for b in s["blocks"])
-    depth = top - s["domain"]["min"][1]
-    k = g * depth / SPH_COMPRESSION
-    c = math.sqrt(k)
-    nu = SPH_NU * h * c
-    sigma = SPH_SIGMA * max(rho0.values()) * g * h * h
-    s["sph"] = {
-        "stiffness": k,
-        "viscosity": {name: r * nu for name, r in rho0.items()},
-        "interface_tension": sigma,
-        "surface_tension": sigma,
-        "particle_mass": "spacing",
-        "density": SPH_DENSITY,
-    }
+        ddr = s["ddr"]
+        k, kn = float(ddr["stiffness"]), float(ddr["near_stiffness"])
+        ddr["gravity_scaling"] = "uniform"
+        rho_ref = next(f["rest_density"] for f in s["fluids"] if f["name"] == ref)
+        for f in s["fluids"]:
+            if ddr_model == "density":
+                spacing[f["name"]] = s_ref
+                f["rest_density"] = rho_ref
+                continue
+            sp = s_ref * (dens[ref] / dens[f["name"]]) ** (1.0 / d)
+            if sp >= 0.95 * s["simulation"]["kernel_radius"]:
+                raise ValueError(f"fluids.{f['name']}: mass-density ratio "
+                                 f"{dens[ref] / dens[f['name']]:g} needs spacing {sp:.3g} h in "
+                                 "the paper's unit-mass model (over 0.95 h); use --ddr-model "
+                                 "density")
+            spacing[f["name"]] = sp
+            f["rest_density"] = rho_ref if f["name"] == ref else \
+                rest_density_at_rest(sp, 1.0, d, k, kn)
+            f.pop("density", None)
+        if ddr_model == "density":
+            ddr["particle_mass"] = "density"
+        s.pop("sph", None)
+    else:
+        h = s_ref / SPH_SPACING[d]
+        s["simulation"]["kernel_radius"] = h
+        depth = max(C._block_top(b) for b in s["blocks"]) - s["domain"]["min"][1]
+        nu = SPH_NU * h * math.sqrt(g * depth / 0.01)
+        sigma = SPH_SIGMA * max(dens.values()) * g * h * h
+        for f in s["fluids"]:
+            spacing[f["name"]] = s_ref
+            f["rest_density"] = dens[f["name"]]
+            for key in ("density", "viscosity", "quadratic_viscosity", "tension"):
+                f.pop(key, None)
+        s.pop("ddr", None)
+        s["sph"] = {"stiffness": g * max(depth - 1.5 * h, h) / 0.03,
+                    "viscosity": {n: r * nu for n, r in dens.items()},
+                    "interface_tension": sigma, "surface_tension": sigma,
+                    "particle_mass": "lattice", "spacing": s_ref, "density": "mass"}
+    for b in s["blocks"]:
+        b["spacing"] = spacing[b["fluid"]]
+        b.pop("jitter", None)
+    s["simulation"]["order"] = "parallel" if solver == "ddr" else "sequential"
+    s["protocol"] = dict(s.get("protocol", {}), spacing=spacing, solver=solver,
+                         mass_density=dens, ddr_model=ddr_model if solver == "ddr" else None)
     return s
 
 
-# ------------------------------------------------------------------------------ measures
-def _pairs(x: np.ndarray, h: float):
-    from mfsim.solvers.neighbours import NeighbourList
-
-    nb = NeighbourList(h, 0.0)
-    nb.build(x)
-    rows = np.repeat(np.arange(x.shape[0]), np.diff(nb.offsets))
-    cols = nb.indices.astype(np.int64)
-    r = np.linalg.norm(x[cols] - x[rows], axis=1)
-    keep = r < h
-    return rows[keep], cols[keep], r[keep]
-
-
-def analytic_heights(labels, vol_per_particle, rho0, width_area, floor) -> np.ndarray:
-    """Mean height of each fluid in a settled stack ordered by rest density (heavy lowest)."""
-    nf = rho0.shape[0]
-    vol = np.array([vol_per_particle[labels == f].sum() for f in range(nf)])
-    out = np.zeros(nf)
-    base = floor
-    for f in np.argsort(-rho0, kind="stable"):
-        thick = vol[f] / width_area
-        out[f] = base + 0.5 * thick
-        base += thick
+def mfsim_scene(scene: dict) -> dict:
+    """The scene without the protocol's own table (what mfsim validates)."""
+    out = copy.deepcopy(scene)
+    out.pop("protocol", None)
     return out
 
 
-def bulk_density_deviation(solver, arrays) -> float:
-    x, lab, h = solver.x, solver.labels, arrays.h
-    n = x.shape[0]
-    rows, cols, r = _pairs(x, h)
-    mixed = np.zeros(n, dtype=bool)
-    np.logical_or.at(mixed, rows, lab[rows] != lab[cols])
-    lo, hi = arrays.domain_min, arrays.domain_max
-    wall = np.min(np.minimum(x - lo, hi - x), axis=1)
-    top = np.zeros(n)
-    for f in range(arrays.n_fluids):
-        sel = lab == f
-        if sel.any():
-            top[sel] = x[:, 1].max()  # top of all the fluid
-    bulk = (~mixed) & (wall > h) & (x[:, 1] < top - 1.5 * h)
-    if not bulk.any():
-        return float("nan")
-    if solver.name == "sph":
-        rho = solver.rho
-        rho0 = solver.rest
+# ----------------------------------------------------------------------------- measures
+def density_ratio(x: np.ndarray, labels: np.ndarray, spacing: np.ndarray) -> np.ndarray:
+    """(n,) n_i / n_lattice: each particle's number density over its own fluid's neighbours
+    (:func:`mfsim.validation.calibration.number_density`, one kernel for every code: 3 spacings
+    in 2D, 2.5 in 3D, of the densest fluid) against the same on its fluid's seeded lattice;
+    x (n, d), labels (n,), spacing (fluids,) the seeded spacing of each fluid."""
+    d = x.shape[1]
+    radius = C.NUMBER_KERNEL[d] * float(np.min(spacing))
+    nd = C.number_density(np.ascontiguousarray(x, dtype=np.float64), radius, labels)
+    from mfsim.solvers.sph_kernels import lattice_poly6_sum
+
+    lat = np.array([lattice_poly6_sum(float(sp), radius, d, 1.0 / radius ** 6) for sp in spacing])
+    return nd / lat[labels]
+
+
+def density_error(ratio: np.ndarray) -> float:
+    """DFSPH's average density error: mean of max(rho / rho0 - 1, 0) over the particles."""
+    return float(np.mean(np.maximum(ratio - 1.0, 0.0))) if ratio.size else float("nan")
+
+
+def reference_surface(scene: dict, labels: np.ndarray) -> float:
+    """The free-surface height the seeded volumes give: sum_f N_f s_f^d / W + floor."""
+    d = scene["simulation"]["dimensions"]
+    lo, hi = np.asarray(scene["domain"]["min"]), np.asarray(scene["domain"]["max"])
+    width = float(np.prod(np.delete(hi - lo, 1)))
+    names = [f["name"] for f in scene["fluids"]]
+    sp = scene["protocol"]["spacing"]
+    vol = sum(np.count_nonzero(labels == k) * sp[nm] ** d for k, nm in enumerate(names))
+    return float(lo[1] + vol / width)
+
+
+def run_one(scene: dict, threads: int | None = None) -> dict:
+    """One run of a realised scene (``realise``; simulation.dt and end_time set) under the
+    stability test, with the errors of its kind. A plain dict in, a plain dict out."""
+    from mfsim.validation import measure as M
+
+    prot = scene["protocol"]
+    kind = prot["kind"]
+    data = mfsim_scene(scene)
+    sim = data["simulation"]
+    dt, t_end = float(sim["dt"]), float(sim["end_time"])
+    s_ref = min(prot["spacing"].values())
+    a = prot.get("a")
+    g = float(np.linalg.norm(sim["gravity"]))
+
+    names = [f["name"] for f in scene["fluids"]]
+    sp = np.array([prot["spacing"][nm] for nm in names])
+    floor = float(scene["domain"]["min"][1])
+
+    def sample(solver, t):
+        x, _, lab = solver.frame_arrays()
+        out = {"t": t, "density": density_error(density_ratio(x, lab, sp))}
+        if kind == "bubbles":
+            vol = sp[lab] ** x.shape[1]  # each particle's seeded volume
+            out["height"] = 2.0 * float(np.sum(vol * (x[:, 1] - floor)) / np.sum(vol))
+        else:
+            out["front"] = (M.front_position(x, band=FRONT_BAND * s_ref) + 0.5 * s_ref) / a
+        return out
+
+    if kind == "bubbles":
+        every = t_end / 25.0
     else:
-        rho = np.zeros(n)
-        np.add.at(rho, rows, (1.0 - r / h) ** 2)
-        rho0 = arrays.rest_density[lab]
-    return float(np.mean(np.abs(rho[bulk] / rho0[bulk] - 1.0)))
-
-
-def run_one(data: dict, solver_name: str, dt: float, t_end: float) -> dict:
-    from mfsim.config import scene_from_dict
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
-
-    scene = scene_from_dict(solver_scene(data, solver_name, dt, t_end), "speed_vs_error")
-    arrays = build_arrays(scene)
-    solver = make_solver(arrays, solver_name)
-    solver.warm_up()
-    n, d, nf = arrays.n, arrays.d, arrays.n_fluids
-    lo, hi, h = arrays.domain_min, arrays.domain_max, arrays.h
-    g = float(np.linalg.norm(scene.gravity))
-    v_ff = math.sqrt(2.0 * g * (hi[1] - lo[1]))
-    steps = arrays.n_steps
-    sample_every = max(1, int(round(1.0 / dt)))
-    labels0 = arrays.labels
-    com, times = [], []
-    sq_speed, n_sq = 0.0, 0
-    stable, why = True, ""
-    t_loop = 0.0
-    for s in range(1, steps + 1):
-        t0 = time.perf_counter()
-        solver.step()
-        t_loop += time.perf_counter() - t0
-        x, v, _ = solver.frame_arrays()
-        sp2 = np.einsum("ij,ij->i", v, v)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(sp2))):
-            stable, why = False, f"non-finite at step {s}"
-            break
-        if 0.5 * sp2.mean() > 0.5 * v_ff * v_ff:
-            stable, why = False, f"kinetic energy {0.5 * sp2.mean():.3g} > {0.5 * v_ff**2:.3g} at step {s}"
-            break
-        if sp2.max() * dt * dt > h * h:
-            stable, why = False, f"a particle moved {math.sqrt(sp2.max()) * dt / h:.3g} h in step {s}"
-            break
-        if s % sample_every == 0:
-            times.append(s * dt)
-            com.append([x[labels0 == f].mean(axis=0) for f in range(nf)])
-        if s * dt >= 0.8 * t_end:
-            sq_speed += float(sp2.mean())
-            n_sq += 1
-    x, v, lab = solver.frame_arrays()
-    if stable and np.any(x[:, 1] >= hi[1] - 1e-6 * h):
-        stable, why = False, f"{int(np.sum(x[:, 1] >= hi[1] - 1e-6 * h))} particle(s) pinned to the lid"
-    out = {"solver": solver_name, "dt": dt, "steps": steps, "n": n, "stable": stable, "why": why,
-           "wall_per_time": t_loop / (s * dt), "times": times,
-           "com": np.asarray(com).tolist()}
-    if stable:
-        heights = np.array([x[lab == f, 1].mean() for f in range(nf)])
-        vol = np.zeros(n)
-        # each particle's seeded volume: its fluid's block spacing^d (one spacing per fluid here)
-        blk_spacing = {}
-        for blk in scene.blocks:
-            blk_spacing.setdefault(blk.fluid, blk.spacing if blk.spacing is not None else 0.5 * h)
-        for f, name in enumerate(arrays.fluid_names):
-            vol[lab == f] = blk_spacing.get(name, 0.5 * h) ** d
-        area = float(np.prod((hi - lo)[[0] + list(range(2, d))]))
-        want = analytic_heights(lab, vol, arrays.rest_density, area, lo[1])
-        rho_order = np.argsort(-arrays.rest_density, kind="stable")
-        out.update(
-            heights=heights.tolist(), analytic=want.tolist(),
-            order_ok=bool(np.all(np.diff(heights[rho_order]) > 0.0)),
-            height_err=float(np.max(np.abs(heights - want)) / h),
-            residual=math.sqrt(sq_speed / max(n_sq, 1)),
-            density_dev=bulk_density_deviation(solver, arrays),
-        )
+        every = 0.1 / math.sqrt(2.0 * g / a)  # 0.1 in T
+    res = C.run_checked(data, dt, t_end, sample=sample, sample_every=every, threads=threads)
+    out = {"kind": kind, "solver": sim["solver"], "dt": dt, "t_end": t_end, "n": res.n,
+           "steps": res.steps, "stable": res.stable, "why": res.why, "seconds": res.seconds,
+           "wall_per_time": res.seconds / max(res.simulated_time, 1e-300),
+           "cpu_over_wall": res.cpu_seconds / res.seconds if res.seconds > 0 else None,
+           "stiffness": C.get_stiffness(data), "threads": threads}
+    if not res.stable:
+        return out
+    smp = res.samples
+    if kind == "bubbles":
+        tail = [p for p in smp if p["t"] >= 0.8 * t_end - 1e-9]
+        want = reference_surface(scene, res.labels) - floor
+        got = float(np.mean([p["height"] for p in tail]))
+        out.update(height=got, height_ref=want, height_error=abs(got - want) / want,
+                   density_error=float(np.mean([p["density"] for p in tail])))
+    else:
+        T = np.array([0.0] + [p["t"] for p in smp]) * math.sqrt(2.0 * g / a)
+        Z = np.array([1.0 + 0.5 * s_ref / a] + [p["front"] for p in smp])
+        zi, err = front_errors(T, Z)
+        tau = math.sqrt(g * (MARTIN_MOYCE_A / a) / G_PHYS)  # seconds per scene time unit
+        out.update(front_error=float(np.sqrt(np.mean(err ** 2))),
+                   front_mean_error=float(np.mean(err)), front_last=float(zi[-1]),
+                   density_error=float(np.mean([p["density"] for p in smp])),
+                   wall_per_second=out["wall_per_time"] / tau, T=T.tolist(), Z=Z.tolist())
     return out
 
 
-def ref_error(run: dict, ref: dict, h: float) -> float:
-    """Time-averaged max-over-fluids centre-of-mass distance to the reference run, in h."""
-    a = {round(t, 6): c for t, c in zip(run["times"], run["com"])}
-    b = {round(t, 6): c for t, c in zip(ref["times"], ref["com"])}
-    common = sorted(set(a) & set(b))
-    if not common:
-        return float("nan")
-    errs = [np.max(np.linalg.norm(np.asarray(a[t]) - np.asarray(b[t]), axis=1)) for t in common]
-    return float(np.mean(errs) / h)
+# ----------------------------------------------------------------------------- protocol
+def first_dt(scene: dict) -> float:
+    """Where the bisection starts: near the expected limit (DDR: k dt^2 = 0.04; SPH: an
+    acoustic CFL number 0.4), so a factor of 2 either way brackets it."""
+    k = C.get_stiffness(mfsim_scene(scene))
+    h = float(scene["simulation"].get("kernel_radius", 1.0))
+    if scene["simulation"]["solver"] == "sph":
+        return 0.4 * h / math.sqrt(k)
+    return math.sqrt(0.04 / k)
 
 
-# ----------------------------------------------------------------------------------- report
-def largest_stable(runs: list[dict]) -> float | None:
-    """The largest dt of the sweep below which (and at which) every run was stable."""
-    best = None
-    for r in sorted(runs, key=lambda r: r["dt"]):
-        if not r["stable"]:
-            break
-        best = r["dt"]
-    return best
+def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, curve,
+                  threads: int, rel: float, log) -> dict:
+    """Calibrate, bisect and measure one (scene, solver, compression level)."""
+    scene = realise(phys, solver, ARGS_DDR_MODEL[0])
+    base = mfsim_scene(scene)
+    if k_start is not None:
+        base = C.with_stiffness(base, k_start)
+    elif solver == "ddr":  # the paper's k = 1 compresses about 15 %: start from that guess
+        base = C.with_stiffness(base, C.get_stiffness(base) * 0.15 / level)
+    t0 = time.perf_counter()
+    calibrated, history = C.calibrate_stiffness(base, level, log=log)
+    cal_seconds = time.perf_counter() - t0
+    scene = dict(copy.deepcopy(calibrated), protocol=scene["protocol"])
+
+    def stable(dt):
+        r = run_one(dict(copy.deepcopy(scene), simulation=dict(scene["simulation"], dt=dt)),
+                    threads)
+        log(f"  dt = {dt:.4g}: " + (f"stable, {r['wall_per_time']:.3g} s per time unit"
+                                    if r["stable"] else f"unstable ({r['why']})"))
+        return type("R", (), {"stable": r["stable"], "result": r})()
+
+    bis = C.largest_stable_dt(stable, first_dt(scene), rel=rel)
+    runs = [t[2].result for t in bis.trials]
+    if bis.lo is not None:
+        for frac in curve:
+            if frac != 1.0 and not any(abs(r["dt"] - frac * bis.lo) < 1e-12 for r in runs):
+                runs.append(stable(frac * bis.lo).result)
+    return {
+        "solver": solver, "level": level, "stiffness": C.get_stiffness(mfsim_scene(scene)),
+        "near_stiffness": scene.get("ddr", {}).get("near_stiffness"),
+        "compression": history[-1].compression, "calibration_seconds": cal_seconds,
+        "calibration": [{"stiffness": c.stiffness, "compression": c.compression, "dt": c.dt,
+                         "settled_time": c.settled_time, "seconds": c.seconds}
+                        for c in history],
+        "dt_stable": bis.lo, "dt_unstable": bis.hi, "runs": runs,
+        "spacing": scene["protocol"]["spacing"], "n": runs[0]["n"] if runs else None,
+    }
 
 
+ARGS_DDR_MODEL = ["unit"]
+
+
+# ----------------------------------------------------------------------------- SPlisHSPlasH
+def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) -> dict:
+    """SPlisHSPlasH (DFSPH) on the physical dam break at a = 2.25 in: the same particles across
+    a and through the depth, the same tank in units of a, water (density 1000, nu = 1e-6 m^2/s,
+    free-slip walls), its shipped DFSPH settings; front and density error as :func:`run_one`."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import splash_peer as P
+
+    problem = P.setup_problem()
+    if problem:
+        raise RuntimeError(problem)
+    splash = P.find_splash()
+    prot = phys["protocol"]
+    n, nz = prot["n_across"], prot["n_depth"]
+    a = MARTIN_MOYCE_A
+    r = a / (2.0 * n)
+    D = nz * 2.0 * r
+    t_end = prot["t_star_end"] / math.sqrt(2.0 * G_PHYS / a)
+    fps = math.sqrt(2.0 * G_PHYS / a) / 0.1  # a frame every 0.1 in T
+    base = json.loads((P.data_dir(splash) / "Scenes" / P.SCENE_NAME).read_text())
+    cfg = dict(base["Configuration"])
+    dt_max = float(cfg.get("cflMaxTimeStepSize", 0.005)) * math.sqrt(r / 0.025)
+    cfg.update({"particleRadius": r, "sim2D": False, "pause": False,
+                "gravitation": [0, -G_PHYS, 0], "timeStepSize": 0.2 * dt_max,
+                "cflMaxTimeStepSize": dt_max, "particleAttributes": "velocity;density"})
+    P._no_export(cfg)
+    cfg.update({"enableVTKExport": True, "dataExportFPS": fps})
+    L, H = 6.0 * a, 3.0 * a
+    scene = {
+        "Configuration": cfg,
+        "Materials": [{"id": "Fluid", "density0": 1000, "viscosityMethod": 1,
+                       "Standard viscosity": {"viscosity": 1.0e-6, "viscosityBoundary": 0.0}}],
+        # the tank's mesh 2r beyond the particles' lattice on every side, as in splash's own
+        # scenes (see splash_peer.dam_break_scene)
+        "RigidBodies": [{
+            "geometryFile": str(P.data_dir(splash) / "models" / "UnitBox.obj"),
+            "translation": [0.5 * L - 2 * r, 0.5 * H - 2 * r, 0.5 * D],
+            "rotationAxis": [1, 0, 0], "rotationAngle": 0, "scale": [L, H, D + 4 * r],
+            "color": [0.1, 0.4, 0.6, 1.0], "isDynamic": False, "isWall": True,
+            "mapInvert": True, "mapThickness": 0.0, "mapResolution": [60, 30, 15]}],
+        "FluidBlocks": [{"denseMode": 0, "start": [-r, -r, -r], "end": [a + r, 2 * a + r, D + r],
+                         "translation": [0, 0, 0], "scale": [1, 1, 1]}],
+    }
+    tag = f"mm3d_{n}x{2 * n}x{nz}"
+    out_dir = Path(workdir).resolve() / f"out_{tag}_t{threads}"
+    import shutil
+
+    shutil.rmtree(out_dir / "vtk", ignore_errors=True)
+    res, log, command = P.run_scene(scene, threads, t_end, Path(workdir), tag, timeout)
+    steps, _ = P._steps(log)
+    seconds = log["sum_ms"]["SimStep"] / 1000.0
+    sim_seconds = log["count_total"].get("Time step size")
+    frames = sorted((out_dir / "vtk").glob("ParticleData_Fluid_*.vtk"),
+                    key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    if not frames:
+        raise RuntimeError(f"splash wrote no VTK frames in {out_dir / 'vtk'}")
+    T, Z, dens, own = [], [], [], []
+    for f in frames:
+        k = int(f.stem.rsplit("_", 1)[1])
+        t = (k - 1) / fps  # frame k: after the first step that reaches (k - 1) / fps
+        x = P.read_vtk_points(f)
+        T.append(t * math.sqrt(2.0 * G_PHYS / a))
+        Z.append((float(np.sort(x[x[:, 1] <= FRONT_BAND * 2 * r, 0])[-3]) + r) / a)
+        if k > 1:  # the common number density of :func:`density_ratio` (spacing 2r)
+            dens.append(density_error(density_ratio(x, np.zeros(x.shape[0], dtype=np.int64),
+                                                    np.array([2.0 * r]))))
+            rho = read_vtk_field(f, "density")
+            if rho is not None:
+                own.append(density_error(rho / 1000.0))
+    zi, err = front_errors(np.asarray(T), np.asarray(Z))
+    return {
+        "code": f"SPlisHSPlasH {log.get('version', '?')} DFSPH", "solver": "splash",
+        "kind": "dam_break", "n": log.get("fluid_particles"), "threads": threads,
+        "steps": steps, "seconds": seconds, "sim_seconds": sim_seconds, "stable": True,
+        "wall_per_second": seconds / sim_seconds if sim_seconds else float("nan"),
+        "mean_dt": log["count_avg"].get("Time step size"),
+        "pressure_iterations_per_step": log["count_avg"].get("DFSPH - iterations"),
+        "other_cores_busy": res.get("other_cores_busy"),
+        "cpu_over_wall": (res["loop_cpu_seconds"] / res["loop_seconds"])
+        if res.get("loop_seconds") and res.get("loop_cpu_seconds") is not None else None,
+        "front_error": float(np.sqrt(np.mean(err ** 2))), "front_mean_error": float(np.mean(err)),
+        "front_last": float(zi[-1]),
+        "density_error": float(np.mean(dens)) if dens else float("nan"),
+        # DFSPH's own density (boundary volume maps included) in the same measure
+        "own_density_error": float(np.mean(own)) if own else float("nan"),
+        "T": list(T), "Z": list(Z), "command": command, "particle_radius": r,
+    }
+
+
+def front_errors(T: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Z(T) at Martin and Moyce's points up to the last T simulated, and Z - Z_exp there."""
+    ref = MARTIN_MOYCE[MARTIN_MOYCE[:, 0] <= T[-1] + 1e-9]
+    zi = np.interp(ref[:, 0], T, Z)
+    return zi, zi - ref[:, 1]
+
+
+def read_vtk_field(path: Path, name: str) -> np.ndarray | None:
+    """A scalar point field (``name 1 n float``) of one of splash's binary VTK files."""
+    data = Path(path).read_bytes()
+    key = f"\n{name} 1 ".encode()
+    i = data.find(key)
+    if i < 0:
+        return None
+    j = data.index(b"\n", i + 1)
+    _, _, n, kind = data[i + 1:j].split()
+    dtype = ">f8" if kind == b"double" else ">f4"
+    return np.frombuffer(data, dtype=dtype, count=int(n), offset=j + 1).astype(float)
+
+
+# ----------------------------------------------------------------------------- report
 def fmt(x, spec=".3g") -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "-"
     return format(x, spec)
 
 
-def markdown(results: dict, t_end: float, large: bool) -> str:
-    lines = [
-        f"Simulated time T = {t_end:g} per run; {'3D' if large else '2D'} scenes; "
-        "single thread; errors in units of h except residual (speed) and density (fraction).",
-        "",
-        "| scene | solver | n | dt | stable | wall s / time unit | ref err (h) | layer order | "
-        "height err (h) | residual speed | bulk density dev |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for scene, by_solver in results["scenes"].items():
-        for solver, runs in by_solver["runs"].items():
-            for r in runs:
-                st = "yes" if r["stable"] else f"no ({r['why']})"
-                order = "-" if "order_ok" not in r else ("ok" if r["order_ok"] else "wrong")
-                lines.append(
-                    f"| {scene} | {solver} | {r['n']} | {r['dt']:g} | {st} | "
-                    f"{fmt(r['wall_per_time'])} | {fmt(r.get('ref_err'))} | {order} | "
-                    f"{fmt(r.get('height_err'))} | {fmt(r.get('residual'))} | "
-                    f"{fmt(r.get('density_dev'))} |"
-                )
-    lines += ["", "| scene | largest stable dt, ddr | largest stable dt, sph | ratio ddr/sph |",
-              "|---|---|---|---|"]
-    for scene, by_solver in results["scenes"].items():
-        a, b = by_solver["largest_stable"]["ddr"], by_solver["largest_stable"]["sph"]
-        ratio = a / b if a and b else None
-        lines.append(f"| {scene} | {fmt(a, 'g')} | {fmt(b, 'g')} | {fmt(ratio, '.3g')} |")
-    return "\n".join(lines) + "\n"
+def ratio_lines(results: dict) -> list[str]:
+    out = []
+    cases = results["cases"].get("bubbles", {})
+    for level in results["levels"]:
+        ca, cb = cases.get(f"ddr@{level:g}"), cases.get(f"sph@{level:g}")
+        a = ca.get("dt_stable") if ca else None
+        b = cb.get("dt_stable") if cb else None
+        if a and b:
+            val = f"{a / b:.2f} (DDR {a:.3g}, SPH {b:.3g})"
+        elif ca and cb and a and not b:
+            val = (f"none: no SPH dt passes the stability test, down to {cb['dt_unstable']:.3g} "
+                   f"(DDR {a:.3g})")
+        elif ca and cb and b and not a:
+            val = (f"0: no DDR dt passes the stability test, down to {ca['dt_unstable']:.3g} "
+                   f"(SPH {b:.3g})")
+        else:
+            val = "not measured"
+        out.append(f"Largest stable dt ratio (ddr/sph) on bubbles at matched compression "
+                   f"{100 * level:g} %: {val}")
+    return out
+
+
+ERROR_LEVELS = {"height_error": (0.10, 0.05, 0.02), "front_error": (0.4, 0.2, 0.1),
+                "density_error": (0.03, 0.01, 0.003)}
+ERROR_NAMES = {"height_error": "fluid height error", "front_error":
+               "dam-break front RMS error (a)", "density_error": "density error"}
+
+
+def sooner_lines(results: dict) -> list[str]:
+    """Which code reaches each error level at the least wall time per simulated time."""
+    out = []
+    names = {"ddr": "DDR", "sph": "SPH", "splash": "SPlisHSPlasH"}
+    for kind, errs in (("bubbles", ("height_error", "density_error")),
+                       ("dam_break", ("front_error", "density_error"))):
+        runs = []
+        for case in results["cases"].get(kind, {}).values():
+            runs += [r for r in case.get("runs", []) if r.get("stable")]
+        runs += [r for r in results.get("splash", []) if kind == "dam_break"]
+        if not runs:
+            continue
+        key_t = "wall_per_second" if kind == "dam_break" else "wall_per_time"
+        unit = "wall s per simulated s" if kind == "dam_break" else "wall s per time unit"
+        for err in errs:
+            parts = []
+            for lev in ERROR_LEVELS[err]:
+                best = {}
+                for r in runs:
+                    e, t = r.get(err), r.get(key_t)
+                    if e is None or t is None or not math.isfinite(e) or e > lev:
+                        continue
+                    s = r["solver"]
+                    best[s] = min(best.get(s, math.inf), t)
+                if not best:
+                    parts.append(f"{fmt(lev, 'g')}: none")
+                    continue
+                win = min(best, key=best.get)
+                others = ", ".join(f"{names[s]} {fmt(v)}" for s, v in sorted(best.items())
+                                   if s != win)
+                parts.append(f"{fmt(lev, 'g')}: {names[win]} ({fmt(best[win])} {unit}"
+                             + (f"; {others}" if others else "; the others never get there")
+                             + ")")
+            out.append(f"{kind}, {ERROR_NAMES[err]} at or under " + "; ".join(parts) + ".")
+    return out
+
+
+def table(results: dict) -> str:
+    lines = []
+    for kind, cases in results["cases"].items():
+        err = ("height_error", "density_error") if kind == "bubbles" else \
+            ("front_error", "density_error")
+        tcol = "wall s / time unit" if kind == "bubbles" else "wall s / sim s"
+        lines += [f"### {kind}", "",
+                  "| solver | target | k | compression | n | dt stable / unstable |",
+                  "|---|---|---|---|---|---|"]
+        for c in cases.values():
+            lines.append(f"| {c['solver']} | {100 * c['level']:g} % | {fmt(c['stiffness'], '.4g')} "
+                         f"| {fmt(100 * c['compression'], '.2f')} % | {c['n']} | "
+                         f"{fmt(c['dt_stable'], '.4g')} / {fmt(c['dt_unstable'], '.4g')} |")
+        lines += ["", (f"| solver | target | dt | stable | {tcol} | {ERROR_NAMES[err[0]]} | "
+                       f"{ERROR_NAMES[err[1]]} |"), "|---|---|---|---|---|---|---|"]
+        for c in cases.values():
+            for r in sorted(c["runs"], key=lambda r: r["dt"]):
+                t = r.get("wall_per_second") if kind == "dam_break" else r.get("wall_per_time")
+                st = "yes" if r["stable"] else "no: " + r["why"].split(":", 1)[-1].strip()[:60]
+                lines.append(f"| {c['solver']} | {100 * c['level']:g} % | {r['dt']:.4g} | {st} | "
+                             f"{fmt(t)} | {fmt(r.get(err[0]))} | {fmt(r.get(err[1]))} |")
+        if kind == "dam_break":
+            for r in results.get("splash", []):
+                lines.append(f"| SPlisHSPlasH ({r['threads']} thr., {r['n']} particles, mean dt "
+                             f"{fmt(r['mean_dt'])} s) | - | adaptive | yes | "
+                             f"{fmt(r['wall_per_second'])} | {fmt(r['front_error'])} | "
+                             f"{fmt(r['density_error'])} |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def plot(results: dict, path: Path) -> bool:
@@ -364,90 +619,212 @@ def plot(results: dict, path: Path) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    scenes = list(results["scenes"])
-    fig, axes = plt.subplots(2, len(scenes), figsize=(4.5 * len(scenes), 7), squeeze=False)
+    panels = [("bubbles", "height_error", "wall_per_time"),
+              ("bubbles", "density_error", "wall_per_time"),
+              ("dam_break", "front_error", "wall_per_second"),
+              ("dam_break", "density_error", "wall_per_second")]
+    panels = [p for p in panels if p[0] in results["cases"]]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
     colours = {"ddr": "tab:blue", "sph": "tab:red"}
-    for c, scene in enumerate(scenes):
-        for row, (key, label) in enumerate([("ref_err", "error vs own reference (h)"),
-                                             ("height_err", "layer height error (h)")]):
-            ax = axes[row][c]
-            for solver, runs in results["scenes"][scene]["runs"].items():
-                pts = [(r["wall_per_time"], r[key], r["dt"]) for r in runs
-                       if r["stable"] and r.get(key) is not None and math.isfinite(r[key])
-                       and (key != "ref_err" or r["dt"] != min(x["dt"] for x in runs))]
-                if not pts:
-                    continue
-                pts.sort()
-                ax.plot([p[0] for p in pts], [max(p[1], 1e-4) for p in pts], "o-",
-                        color=colours[solver], label=solver)
-                for p in pts:
-                    ax.annotate(f"{p[2]:g}", (p[0], max(p[1], 1e-4)), fontsize=7,
-                                textcoords="offset points", xytext=(3, 3))
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            ax.set_xlabel("wall s per simulated time unit")
-            ax.set_ylabel(label)
-            ax.set_title(scene)
-            ax.legend(fontsize=8)
-    fig.suptitle("speed against error (labels: dt; stable runs only)")
+    marks = {lev: m for lev, m in zip(results["levels"], "o^sDv")}
+    for ax, (kind, err, tk) in zip(axes[0], panels):
+        for c in results["cases"][kind].values():
+            pts = sorted((r[tk], r[err]) for r in c["runs"] if r["stable"]
+                         and r.get(err) is not None and math.isfinite(r[err]))
+            if pts:
+                ax.plot([p[0] for p in pts], [max(p[1], 1e-5) for p in pts],
+                        marker=marks.get(c["level"], "o"), color=colours[c["solver"]],
+                        label=f"{c['solver'].upper()} {100 * c['level']:g} %")
+        if kind == "dam_break":
+            for r in results.get("splash", []):
+                ax.plot([r["wall_per_second"]], [max(r[err], 1e-5)], "k*", ms=11,
+                        label=f"SPlisHSPlasH ({r['threads']} thr.)")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall s per simulated " + ("s" if tk == "wall_per_second" else "time unit"))
+        ax.set_ylabel(ERROR_NAMES[err])
+        ax.set_title(kind)
+        ax.legend(fontsize=7)
+    fig.suptitle("error against wall time (one curve per solver and compression level; "
+                 "points: dt)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
 
 
+def cpu_name() -> str:
+    info = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if ":" in line:
+                k, v = line.split(":", 1)
+                info.setdefault(k.strip(), v.strip())
+    except OSError:
+        return platform.processor() or platform.machine()
+    flags = info.get("flags", "").split()
+    simd = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
+    return (f"{info.get('model name', '?')} (family {info.get('cpu family', '?')} model "
+            f"{info.get('model', '?')}), {os.cpu_count()} vCPUs, {simd}")
+
+
+def write_doc(results: dict, path: Path, command: str, section: str = "main") -> None:
+    """Write the generated part ``section`` of the doc between its markers (the rest is kept;
+    a doc without them gets them appended)."""
+    begin = f"<!-- generated by scripts/speed_vs_error.py ({section}): begin -->"
+    end = f"<!-- generated by scripts/speed_vs_error.py ({section}): end -->"
+    body = [begin, "", *ratio_lines(results), "", *sooner_lines(results), "",
+            (f"Made by `{command}` on {results['cpu']}, {results['threads']} threads, "
+             f"{results['wall_seconds'] / 60:.0f} minutes (load average at the start "
+             f"{results['load_start']}, at the end {results['load_end']}); options: "
+             f"{results['options']}."), "", table(results), end]
+    text = "\n".join(body) + "\n"
+    if path.exists():
+        old = path.read_text()
+        if begin in old and end in old:
+            text = old[:old.index(begin)] + text.rstrip("\n") + old[old.index(end) + len(end):]
+        else:
+            text = old.rstrip("\n") + "\n\n" + text
+    path.write_text(text)
+
+
+def _load() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "?"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--large", action="store_true", help="the 3D scenes (much longer)")
-    ap.add_argument("--time", type=float, default=None, help="simulated time T per run")
-    ap.add_argument("--scenes", default="bubbles,three_fluids,ratio10")
+    ap.add_argument("--out", type=Path, required=True, help="folder for results.json (and the "
+                    "SPlisHSPlasH work files); created if missing")
+    ap.add_argument("--quick", action="store_true",
+                    help="a small version: bubbles to T = 20, a 3D dam break of about 1500 "
+                    "particles to T = 1.5, bisections to 20 %% there, curves of two points")
+    ap.add_argument("--scenes", default="bubbles,dam_break")
     ap.add_argument("--solvers", default="ddr,sph")
-    ap.add_argument("--markdown", type=Path, default=None, help="write the table here too")
-    ap.add_argument("--json", type=Path, default=None, help="write every number here")
-    ap.add_argument("--plot", type=Path, default=Path("speed_vs_error.png"),
-                    help="PNG of error against wall time (needs matplotlib)")
+    ap.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS),
+                    help="target compressions (fractions)")
+    ap.add_argument("--time", type=float, default=None, help="bubbles: simulated time "
+                    "(default 60, quick 20)")
+    ap.add_argument("--dam-particles", type=int, default=None,
+                    help="dam break particles (default 100000, quick 4000)")
+    ap.add_argument("--dam-depth", type=float, default=0.5, help="dam break depth, in a")
+    ap.add_argument("--dam-time", type=float, default=None,
+                    help="dam break end, in T = t sqrt(2 g / a) (default 3.5, quick 2)")
+    ap.add_argument("--curve", default=None,
+                    help="extra runs at these fractions of the largest stable dt "
+                    "(default 0.5,0.25; quick 0.5)")
+    ap.add_argument("--rel", type=float, default=0.05, help="bisection's bracket (5 %%)")
+    ap.add_argument("--dam-rel", type=float, default=None,
+                    help="the dam break's bisection bracket (default 0.05, quick 0.2)")
+    ap.add_argument("--dam-curve", default=None,
+                    help="the dam break's extra runs (default as --curve, quick none)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="no runs: the lines, tables, doc and plot from --out's results.json")
+    ap.add_argument("--merge", type=Path, nargs="*", default=[],
+                    help="results.json files of other runs whose cases (and SPlisHSPlasH rows) "
+                    "join this one's in the report")
+    ap.add_argument("--ddr-model", choices=("unit", "density"), default="unit")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--splash", default="auto", choices=("auto", "yes", "no"),
+                    help="SPlisHSPlasH on the dam break (auto: where splash_peer finds it)")
+    ap.add_argument("--splash-threads", default="2", help="comma-separated thread counts")
+    ap.add_argument("--splash-timeout", type=float, default=3600.0)
+    ap.add_argument("--resume", action="store_true", help="keep the cases results.json has")
+    ap.add_argument("--doc", type=Path, default=None, help="write the lines and tables into "
+                    "this Markdown file (between its generated-part markers)")
+    ap.add_argument("--doc-section", default="main",
+                    help="which generated part of --doc to replace (its markers name it)")
+    ap.add_argument("--plot", type=Path, default=None, help="PNG of error against wall time")
     args = ap.parse_args(argv)
-    t_end = args.time if args.time is not None else (40.0 if args.large else 60.0)
-    sweep = DT_SWEEP_LARGE if args.large else DT_SWEEP
-    scenes = base_scenes(args.large)
-    results: dict = {"t_end": t_end, "large": args.large, "scenes": {}}
-    t_all = time.perf_counter()
-    for name in args.scenes.split(","):
-        data = scenes[name]
-        entry = {"runs": {}, "largest_stable": {}}
+
+    quick = args.quick
+    t_bub = args.time or (20.0 if quick else 60.0)
+    n_dam = args.dam_particles or (1500 if quick else 100_000)
+    t_dam = args.dam_time or (1.5 if quick else 3.5)
+    curve = [float(v) for v in (args.curve or ("0.5" if quick else "0.5,0.25")).split(",") if v]
+    dam_rel = args.dam_rel or (0.2 if quick else args.rel)
+    dam_curve = [float(v) for v in (args.dam_curve if args.dam_curve is not None else
+                                    ("" if quick else ",".join(map(str, curve)))).split(",") if v]
+    levels = [float(v) for v in args.levels.split(",")]
+    ARGS_DDR_MODEL[0] = args.ddr_model
+    args.out.mkdir(parents=True, exist_ok=True)
+    store = args.out / "results.json"
+    results = json.loads(store.read_text()) if args.resume and store.exists() else {}
+    results.update({"levels": levels, "cpu": cpu_name(), "threads": args.threads,
+                    "options": {"quick": quick, "bubbles_time": t_bub, "dam_particles": n_dam,
+                                "dam_depth_a": args.dam_depth, "dam_time_T": t_dam,
+                                "curve": curve, "rel": args.rel, "dam_rel": dam_rel,
+                                "dam_curve": dam_curve, "ddr_model": args.ddr_model}})
+    results.setdefault("cases", {})
+    results.setdefault("load_start", _load())
+    t_all = time.perf_counter() - results.get("wall_seconds", 0.0)
+
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    def save() -> None:
+        results["wall_seconds"] = time.perf_counter() - t_all
+        results["load_end"] = _load()
+        store.write_text(json.dumps(results, indent=1))
+
+    phys_of = {"bubbles": lambda: bubbles_physical(t_bub),
+               "dam_break": lambda: dam_break_physical(n_dam, args.dam_depth, 3, t_dam)}
+    for name in ([] if args.report_only else args.scenes.split(",")):
+        phys = phys_of[name]()
+        rel, crv = (dam_rel, dam_curve) if name == "dam_break" else (args.rel, curve)
+        cases = results["cases"].setdefault(name, {})
+        if name == "dam_break" and args.splash != "no" and not results.get("splash"):
+            sys.path.insert(0, str(ROOT / "scripts"))
+            import splash_peer as P
+
+            problem = P.setup_problem()
+            if problem and args.splash == "yes":
+                log(f"SPlisHSPlasH: {problem}")
+                return 1
+            if not problem:
+                rows = []
+                for t in [int(v) for v in args.splash_threads.split(",")]:
+                    log(f"SPlisHSPlasH dam break, {t} thread(s)")
+                    rows.append(splash_dam_break(phys, t, args.out / "splash",
+                                                 args.splash_timeout))
+                results["splash"] = rows
+                save()
         for solver in args.solvers.split(","):
-            runs = []
-            for dt in sweep[solver]:
-                r = run_one(data, solver, dt, t_end)
-                runs.append(r)
-                print(f"{name:13s} {solver} dt={dt:<7g} n={r['n']} stable={r['stable']} "
-                      f"{r['why']} wall/T={r['wall_per_time']:.3g}s", file=sys.stderr, flush=True)
-                if not r["stable"] and len(runs) >= 2 and not runs[-2]["stable"]:
-                    break  # two unstable in a row: past the limit
-            ref = runs[0]
-            h = float(data["simulation"].get("kernel_radius", 1.0))
-            for r in runs:
-                if r["stable"] and ref["stable"]:
-                    r["ref_err"] = ref_error(r, ref, h)
-            entry["runs"][solver] = runs
-            entry["largest_stable"][solver] = largest_stable(runs)
-        entry["largest_stable"].setdefault("ddr", None)
-        entry["largest_stable"].setdefault("sph", None)
-        results["scenes"][name] = entry
-    results["wall_seconds"] = time.perf_counter() - t_all
-    md = markdown(results, t_end, args.large)
-    print(md)
-    bub = results["scenes"].get("bubbles", {}).get("largest_stable", {})
-    if bub.get("ddr") and bub.get("sph"):
-        print(f"Largest stable dt ratio (ddr/sph) on bubbles: {bub['ddr'] / bub['sph']:.3g}")
-    if args.markdown:
-        args.markdown.write_text(md)
-    if args.json:
-        slim = copy.deepcopy(results)
-        args.json.write_text(json.dumps(slim, indent=1))
-    if plot(results, args.plot):
-        print(f"plot: {args.plot}", file=sys.stderr)
-    print(f"total {results['wall_seconds']:.0f} s", file=sys.stderr)
+            k_prev = None
+            for level in levels:
+                key = f"{solver}@{level:g}"
+                if key in cases:
+                    c = cases[key]
+                    k_prev = c["stiffness"] * c["compression"] / level
+                    continue
+                log(f"{name} {solver} compression {100 * level:g} %")
+                c = protocol_case(phys, solver, level, k_prev, crv, args.threads, rel, log)
+                cases[key] = c
+                k_prev = c["stiffness"] * c["compression"] / level
+                save()
+    if not args.report_only:
+        save()
+    for other in args.merge:
+        more = json.loads(Path(other).read_text())
+        for kind, cases in more.get("cases", {}).items():
+            results["cases"].setdefault(kind, {}).update(cases)
+        results["splash"] = results.get("splash") or more.get("splash")
+        results.setdefault("merged", []).append({"options": more.get("options"),
+                                                 "wall_seconds": more.get("wall_seconds"),
+                                                 "load": [more.get("load_start"),
+                                                          more.get("load_end")]})
+    command = "python scripts/speed_vs_error.py " + " ".join(
+        a for a in (argv if argv is not None else sys.argv[1:]))
+    for line in ratio_lines(results) + sooner_lines(results):
+        print(line)
+    print(table(results))
+    if args.doc:
+        write_doc(results, args.doc, command, args.doc_section)
+    if args.plot and plot(results, args.plot):
+        log(f"plot: {args.plot}")
     return 0
 
 

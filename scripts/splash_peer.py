@@ -51,8 +51,9 @@ separate venv is the simple way.) What this script works around:
    Python must have tkinter (pyenv's 3.11.7 here has).
 
 Where :func:`find_splash` looks: ``$MFSIM_SPLASH`` (the ``splash`` script, or a venv folder),
-else ``splash`` on ``PATH``, else ``/tmp/splash-venv/bin/splash`` and
-``~/.venvs/splash/bin/splash``. ``$MFSIM_SPLASH_PRELOAD`` overrides the libGLdispatch path.
+else ``splash`` on ``PATH``, else next to the running interpreter, else
+``/tmp/splash-venv/bin/splash`` and ``~/.venvs/splash/bin/splash``. ``$MFSIM_SPLASH_PRELOAD``
+overrides the libGLdispatch path.
 
 What is measured (see docs/peer_splishsplash.md)
 ------------------------------------------------
@@ -155,6 +156,7 @@ def _candidates() -> list[Path]:
     which = shutil.which("splash")
     if which:
         out.append(Path(which))
+    out.append(Path(sys.executable).parent / "splash")  # pip install mfsim[peer] into this venv
     out += [v / "bin" / "splash" for v in DEFAULT_VENVS]
     return out
 
