@@ -23,6 +23,7 @@ nav:
   - Results:
       - Validation: validation.md
       - Performance: performance.md
+      - Vector code paths: simd.md
       - Stability of the two orders: order_stability.md
       - Speed against error: speed_vs_error.md
       - SPlisHSPlasH next to mfsim: peer_splishsplash.md
@@ -32,9 +33,7 @@ nav:
 validation:
   nav:
     omitted_files: warn
-    # errors.md and sweeps.md are written beside this site's other pages; until they are in
-    # docs/ their nav entries are reported, not fatal
-    not_found: info
+    not_found: warn
   links:
     not_found: warn
     anchors: warn
