@@ -6,12 +6,15 @@ Solvers and kernels never see config objects: they get a :class:`SceneArrays`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mfsim.config.schema import Scene
 from mfsim.scene.seeding import seed_blocks_with_spacing
-from mfsim.scene.sph_params import SPHArrays, build_sph_arrays
+
+if TYPE_CHECKING:
+    from mfsim.solvers.sph_params import SPHArrays
 
 
 @dataclass
@@ -99,6 +102,20 @@ _PALETTE = [
 ]
 
 
+def fluid_gravity(scene: Scene) -> np.ndarray:
+    """(f, d) gravity acting on each fluid: the scene's gravity, scaled by each fluid's rest
+    density over ``[ddr] reference_density`` (default: the densest fluid's) when
+    ``[ddr] gravity_scaling = "rest_density"`` with unit particle masses (Sakamoto sec. 4.1),
+    else the same for all (with ``particle_mass = "density"`` the masses carry the weight)."""
+    rho0 = np.array([f.rest_density for f in scene.fluids], dtype=np.float64)
+    g = np.asarray(scene.gravity, dtype=np.float64)
+    ddr = scene.ddr
+    if ddr.gravity_scaling == "rest_density" and ddr.particle_mass == "unit":
+        ref = ddr.reference_density if ddr.reference_density is not None else float(rho0.max())
+        return np.ascontiguousarray(g[None, :] * (rho0 / ref)[:, None])
+    return np.ascontiguousarray(np.repeat(g[None, :], len(rho0), axis=0))
+
+
 def build_arrays(scene: Scene) -> SceneArrays:
     """Seed the blocks and gather every parameter the solver needs into arrays."""
     sim, ddr = scene.simulation, scene.ddr
@@ -111,14 +128,6 @@ def build_arrays(scene: Scene) -> SceneArrays:
     for pair in ddr.interface_pairs:
         a, b = names.index(pair.fluids[0]), names.index(pair.fluids[1])
         kint[a, b] = kint[b, a] = pair.strength
-
-    g = np.asarray(scene.gravity, dtype=np.float64)
-    if ddr.gravity_scaling == "rest_density" and ddr.particle_mass == "unit":
-        # Sakamoto sec. 4.1: gravity proportional to each fluid's rest density
-        ref = ddr.reference_density if ddr.reference_density is not None else float(rho0.max())
-        grav = g[None, :] * (rho0 / ref)[:, None]
-    else:
-        grav = np.repeat(g[None, :], nf, axis=0)
 
     colors = np.array(
         [f.color if f.color is not None else _PALETTE[i % len(_PALETTE)]
@@ -160,7 +169,7 @@ def build_arrays(scene: Scene) -> SceneArrays:
             [f.quadratic_viscosity for f in scene.fluids], dtype=np.float64
         ),
         interface=kint,
-        gravity=np.ascontiguousarray(grav),
+        gravity=fluid_gravity(scene),
         domain_min=np.asarray(scene.domain.min, dtype=np.float64),
         domain_max=np.asarray(scene.domain.max, dtype=np.float64),
         h=float(sim.kernel_radius),
@@ -181,8 +190,16 @@ def build_arrays(scene: Scene) -> SceneArrays:
         colors=colors,
         open_lo=open_lo,
         open_hi=open_hi,
-        sph=build_sph_arrays(scene) if sim.solver == "sph" else None,
+        sph=_sph_arrays(scene) if sim.solver == "sph" else None,
         particle_mass=ddr.particle_mass,
         mass_density=dens,
         mass=mass,
     )
+
+
+def _sph_arrays(scene: Scene) -> SPHArrays:
+    """The SPH solver's parameters, built by the solver's own module (imported here:
+    :mod:`mfsim.solvers` imports this module)."""
+    from mfsim.solvers.sph_params import build_sph_arrays
+
+    return build_sph_arrays(scene)

@@ -265,18 +265,17 @@ def perturb_interface(arrays, data: dict, y0: float, amp: float, wavelength: flo
 
 def atwood_g(data: dict, heavy: int, light: int) -> float:
     """A g = (n_h g_h - n_l g_l) / (n_h + n_l): number densities from the at-rest spacings,
-    gravities scaled by rest density when the scene says so (mfsim.scene.calibrate)."""
+    each fluid's gravity the solver's (:func:`mfsim.scene.build.fluid_gravity`: scaled by rest
+    density when the scene says so; mfsim.scene.calibrate)."""
+    from mfsim.config import scene_from_dict
+    from mfsim.scene.build import fluid_gravity
+
     sim, ddr = data["simulation"], data["ddr"]
     d, h = sim["dimensions"], sim.get("kernel_radius", 1.0)
     rho0 = np.array([f["rest_density"] for f in data["fluids"]])
     n = np.array([spacing_at_rest(r, h, d, ddr["stiffness"], ddr["near_stiffness"]) ** -d
                   for r in rho0])
-    g = abs(sim["gravity"][1])
-    if ddr.get("gravity_scaling", "rest_density") == "rest_density":
-        ref = ddr.get("reference_density", rho0.max())
-        gl = g * rho0 / ref
-    else:
-        gl = np.full(len(rho0), g)
+    gl = np.abs(fluid_gravity(scene_from_dict(data))[:, 1])
     return float((n[heavy] * gl[heavy] - n[light] * gl[light]) / (n[heavy] + n[light]))
 
 

@@ -1,8 +1,8 @@
 """``[sph]`` table -> arrays for the MSKG05 SPH baseline (:mod:`mfsim.solvers.sph`).
 
-Called by :func:`mfsim.scene.build.build_arrays` when ``simulation.solver = "sph"``; the result
-is ``SceneArrays.sph``. Per-fluid arrays are indexed by label (the fluid's position in
-``[[fluids]]``).
+The SPH solver's own parameters, beside it: :func:`mfsim.scene.build.build_arrays` calls
+:func:`build_sph_arrays` when ``simulation.solver = "sph"``; the result is ``SceneArrays.sph``.
+Per-fluid arrays are indexed by label (the fluid's position in ``[[fluids]]``).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mfsim.config.schema import Scene
+from mfsim.solvers.sph_kernels import kernel_constants, lattice_poly6_sum
 
 
 @dataclass
@@ -53,9 +54,6 @@ def build_sph_arrays(scene: Scene) -> SPHArrays:
     has density exactly rho0_f). ``s_f`` is ``[sph] spacing`` if given, else the spacing of
     fluid f's first block (default h/2).
     """
-    # imported here: mfsim.solvers imports mfsim.scene.build, which imports this module
-    from mfsim.solvers.sph_kernels import kernel_constants, lattice_poly6_sum
-
     sph, sim = scene.sph, scene.simulation
     d, h = sim.dimensions, sim.kernel_radius
     names = [f.name for f in scene.fluids]
