@@ -1,17 +1,23 @@
-"""What every solver shares: a plan of passes, run in order each step.
+"""What every solver shares: the :class:`Solver` protocol and a plan of passes run in order.
 
 A solver builds its plan once from the scene (PySPH's "scheme" idea): only the passes the scene
 needs, each bound to the kernel variant that fits it. :class:`PlanSolver` runs it, times it on
-request and describes it.
+request and describes it. :class:`Solver` names what the stepper
+(:class:`mfsim.simulation.Simulation`), the driver and checkpoints rely on; every solver of
+:data:`mfsim.solvers.SOLVERS` provides all of it.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mfsim.scene.build import SceneArrays
+    from mfsim.solvers.neighbours import NeighbourList
 
 
 @dataclass
@@ -21,6 +27,61 @@ class Pass:
     name: str
     detail: str
     run: Callable[[], None] = field(repr=False)
+
+
+@runtime_checkable
+class Solver(Protocol):
+    """What every solver provides (n particles, d dimensions; scene units).
+
+    State, in the solver's current order: ``x``, ``v`` (n, d) float64, ``labels`` (n,) int32,
+    ``ids`` (n,) int64 (current index -> seeding index); the particles still in the simulation
+    are the first ``n_active`` (fewer than n only when the box has open sides). Progress:
+    ``step_index`` (steps done), ``time`` (step_index dt). ``pass_seconds``: wall seconds per
+    pass name, summed over the steps timed so far (``step(timed=True)``; callers add their own
+    entries beside the passes). ``plan``: the passes one step runs. ``neighbours``: the
+    neighbour lists, for their statistics (``builds``, ``offsets``), or None for a solver
+    without any. ``arrays``: the scene's arrays the solver was built on.
+    """
+
+    name: str
+    arrays: SceneArrays
+    x: np.ndarray
+    v: np.ndarray
+    labels: np.ndarray
+    ids: np.ndarray
+    n_active: int
+    step_index: int
+    time: float
+    pass_seconds: dict[str, float]
+    plan: list[Pass]
+    neighbours: NeighbourList | None
+
+    def step(self, timed: bool = False) -> None:
+        """Advance one time step (adding each pass's wall time to ``pass_seconds`` if
+        ``timed``)."""
+
+    def warm_up(self) -> None:
+        """Compile (or load from cache) every kernel the plan may call; the state is left as
+        it was."""
+
+    def describe(self) -> str:
+        """One line naming the plan's passes."""
+
+    def frame_arrays(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x (n, d), v (n, d), labels (n,)) in seeding order, x and v of float type
+        ``dtype`` (default float64) where they are copied anyway."""
+
+    def active_mask(self) -> np.ndarray:
+        """(n,) bool in seeding order: True for the particles still in the simulation."""
+
+    def active_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, v) (n_active, d) of the particles still in the simulation (for the guards)."""
+
+    def state(self) -> dict:
+        """Everything needed to continue the run bit for bit (copies of arrays, scalars)."""
+
+    def set_state(self, state: dict) -> None:
+        """Restore a :meth:`state`."""
 
 
 class PlanSolver:
