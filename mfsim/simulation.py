@@ -1,0 +1,250 @@
+"""The one stepper: a scene's arrays, its solver, warmed kernels, the guards and pass times.
+
+:class:`Simulation` is what everything that steps a scene uses: ``mfsim run``
+(:func:`mfsim.driver.run_scene`, which adds frames, checkpoints and signals around it), the
+Python API (``mfsim.Simulation``), :mod:`mfsim.validation` and the scripts. It
+
+1. validates the scene (a :class:`~mfsim.config.schema.Scene` or a TOML-shaped dict) and seeds
+   its arrays (:func:`mfsim.scene.build_arrays`), unless given arrays seeded (and perhaps
+   edited) beforehand;
+2. builds the solver the scene names (:data:`mfsim.solvers.SOLVERS`; any
+   :class:`~mfsim.solvers.plan.Solver`);
+3. compiles (or loads from numba's cache) every kernel the solver may call, outside any timed
+   step, and keeps the seconds that took (:attr:`Simulation.compile_seconds`);
+4. steps, checking the numerical guards (:class:`~mfsim.solvers.guards.Guard`, whose energy
+   bound comes from the seeded state) after every step; a guard that trips raises
+   :class:`~mfsim.errors.BlowUpError` naming the particles by seeding index, as frames do;
+5. on request times every pass, and the guards beside them (:attr:`Simulation.pass_seconds`,
+   :meth:`Simulation.pass_split`).
+
+Three ways to step, all through the same guarded step::
+
+    sim = Simulation(scene)                  # seeded, solver built, kernels compiled
+    sim.step(100)                            # 100 steps; returns sim
+    for step in sim.iter_steps(400):         # up to step index 400, one step at a time
+        x, v, labels = sim.frame()           # (n, d), (n, d), (n,) in seeding order
+    seconds = sim.run(200, callback=lambda s: print(s.step_index, s.time), every=50)
+
+Timing the passes of a stretch of steps (what ``mfsim run -v`` and scripts/bench_run.py report)::
+
+    sim.step()                               # an untimed step first, if the start is not wanted
+    sim.reset_timers()
+    sim.run(100, timed=True)
+    sim.pass_seconds_per_step()              # {"relax": 0.012, "guards": 0.0004, ...} seconds
+    print(sim.pass_split())                  # "relax 12 ms (40 %), neighbours ..."
+
+A scene whose seeded arrays a script edits (a perturbed interface, two particles moved onto
+each other) is built from those arrays: ``arrays = build_arrays(scene); edit(arrays);
+Simulation(scene, arrays=arrays)``. ``guards=False`` leaves the guards out (for scripts that
+check every step themselves); ``warm_up=False`` leaves compiling to :meth:`Simulation.warm_up`
+(or to the first step).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Iterator
+
+import numpy as np
+
+from mfsim.config import scene_from_dict
+from mfsim.config.schema import Scene
+from mfsim.errors import BlowUpError
+from mfsim.scene.build import SceneArrays, build_arrays
+from mfsim.solvers import make_solver
+from mfsim.solvers.guards import Guard
+from mfsim.solvers.neighbours import SortedNeighbourList
+from mfsim.solvers.plan import Solver
+
+
+class Simulation:
+    """A scene being stepped in memory, with the same numerical guards as ``mfsim run``.
+
+    ``scene``: a validated :class:`Scene` or a TOML-shaped dict (validated here; ``source``
+    names it in error messages). ``arrays``: the scene's seeded arrays, if built (and edited)
+    beforehand. ``guards``: check every step (default). ``warm_up``: compile the kernels now
+    (default).
+
+    Attributes: ``scene``, ``arrays`` (:class:`~mfsim.scene.build.SceneArrays`), ``solver``
+    (a :class:`~mfsim.solvers.plan.Solver`), ``guard`` (None without guards),
+    ``compile_seconds`` (of :meth:`warm_up`; 0 before it), ``timed_steps`` (steps timed since
+    the last :meth:`reset_timers`).
+    """
+
+    def __init__(self, scene: Scene | dict, *, arrays: SceneArrays | None = None,
+                 guards: bool = True, warm_up: bool = True, source: str = "scene"):
+        self.scene = scene if isinstance(scene, Scene) else scene_from_dict(scene, source)
+        self.arrays = a = build_arrays(self.scene) if arrays is None else arrays
+        self.solver: Solver = make_solver(a, self.scene.simulation.solver)
+        # the energy bound of the seeded state: a resumed run checks exactly what a whole one does
+        self.guard = Guard(a.positions, a.velocities, a.labels, a.gravity, a.domain_min,
+                           a.domain_max, a.h, a.dt) if guards else None
+        self.compile_seconds = 0.0
+        self.timed_steps = 0
+        if warm_up:
+            self.warm_up()
+
+    # -- set-up ---------------------------------------------------------------------------
+    def warm_up(self) -> float:
+        """Compile (or load) every kernel the solver may call, leaving the state as it is;
+        returns the seconds it took (also in :attr:`compile_seconds`)."""
+        t0 = time.perf_counter()
+        self.solver.warm_up()
+        self.compile_seconds = time.perf_counter() - t0
+        return self.compile_seconds
+
+    # -- stepping -------------------------------------------------------------------------
+    def step(self, n: int = 1, timed: bool = False) -> "Simulation":
+        """Advance n steps, checking the guards after each (``timed``: add each pass's and the
+        guards' wall time to :attr:`pass_seconds`); returns self."""
+        for _ in range(n):
+            self._step(timed)
+        return self
+
+    def iter_steps(self, until: int | None = None, timed: bool = False) -> Iterator[int]:
+        """Step up to step index ``until`` (default: the scene's :attr:`n_steps`), yielding
+        the step index after each guarded step (none if the simulation is there already)."""
+        end = self.n_steps if until is None else int(until)
+        while self.solver.step_index < end:
+            self._step(timed)
+            yield self.solver.step_index
+
+    def run(self, steps: int | None = None, callback: Callable[["Simulation"], None] | None
+            = None, every: int = 1, timed: bool = False) -> float:
+        """Step ``steps`` more steps (default: up to the scene's :attr:`n_steps`), calling
+        ``callback(self)`` after every step whose index is a multiple of ``every``, and after
+        the last. Returns the wall seconds of the loop, callbacks included."""
+        end = self.n_steps if steps is None else self.solver.step_index + int(steps)
+        t0 = time.perf_counter()
+        for s in self.iter_steps(end, timed=timed):
+            if callback is not None and (s % every == 0 or s == end):
+                callback(self)
+        return time.perf_counter() - t0
+
+    def _step(self, timed: bool) -> None:
+        self.solver.step(timed=timed)
+        if timed:
+            self.timed_steps += 1
+            if self.guard is not None:
+                t0 = time.perf_counter()
+                self.check()
+                self.add_seconds("guards", time.perf_counter() - t0)
+        elif self.guard is not None:
+            self.check()
+
+    def check(self) -> None:
+        """Check the particles still in the simulation with the guards (after a step).
+
+        Raises :class:`BlowUpError` naming particles by seeding index, as frames do."""
+        if self.guard is None:
+            return
+        s = self.solver
+        try:
+            self.guard.check(*s.active_state(), s.step_index)
+        except BlowUpError as exc:
+            # the guard names rows of the solver's current order; say it again by seeding index
+            x, v, _ = s.frame_arrays()
+            names = None
+            if s.n_active < self.arrays.n:  # only those still in the simulation
+                names = np.flatnonzero(s.active_mask())
+                x, v = x[names], v[names]
+            try:
+                self.guard.check(x, v, exc.step, names)
+            except BlowUpError as again:
+                raise again from None
+            raise
+
+    # -- pass times -----------------------------------------------------------------------
+    @property
+    def pass_seconds(self) -> dict[str, float]:
+        """Wall seconds per pass name over the timed steps (with "guards", and what callers
+        add with :meth:`add_seconds`)."""
+        return self.solver.pass_seconds
+
+    def add_seconds(self, name: str, seconds: float) -> None:
+        """Count ``seconds`` under ``name`` beside the passes (e.g. "output" for frames)."""
+        ps = self.solver.pass_seconds
+        ps[name] = ps.get(name, 0.0) + seconds
+
+    def reset_timers(self) -> None:
+        """Forget the pass times and the count of timed steps."""
+        self.solver.pass_seconds.clear()
+        self.timed_steps = 0
+
+    def pass_seconds_per_step(self) -> dict[str, float]:
+        """Seconds per timed step of every pass, longest first ({} before any timed step)."""
+        n = self.timed_steps
+        if n == 0:
+            return {}
+        return {k: v / n for k, v in sorted(self.pass_seconds.items(), key=lambda kv: -kv[1])}
+
+    def pass_split(self) -> str:
+        """The time per step by pass, longest first: ``"relax 12.3 ms (40 %), ..."``."""
+        per = self.pass_seconds_per_step()
+        total = sum(per.values()) or 1.0
+        return ", ".join(f"{k} {v * 1e3:.3g} ms ({100 * v / total:.0f} %)"
+                         for k, v in per.items())
+
+    def neighbour_summary(self) -> str:
+        """One line of neighbour-list statistics ("" for a solver without lists)."""
+        nb = self.solver.neighbours
+        if nb is None:
+            return ""
+        patched = ""
+        if isinstance(nb, SortedNeighbourList) and nb.patches:
+            patched = f", {nb.patches} patches ({nb.patched_pairs} missing pairs found)"
+        return (f"neighbour lists: {nb.builds} builds{patched}, "
+                f"{int(nb.offsets[-1]) / max(self.arrays.n, 1):.0f} candidates per particle")
+
+    # -- state ----------------------------------------------------------------------------
+    def frame(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x (n, d), v (n, d), labels (n,)) in seeding order, without copying where the
+        solver keeps that order (do not change them); x and v of float type ``dtype``."""
+        return self.solver.frame_arrays(dtype)
+
+    def describe(self) -> str:
+        """One line naming the solver's plan of passes."""
+        return self.solver.describe()
+
+    @property
+    def n_steps(self) -> int:
+        """The scene's planned steps."""
+        return self.arrays.n_steps
+
+    @property
+    def step_index(self) -> int:
+        return self.solver.step_index
+
+    @property
+    def time(self) -> float:
+        return self.solver.time
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, d) positions in seeding order (a copy)."""
+        return np.array(self.solver.frame_arrays()[0])
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """(n, d) velocities in seeding order (a copy)."""
+        return np.array(self.solver.frame_arrays()[1])
+
+    @property
+    def labels(self) -> np.ndarray:
+        """(n,) fluid index of each particle, seeding order (a copy)."""
+        return np.array(self.solver.frame_arrays()[2])
+
+    @property
+    def active(self) -> np.ndarray:
+        """(n,) bool, seeding order: False for particles that left through an open side
+        (``[domain] open``; their positions and velocities stay where they left)."""
+        return self.solver.active_mask()
+
+    @property
+    def n_active(self) -> int:
+        """Particles still in the simulation."""
+        return int(self.solver.n_active)
+
+    @property
+    def fluid_names(self) -> list[str]:
+        return list(self.arrays.fluid_names)
