@@ -6,12 +6,14 @@ notebooks can call directly. A run:
 1. checks, before computing or writing anything, that the scene fits in memory, that the
    output can be written (and that the disk holds it), or, when resuming, that the file's
    stored scene is the scene given;
-2. seeds the particles, builds the solver and compiles its kernels;
+2. seeds the particles, builds the solver and compiles its kernels
+   (:class:`mfsim.simulation.Simulation`, the one stepper, which also holds the guards);
 3. creates the frame file under a temporary name, writes frame 0 and the checkpoint of step 0,
    and renames it into place (or, resuming, restores the newest valid checkpoint and marks the
    frames after it incomplete);
 4. steps, checking every step with the numerical guards, storing a frame every
-   ``[output] every`` steps and a checkpoint every ``[output] checkpoint_every`` steps;
+   ``[output] every`` steps and a checkpoint every ``[output] checkpoint_every`` steps
+   (:func:`step_and_store` with a :class:`FrameOutput`; scripts/bench_run.py times the same);
 5. on SIGINT or SIGTERM finishes the current step, writes a checkpoint and stops with
    :class:`RunInterrupted` (exit code 130 or 143).
 
@@ -41,11 +43,10 @@ from mfsim.config.schema import Scene
 from mfsim.errors import BlowUpError, InputError, MfsimError
 from mfsim.io.hdf5 import FrameWriter, RunFile, frame_index, frames_planned, versions
 from mfsim.io.xdmf import write_xdmf
-from mfsim.scene.build import SceneArrays, build_arrays
+from mfsim.scene.build import SceneArrays
 from mfsim.scene.calibrate import lattice_density, rest_density_at_rest, spacing_at_rest
 from mfsim.scene.masses import mass_hints
-from mfsim.solvers import make_solver
-from mfsim.solvers.guards import Guard
+from mfsim.simulation import Simulation
 
 
 class RunInterrupted(MfsimError):
@@ -326,23 +327,187 @@ def _frames_at(step: int, steps: int, every: int) -> int:
     return step // every + 1
 
 
-def _frame_arrays(solver, dtype=None):
-    """(x, v, labels) in seeding order; x and v of float type dtype where the solver
-    re-orders anyway (the writer converts the rest)."""
-    if hasattr(solver, "frame_arrays"):
-        return solver.frame_arrays(dtype)
-    return solver.x, solver.v, solver.labels
+# ----------------------------------------------------------------- frames and checkpoints
+def run_metadata(sim: Simulation, steps: int, scene_path: str = "") -> dict:
+    """The attributes of a run's frame file: its scene (with the defaults filled in), solver,
+    plan, box and sizes. ``steps``: the run's last step."""
+    scene, a = sim.scene, sim.arrays
+    return {
+        "scene_json": json.dumps(effective_scene(scene), sort_keys=True),
+        "scene_path": str(scene_path),
+        "solver": sim.solver.name,
+        "plan": sim.describe(),
+        "dimensions": a.d,
+        "kernel_radius": a.h,
+        "dt": a.dt,
+        "steps_planned": steps,
+        "every": scene.output.every,
+        "checkpoint_every": scene.output.checkpoint_every,
+        "domain_min": a.domain_min,
+        "domain_max": a.domain_max,
+        "n_particles": a.n,
+        "particle_mass": a.sph.particle_mass if a.sph is not None else a.particle_mass,
+    }
 
 
-def _active_state(solver):
-    """(x, v) of the particles still in the simulation, for the guards."""
-    if hasattr(solver, "active_state"):
-        return solver.active_state()
-    return solver.x, solver.v
+class FrameOutput:
+    """What ``mfsim run`` stores of a :class:`Simulation` as it steps, in one frame file.
+
+    After step s (:meth:`store`): a frame when ``[output] every`` divides s and after the
+    last step ``steps``; the XDMF index (ParaView's) at most once a second and after the last
+    frame; a checkpoint when ``[output] checkpoint_every`` divides s. Made by :meth:`create`
+    (a new file, under a temporary name until :meth:`start` publishes it) or :meth:`resume`
+    (an existing file: the simulation continues from its newest checkpoint). A context
+    manager that closes the file.
+    """
+
+    def __init__(self, sim: Simulation, writer: FrameWriter, path: Path, steps: int,
+                 last_checkpoint: int = -1):
+        self.sim, self.writer, self.path, self.steps = sim, writer, Path(path), int(steps)
+        self.every = sim.scene.output.every
+        self.checkpoint_every = sim.scene.output.checkpoint_every
+        self.store_active = writer.active is not None
+        self.last_checkpoint = last_checkpoint  #: step of the newest checkpoint written (-1: none)
+        self._t_index = time.perf_counter()
+
+    @classmethod
+    def create(cls, sim: Simulation, path: str | Path, *, steps: int | None = None,
+               scene_path: str = "") -> "FrameOutput":
+        """A new frame file for a run to step ``steps`` (default: the scene's)."""
+        a, out = sim.arrays, sim.scene.output
+        steps = sim.n_steps if steps is None else int(steps)
+        writer = FrameWriter.create(
+            path, run_metadata(sim, steps, scene_path), _fluid_columns(a), n_particles=a.n,
+            dimensions=a.d, frames=frames_planned(steps, out.every), precision=out.precision,
+            store_velocities=out.velocities, store_active=a.has_open_sides,  # can leave
+            state_template=sim.solver.state(),
+        )
+        return cls(sim, writer, Path(path), steps)
+
+    @classmethod
+    def resume(cls, sim: Simulation, path: str | Path) -> "FrameOutput":
+        """Open ``path`` and restore ``sim`` from its newest checkpoint; the frames after it
+        are marked incomplete (they are written again)."""
+        writer = FrameWriter.open_existing(path)
+        got = writer.checkpoints.latest() if writer.checkpoints is not None else None
+        if got is None:
+            writer.close()
+            raise InputError(f"{path}: cannot resume: no complete checkpoint in the file")
+        state, _extra = got
+        sim.solver.set_state(state)
+        start = sim.step_index
+        writer.discard_frames_from(_frames_at(start, sim.n_steps, sim.scene.output.every))
+        write_xdmf(path, h5file=writer.file)  # ParaView index of the frames kept
+        writer.set_status("running")
+        return cls(sim, writer, Path(path), sim.n_steps, last_checkpoint=start)
+
+    def start(self) -> None:
+        """Frame 0 and the checkpoint of step 0; then the file takes its name."""
+        self._frame(self.sim.step_index)
+        self.checkpoint(self.sim.step_index)
+        self.writer.publish()
+        self.index()
+
+    def store(self, step: int) -> None:
+        """What is due after ``step``: a frame (and the index), a checkpoint."""
+        if frame_index(step, self.steps, self.every) is not None:
+            self._frame(step)
+            now = time.perf_counter()
+            if step == self.steps or now - self._t_index > 1.0:  # at most once a second
+                self.index()
+        if self.checkpoint_every and step % self.checkpoint_every == 0:
+            self.checkpoint(step)
+
+    def _frame(self, step: int) -> None:
+        x, v, lab = self.sim.frame(self.writer.dtype)
+        self.writer.write_frame(step, self.sim.time, x, v, lab,
+                                active=self.sim.active if self.store_active else None)
+
+    def index(self) -> None:
+        """Write the XDMF index of the frames stored so far."""
+        write_xdmf(self.path, h5file=self.writer.file)
+        self._t_index = time.perf_counter()
+
+    def checkpoint(self, step: int) -> None:
+        """The simulation's state, unless the checkpoint of ``step`` is written already."""
+        if self.last_checkpoint != step:
+            self.writer.checkpoint(self.sim.solver.state(), {"frames": self.writer.n_frames})
+            self.last_checkpoint = step
+
+    def finish(self) -> int:
+        """The last checkpoint and the status "complete"; returns the frames stored."""
+        self.checkpoint(self.sim.step_index)
+        self.writer.set_status("complete")
+        return self.writer.n_frames
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def __enter__(self) -> "FrameOutput":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
-def _can_checkpoint(solver) -> bool:
-    return callable(getattr(solver, "state", None)) and callable(getattr(solver, "set_state", None))
+def step_and_store(sim: Simulation, output: FrameOutput, until: int, *,
+                   stop: "_StopSignals | None" = None, progress: bool = False,
+                   after_step: Callable[[int], None] | None = None,
+                   timed: bool = False) -> float:
+    """The stepping loop of ``mfsim run``: step ``sim`` up to step ``until``, storing what is
+    due after each step (:meth:`FrameOutput.store`), with a progress bar if asked.
+
+    ``after_step(step)`` runs after each step is stored. ``timed``: time every pass, the
+    guards and the output (as the pass "output": frames, index, checkpoints) into
+    ``sim.pass_seconds``. Returns the wall seconds of the loop. A guard that trips marks the
+    file failed and raises :class:`BlowUpError` (saying what the file keeps); a signal seen by
+    ``stop`` checkpoints the step just done and raises :class:`RunInterrupted`.
+    """
+    start, n, out, writer = sim.step_index, sim.arrays.n, output.path, output.writer
+    bar = tqdm(total=until, initial=start, unit="step", disable=not progress,
+               dynamic_ncols=True, mininterval=0.5, leave=False)
+    t_loop = t_post = time.perf_counter()
+    try:
+        for s in sim.iter_steps(until, timed=timed):
+            t_out = time.perf_counter()
+            output.store(s)
+            if timed:  # beside the solver's passes and the guards: frames with checkpoints
+                sim.add_seconds("output", time.perf_counter() - t_out)
+            bar.update(1)
+            if after_step is not None:
+                after_step(s)
+            if stop is not None and stop.signum is not None:
+                output.checkpoint(s)
+                name = signal.Signals(stop.signum).name
+                msg = (f"interrupted by {name} after step {s} of {until}; checkpoint written "
+                       f"to {out}; resume with: mfsim resume {out}")
+                output.index()
+                writer.set_status(f"interrupted: by {name} after step {s}")
+                raise RunInterrupted(msg, stop.signum, s)
+            now = time.perf_counter()
+            if progress and now - t_post > 0.5:
+                bar.set_postfix_str(f"{n * (s - start) / (now - t_loop):.3g} particle-steps/s")
+                t_post = now
+    except BlowUpError as exc:  # named by seeding index (Simulation.check)
+        bar.close()
+        output.index()
+        writer.set_status(f"failed: {exc}")
+        ck = output.last_checkpoint
+        kept = f"; the {writer.n_frames} frame(s) before it are kept in {out}"
+        if ck >= 0:
+            kept += f", with the last good checkpoint (step {ck})"
+        raise BlowUpError(str(exc) + kept, exc.step, exc.particles) from None
+    except KeyboardInterrupt:
+        bar.close()
+        output.index()
+        s, ck = sim.step_index, output.last_checkpoint
+        writer.set_status(f"interrupted: after step {s} (checkpoint of step {ck})")
+        signum = (stop.signum if stop is not None else None) or signal.SIGINT
+        raise RunInterrupted(
+            f"interrupted after step {s} of {until}; the last checkpoint (step {ck}) is in "
+            f"{out}; resume with: mfsim resume {out}", signum, s) from None
+    bar.close()
+    return time.perf_counter() - t_loop
 
 
 # ----------------------------------------------------------------- the run
@@ -385,13 +550,9 @@ def run_scene(
     else:
         out = check_output_path(out, overwrite)
 
-    arrays = build_arrays(scene)
-    solver = make_solver(arrays, scene.simulation.solver)
+    sim = Simulation(scene, warm_up=False)  # seeded, solver built, guards set
+    arrays = sim.arrays
     n = arrays.n
-    checkpoints = _can_checkpoint(solver)
-    if resuming and not checkpoints:
-        raise InputError(f"{out}: cannot resume: solver {scene.simulation.solver!r} has no "
-                         "state()/set_state() (checkpoints unsupported)")
     n_frames_planned = frames_planned(steps, every)
     store_active = arrays.has_open_sides  # frames/active: only when particles can leave
     if not resuming:
@@ -403,84 +564,29 @@ def run_scene(
         f"{name} {int((arrays.labels == k).sum())}" for k, name in enumerate(arrays.fluid_names)
     )
     say(f"{n} particles ({counts}), {arrays.d}D, {steps} steps of dt = {arrays.dt:g}")
-    say(f"plan: {solver.describe()}")
+    say(f"plan: {sim.describe()}")
     for hint in seeding_hints(scene) + mass_hints(scene):
         say(hint)
-    if not checkpoints:
-        say(f"warning: solver {solver.name!r} cannot checkpoint; this run cannot be resumed")
 
-    t0 = time.perf_counter()
-    solver.warm_up()
-    compile_s = time.perf_counter() - t0
+    compile_s = sim.warm_up()
     say(f"kernels ready in {compile_s:.1f} s (the first run compiles them; later runs load a cache)")
 
-    meta = {
-        "scene_json": json.dumps(effective_scene(scene), sort_keys=True),
-        "scene_path": str(scene_path),
-        "solver": solver.name,
-        "plan": solver.describe(),
-        "dimensions": arrays.d,
-        "kernel_radius": arrays.h,
-        "dt": arrays.dt,
-        "steps_planned": steps,
-        "every": every,
-        "checkpoint_every": scene.output.checkpoint_every,
-        "domain_min": arrays.domain_min,
-        "domain_max": arrays.domain_max,
-        "n_particles": n,
-        "particle_mass": (arrays.sph.particle_mass if arrays.sph is not None
-                          else arrays.particle_mass),
-    }
-    # the energy bound comes from the seeded state, so a resumed run checks exactly the same
-    guard = Guard(arrays.positions, arrays.velocities, arrays.labels, arrays.gravity,
-                  arrays.domain_min, arrays.domain_max, arrays.h, arrays.dt)
-    ck_every = scene.output.checkpoint_every
     stop = _StopSignals(handle_signals)
     with stop:
         if resuming:
-            writer = FrameWriter.open_existing(out)
-            got = writer.checkpoints.latest() if writer.checkpoints is not None else None
-            if got is None:
-                writer.close()
-                raise InputError(f"{out}: cannot resume: no complete checkpoint in the file")
-            state, _extra = got
-            solver.set_state(state)
-            start = int(state["step"])
-            writer.discard_frames_from(_frames_at(start, steps, every))
-            write_xdmf(out, h5file=writer.file)  # ParaView index of the frames kept
-            writer.set_status("running")
+            store = FrameOutput.resume(sim, out)
+            start = sim.step_index
             say(f"resuming {out} from the checkpoint of step {start} "
-                f"({steps - start} steps to go, {writer.n_frames} frames kept)")
+                f"({steps - start} steps to go, {store.writer.n_frames} frames kept)")
         else:
-            writer = FrameWriter.create(
-                out, meta, _fluid_columns(arrays), n_particles=n, dimensions=arrays.d,
-                frames=n_frames_planned, precision=scene.output.precision,
-                store_velocities=scene.output.velocities, store_active=store_active,
-                state_template=solver.state() if checkpoints else None,
-            )
+            store = FrameOutput.create(sim, out, scene_path=scene_path)
             start = 0
-        with writer:
-            last_ck = start if resuming else -1
-
-            def checkpoint(step: int) -> None:
-                nonlocal last_ck
-                if checkpoints and last_ck != step:
-                    writer.checkpoint(solver.state(), {"frames": writer.n_frames})
-                    last_ck = step
-
+        with store:
             if not resuming:
-                x, v, lab = _frame_arrays(solver, writer.dtype)
-                writer.write_frame(0, 0.0, x, v, lab,
-                                   active=solver.active_mask() if store_active else None)
-                checkpoint(0)
-                writer.publish()
-                write_xdmf(out, h5file=writer.file)
-            res = _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every,
-                        checkpoint, progress, after_step, lambda: last_ck, timed=verbose)
-            checkpoint(steps)
-            writer.set_status("complete")
-            frames = writer.n_frames
-    seconds = res
+                store.start()
+            seconds = step_and_store(sim, store, steps, stop=stop, progress=progress,
+                                     after_step=after_step, timed=verbose)
+            frames = store.finish()
     result = RunResult(out, n, steps - start, frames, seconds, compile_s,
                        resumed_from=start if resuming else None)
     say(
@@ -488,104 +594,14 @@ def run_scene(
         f"({result.particle_steps_per_second:.3g} particle-steps/s)"
     )
     if store_active:
-        left = n - int(getattr(solver, "n_active", n))
+        left = n - sim.n_active
         say(f"outflow: {left} of {n} particles left through {', '.join(arrays.open_side_names())}"
             f"; {n - left} remain")
-    if verbose and getattr(solver, "pass_seconds", None) and steps > start:
-        total = sum(solver.pass_seconds.values()) or 1.0
-        split = ", ".join(f"{k} {v / (steps - start) * 1e3:.3g} ms ({100 * v / total:.0f} %)"
-                          for k, v in sorted(solver.pass_seconds.items(), key=lambda kv: -kv[1]))
-        say(f"time per step by pass: {split}")
-        nb = getattr(solver, "neighbours", None)
-        if nb is not None:
-            patched = (f", {nb.patches} patches ({nb.patched_pairs} missing pairs found)"
-                       if getattr(nb, "patches", 0) else "")
-            say(f"neighbour lists: {nb.builds} builds{patched}, "
-                f"{int(nb.offsets[-1]) / max(n, 1):.0f} candidates per particle")
+    if verbose and steps > start:
+        say(f"time per step by pass: {sim.pass_split()}")
+        if sim.neighbour_summary():
+            say(sim.neighbour_summary())
     return result
-
-
-def _add_seconds(solver, name: str, seconds: float) -> None:
-    """Add to the solver's ``pass_seconds`` (when it keeps one) under ``name``."""
-    ps = getattr(solver, "pass_seconds", None)
-    if ps is not None:
-        ps[name] = ps.get(name, 0.0) + seconds
-
-
-def _loop(solver, guard, writer, stop, scene, out, start, steps, every, ck_every, checkpoint,
-          progress, after_step, last_ck, timed=False) -> float:
-    n = solver.x.shape[0]
-    store_active = writer.active is not None
-    bar = tqdm(total=steps, initial=start, unit="step", disable=not progress,
-               dynamic_ncols=True, mininterval=0.5, leave=False)
-    t_loop = time.perf_counter()
-    t_post = t_index = t_loop
-    s = start
-    try:
-        for s in range(start + 1, steps + 1):
-            solver.step(timed=timed)
-            t_guard = time.perf_counter()
-            guard.check(*_active_state(solver), s)
-            t_out = time.perf_counter()
-            if frame_index(s, steps, every) is not None:
-                x, v, lab = _frame_arrays(solver, writer.dtype)
-                writer.write_frame(s, solver.time, x, v, lab,
-                                   active=solver.active_mask() if store_active else None)
-                now = time.perf_counter()
-                if s == steps or now - t_index > 1.0:  # the XDMF index, at most once a second
-                    write_xdmf(out, h5file=writer.file)
-                    t_index = now
-            if ck_every and s % ck_every == 0:
-                checkpoint(s)
-            if timed:  # beside the solver's passes: the guards, and frames with checkpoints
-                _add_seconds(solver, "guards", t_out - t_guard)
-                _add_seconds(solver, "output", time.perf_counter() - t_out)
-            bar.update(1)
-            if after_step is not None:
-                after_step(s)
-            if stop.signum is not None:
-                checkpoint(s)
-                name = signal.Signals(stop.signum).name
-                msg = (f"interrupted by {name} after step {s} of {steps}; checkpoint written to "
-                       f"{out}; resume with: mfsim resume {out}")
-                write_xdmf(out, h5file=writer.file)
-                writer.set_status(f"interrupted: by {name} after step {s}")
-                raise RunInterrupted(msg, stop.signum, s)
-            now = time.perf_counter()
-            if progress and now - t_post > 0.5:
-                bar.set_postfix_str(f"{n * (s - start) / (now - t_loop):.3g} particle-steps/s")
-                t_post = now
-    except BlowUpError as exc:
-        bar.close()
-        write_xdmf(out, h5file=writer.file)
-        text, ids = str(exc), exc.particles
-        if hasattr(solver, "frame_arrays"):  # name particles by seeding index, as frames do
-            x, v, _ = solver.frame_arrays()
-            names = None
-            if getattr(solver, "n_active", n) < n:  # only those still in the simulation
-                names = np.flatnonzero(solver.active_mask())
-                x, v = x[names], v[names]
-            try:
-                guard.check(x, v, exc.step, names)
-            except BlowUpError as again:
-                text, ids = str(again), again.particles
-        writer.set_status(f"failed: {text}")
-        ck = last_ck()
-        kept = f"; the {writer.n_frames} frame(s) before it are kept in {out}"
-        if ck >= 0:
-            kept += f", with the last good checkpoint (step {ck})"
-        raise BlowUpError(text + kept, exc.step, ids) from None
-    except KeyboardInterrupt:
-        bar.close()
-        write_xdmf(out, h5file=writer.file)
-        ck = last_ck()
-        writer.set_status(f"interrupted: after step {s} (checkpoint of step {ck})")
-        signum = stop.signum or signal.SIGINT
-        raise RunInterrupted(
-            f"interrupted after step {s} of {steps}; the last checkpoint (step {ck}) is in "
-            f"{out}; resume with: mfsim resume {out}", signum, s) from None
-    bar.close()
-    return time.perf_counter() - t_loop
 
 
 def _check_resumable(scene: Scene, out: Path, src: str) -> int | None:
