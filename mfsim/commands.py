@@ -34,18 +34,17 @@ def validate_command(scene: str) -> None:
     """Check SCENE without running it: particles per fluid, memory, physics, a dt hint."""
     from mfsim.config import load_scene
     from mfsim.driver import seeding_hints
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
+    from mfsim.simulation import Simulation
 
     sc = load_scene(scene)
-    a = build_arrays(sc)
-    solver = make_solver(a, sc.simulation.solver)
+    sim = Simulation(sc, warm_up=False)  # seeded and planned, nothing compiled or stepped
+    a = sim.arrays
     click.echo(f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
                f"dt = {a.dt:g}, h = {a.h:g})")
     for k, name in enumerate(a.fluid_names):
         click.echo(f"  {name}: {int((a.labels == k).sum())} particles")
     click.echo(f"  total: {a.n} particles; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
-    click.echo(f"  plan: {solver.describe()}")
+    click.echo(f"  plan: {sim.describe()}")
     # dt hint: how far the fastest particle may move per step, against h
     g = float(np.abs(a.gravity).max(initial=0.0) if a.gravity.size else 0.0)
     height = float(np.max(a.domain_max - a.domain_min))

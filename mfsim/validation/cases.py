@@ -281,10 +281,6 @@ def atwood_g(data: dict, heavy: int, light: int) -> float:
 
 def rayleigh_taylor(size: float = 1.0, dt: float | None = None, amp: float = 0.6,
                     name: str = "rayleigh_taylor_2d") -> CaseResult:
-    from mfsim.config import scene_from_dict
-    from mfsim.scene.build import build_arrays
-    import mfsim.validation.sim as S
-
     data = with_dt(scaled(load(name), size), dt)
     width = data["domain"]["max"][0] - data["domain"]["min"][0]
     lam = 2.0 * width  # the box's fundamental mode cos(pi x / W), allowed by free-slip walls
@@ -295,18 +291,8 @@ def rayleigh_taylor(size: float = 1.0, dt: float | None = None, amp: float = 0.6
     k = 2.0 * math.pi / lam
     sigma_ref = math.sqrt(ag * k)
 
-    orig = S.build_arrays
-
-    def build(scene):
-        arr = orig(scene)
-        perturb_interface(arr, data, y0, amp, lam)
-        return arr
-
-    S.build_arrays = build
-    try:
-        run = simulate(data, every=max(1, int(round(1.0 / data["simulation"]["dt"]))))
-    finally:
-        S.build_arrays = orig
+    run = simulate(data, every=max(1, int(round(1.0 / data["simulation"]["dt"]))),
+                   edit=lambda arr: perturb_interface(arr, data, y0, amp, lam))
     case = "4 Rayleigh-Taylor (2D)"
     t = np.array([s.time for s in run.snapshots])
     hv = run.labels == heavy

@@ -1,23 +1,23 @@
-"""Drive the DDR solver in-process for validation cases (no HDF5 files).
+"""Step a scene in-process for validation cases (no HDF5 files), keeping snapshots.
 
-:func:`simulate` validates a scene dict, seeds it, builds the solver and steps it, checking the
-numerical guards, and hands every ``every``-th state (in seeding order) to a callback or keeps
-it. Seeding order matters: the cases identify particles (a droplet, a bubble) by the order the
-blocks seeded them.
+:func:`simulate` validates a scene dict and steps it through :class:`mfsim.simulation.Simulation`
+(seeding, solver, warmed kernels, the numerical guards), handing every ``every``-th state (in
+seeding order) to a list. Seeding order matters: the cases identify particles (a droplet, a
+bubble) by the order the blocks seeded them.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from mfsim.config import scene_from_dict
 from mfsim.errors import BlowUpError
 from mfsim.scene.build import SceneArrays, build_arrays
-from mfsim.solvers import make_solver
-from mfsim.solvers.guards import Guard
+from mfsim.simulation import Simulation
 
 
 @dataclass
@@ -41,31 +41,30 @@ class Run:
         return self.arrays.n * (self.snapshots[-1].step if self.snapshots else 0)
 
 
-def simulate(data: dict, every: int = 10, steps: int | None = None) -> Run:
+def simulate(data: dict, every: int = 10, steps: int | None = None,
+             edit: Callable[[SceneArrays], None] | None = None) -> Run:
     """Run a scene dict (TOML-shaped) for ``steps`` (default: the scene's), keeping a snapshot
-    every ``every`` steps and the last one. A guard failure ends the run early with
-    ``Run.failed`` set instead of raising."""
+    every ``every`` steps and the last one. ``edit(arrays)`` may change the seeded arrays in
+    place before the solver is built (e.g. re-seed an interface). A guard failure ends the run
+    early with ``Run.failed`` set instead of raising."""
     scene = scene_from_dict(data)
     arrays = build_arrays(scene)
-    solver = make_solver(arrays, scene.simulation.solver)
+    if edit is not None:
+        edit(arrays)
+    sim = Simulation(scene, arrays=arrays)  # compiles the kernels outside the timed loop
     n_steps = arrays.n_steps if steps is None else int(steps)
-    solver.warm_up()  # compile (or load) the kernels outside the timed loop
-    guard = Guard(solver.x, solver.v, solver.labels, arrays.gravity, arrays.domain_min,
-                  arrays.domain_max, arrays.h, arrays.dt)
-    x, v, lab = solver.frame_arrays()
-    run = Run(arrays=arrays, labels=np.array(lab, copy=True))
-    run.snapshots.append(Snapshot(0, 0.0, np.array(x, copy=True), np.array(v, copy=True)))
+    run = Run(arrays=arrays, labels=sim.labels)
+
+    def keep(s: Simulation) -> None:
+        x, v, _ = s.frame()
+        run.snapshots.append(Snapshot(s.step_index, s.time, np.array(x, copy=True),
+                                      np.array(v, copy=True)))
+
+    keep(sim)
     t0 = time.perf_counter()
-    for s in range(1, n_steps + 1):
-        solver.step()
-        try:
-            guard.check(*solver.active_state(), s)  # the particles still in (open sides)
-        except BlowUpError as exc:
-            run.failed = str(exc)
-            break
-        if s % every == 0 or s == n_steps:
-            x, v, _ = solver.frame_arrays()
-            run.snapshots.append(Snapshot(s, solver.time, np.array(x, copy=True),
-                                          np.array(v, copy=True)))
+    try:
+        sim.run(n_steps, keep, every)
+    except BlowUpError as exc:
+        run.failed = str(exc)
     run.seconds = time.perf_counter() - t0
     return run
