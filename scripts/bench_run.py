@@ -79,55 +79,33 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
 
     import numba
 
+    from mfsim import Simulation
     from mfsim.config import scene_from_dict
-    from mfsim.driver import _fluid_columns, _loop, _StopSignals
-    from mfsim.io.hdf5 import FrameWriter, frames_planned
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
-    from mfsim.solvers.guards import Guard
+    from mfsim.driver import FrameOutput, step_and_store
 
     numba.set_num_threads(threads)
     data = scaled_scene(target)
     data["simulation"]["order"] = order
     if skin is not None:
         data["simulation"]["neighbour_skin"] = skin
-    scene = scene_from_dict(data, "three_fluids (scaled)")
-    arrays = build_arrays(scene)
-    solver = make_solver(arrays, scene.simulation.solver)
+    sim = Simulation(scene_from_dict(data, "three_fluids (scaled)"))  # kernels compiled
+    arrays, nb = sim.arrays, sim.solver.neighbours
     n = arrays.n
-    t0 = time.perf_counter()
-    solver.warm_up()
-    compile_s = time.perf_counter() - t0
     # let the initial transient start before timing (lists rebuild more often at first)
-    solver.step()
-    solver.pass_seconds.clear()
-    # what `mfsim run` adds to the solver's passes, through its own loop (mfsim.driver._loop,
-    # which times them as "guards" and "output": frames, checkpoints, the XDMF index), into
-    # an HDF5 file in a temporary folder (tempfile's: a tmpfs on some hosts, where the fsync
-    # of a checkpoint costs nothing)
-    every, ck_every = scene.output.every, scene.output.checkpoint_every
-    guard = Guard(arrays.positions, arrays.velocities, arrays.labels, arrays.gravity,
-                  arrays.domain_min, arrays.domain_max, arrays.h, arrays.dt)
+    sim.step()
+    sim.reset_timers()
+    # what `mfsim run` adds to the solver's passes, through its own loop
+    # (mfsim.driver.step_and_store, which times them as "guards" and "output": frames,
+    # checkpoints, the XDMF index), into an HDF5 file in a temporary folder (tempfile's: on a
+    # tmpfs the fsync of a checkpoint costs nothing)
     folder = tempfile.TemporaryDirectory(prefix="mfsim-bench-")
-    out_path = Path(folder.name) / "bench.h5"
-    writer = FrameWriter.create(out_path, {"dimensions": arrays.d}, _fluid_columns(arrays),
-                                n_particles=n, dimensions=arrays.d,
-                                frames=frames_planned(steps + 1, every),
-                                precision=scene.output.precision,
-                                store_velocities=scene.output.velocities,
-                                state_template=solver.state())
-    builds0 = solver.neighbours.builds
-    patches0 = getattr(solver.neighbours, "patches", 0)
+    builds0 = nb.builds
+    patches0 = getattr(nb, "patches", 0)
     c0 = time.process_time()
-    with writer:  # mfsim run's own loop, from the solver's step 2 (step 1 was untimed)
-        wall = _loop(solver, guard, writer, _StopSignals(False), scene, out_path, 1, steps + 1,
-                     every, ck_every,
-                     lambda step: writer.checkpoint(solver.state(), {"frames": writer.n_frames}),
-                     False, None, lambda: -1, timed=True)
+    with FrameOutput.create(sim, Path(folder.name) / "bench.h5", steps=steps + 1) as output:
+        wall = step_and_store(sim, output, steps + 1, timed=True)  # from step 2 (1 was untimed)
     cpu = time.process_time() - c0
     folder.cleanup()
-    nb = solver.neighbours
-    passes = {k: v / steps for k, v in solver.pass_seconds.items()}
     return {
         "code": "mfsim",
         "particles": n,
@@ -138,17 +116,17 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
         "dimensions": arrays.d,
         "fluids": arrays.n_fluids,
         "steps": steps,
-        "output_every": every,
-        "checkpoint_every": ck_every,
+        "output_every": output.every,
+        "checkpoint_every": output.checkpoint_every,
         "seconds": wall,
         "particle_steps_per_second": n * steps / wall,
         "seconds_per_step": wall / steps,
-        "pass_seconds_per_step": passes,
+        "pass_seconds_per_step": sim.pass_seconds_per_step(),
         "neighbour_builds": nb.builds - builds0,
         "builds_per_step": (nb.builds - builds0) / steps,
         "patches_per_step": (getattr(nb, "patches", 0) - patches0) / steps,
         "candidates_per_particle": int(nb.offsets[-1]) / max(n, 1),
-        "compile_or_cache_seconds": compile_s,
+        "compile_or_cache_seconds": sim.compile_seconds,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
 

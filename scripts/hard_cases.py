@@ -36,9 +36,9 @@ from typing import Callable
 
 import numpy as np
 
+from mfsim import Simulation
 from mfsim.config import scene_from_dict
 from mfsim.scene.build import build_arrays
-from mfsim.solvers import make_solver
 
 H, G, DT, K, KN = 1.0, 0.05, 0.2, 1.0, 2.5
 S2 = 0.37  # 2D lattice spacing whose kernel sum is 3.0
@@ -362,7 +362,10 @@ def run_case(case: Case) -> Run:
     arrays = build_arrays(scene)
     if case.modify is not None:
         case.modify(arrays)
-    solver = make_solver(arrays, scene.simulation.solver)
+    # this script's own checks (stricter than the run-time guards, whose verdict would stop
+    # the cases that document a limit earlier) after every step
+    sim = Simulation(scene, arrays=arrays, guards=False)
+    solver = sim.solver
     lo, hi = arrays.domain_min, arrays.domain_max
     grav, n, dt = arrays.gravity, arrays.n, arrays.dt
     ke0 = kinetic(arrays.velocities)
@@ -370,8 +373,7 @@ def run_case(case: Case) -> Run:
     e_seed = pressure_energy(arrays.positions, arrays.labels, arrays.rest_density,
                              arrays.tension, arrays.stiffness, arrays.near_stiffness, arrays.h)
     run = Run(case, arrays.positions.copy(), solver.x, solver.v, solver.labels, lo, hi)
-    for s in range(1, scene.simulation.n_steps + 1):
-        solver.step()
+    for s in sim.iter_steps():
         x, v = solver.x, solver.v
         run.steps = s
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
@@ -392,9 +394,8 @@ def run_case(case: Case) -> Run:
             run.failed = (f"step {s}: kinetic energy {ke:.4g} > KE0 + released + U0 = "
                           f"{budget:.4g}")
             break
-    if hasattr(solver, "frame_arrays"):
-        run.x, run.v, run.labels = solver.frame_arrays()
-        run.x0 = arrays.positions
+    run.x, run.v, run.labels = sim.frame()
+    run.x0 = arrays.positions
     return run
 
 

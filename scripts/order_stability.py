@@ -45,34 +45,27 @@ def outcome(name: str, solver) -> str:
 
 
 def run_one(name: str, order: str, factor: int) -> dict:
+    from mfsim import Simulation
     from mfsim.config import scene_from_dict
     from mfsim.errors import BlowUpError
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
-    from mfsim.solvers.guards import Guard
 
     data = tomllib.loads((ROOT / "configs" / f"{name}.toml").read_text())
     sim = data["simulation"]
     steps = int(sim.get("steps", 400)) // factor
     sim.update(dt=sim.get("dt", 0.2) * factor, steps=steps, order=order)
-    arrays = build_arrays(scene_from_dict(data, name))
-    solver = make_solver(arrays, "ddr")
-    solver.warm_up()
-    guard = Guard(solver.x, solver.v, solver.labels, arrays.gravity, arrays.domain_min,
-                  arrays.domain_max, arrays.h, arrays.dt)
+    run = Simulation(scene_from_dict(data, name))  # seeded, kernels compiled, guards on
+    n = run.arrays.n
     peak, status = 0.0, "stable"
     t0 = time.perf_counter()
-    for s in range(1, steps + 1):
-        solver.step()
-        try:
-            guard.check(*solver.active_state(), s)  # the particles still in (open sides)
-        except BlowUpError as exc:
-            status = f"blew up at step {s}: {str(exc).split(':')[1].split(';')[0].strip()}"
-            break
-        peak = max(peak, guard.last_kinetic_energy / arrays.n)
-    return {"scene": name, "order": order, "dt": arrays.dt, "steps": steps, "status": status,
+    try:
+        for _ in run.iter_steps(steps):  # the guards check the particles still in
+            peak = max(peak, run.guard.last_kinetic_energy / n)
+    except BlowUpError as exc:
+        status = (f"blew up at step {exc.step}: "
+                  f"{str(exc).split(':')[1].split(';')[0].strip()}")
+    return {"scene": name, "order": order, "dt": run.arrays.dt, "steps": steps, "status": status,
             "peak_ke_per_particle": peak, "seconds": time.perf_counter() - t0,
-            "outcome": outcome(name, solver) if status == "stable" else ""}
+            "outcome": outcome(name, run.solver) if status == "stable" else ""}
 
 
 def main() -> None:
