@@ -38,6 +38,23 @@ each other) is built from those arrays: ``arrays = build_arrays(scene); edit(arr
 Simulation(scene, arrays=arrays)``. ``guards=False`` leaves the guards out (for scripts that
 check every step themselves); ``warm_up=False`` leaves compiling to :meth:`Simulation.warm_up`
 (or to the first step).
+
+A script with its own per-step checks that times the stepping alone (a sweep of solvers and
+dt, say) steps through the same loop and reads the solver's own arrays::
+
+    sim = Simulation(data, guards=False)     # data: a scene dict, any solver
+    stepping = 0.0
+    t0 = time.perf_counter()
+    for step in sim.iter_steps():            # to the scene's steps (or end_time)
+        stepping += time.perf_counter() - t0 # the step alone, compiled kernels
+        x, v = sim.solver.active_state()     # solver order; sim.frame() for seeding order
+        if not np.isfinite(v).all():         # the script's own stability test
+            break
+        t0 = time.perf_counter()
+    rho = sim.solver.rho                     # solver-specific state (SPH: densities)
+
+The solver is any :class:`~mfsim.solvers.plan.Solver`; ``sim.arrays`` holds the scene's
+parameters and ``sim.step_index``, ``sim.time`` the progress.
 """
 
 from __future__ import annotations
