@@ -44,14 +44,13 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     """
     from mfsim.config import load_scene
     from mfsim.driver import preflight, seeding_hints
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
+    from mfsim.simulation import Simulation
 
     sc = load_scene(scene)
     pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene,
                     lock=False)
-    a = build_arrays(sc)
-    solver = make_solver(a, sc.simulation.solver)
+    sim = Simulation(sc, warm_up=False)  # seeded and planned, nothing compiled or stepped
+    a = sim.arrays
     click.echo(f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
                f"dt = {a.dt:g}, h = {a.h:g})")
     for k, name in enumerate(a.fluid_names):
@@ -65,7 +64,7 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
         state = "replaced (--overwrite)" if pre.out.exists() else "new"
         click.echo(f"  output: {pre.out} ({state}; frames and checkpoints about "
                    f"{_mb(pre.disk)})")
-    click.echo(f"  plan: {solver.describe()}")
+    click.echo(f"  plan: {sim.describe()}")
     # dt hint: how far the fastest particle may move per step, against h
     g = float(np.abs(a.gravity).max(initial=0.0) if a.gravity.size else 0.0)
     height = float(np.max(a.domain_max - a.domain_min))
