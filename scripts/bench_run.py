@@ -11,10 +11,9 @@ reported separately.
 What is timed is the run from its start (after one untimed step): by default 200 steps
 (20 at 1M), with what `mfsim run` does beside the solver (the guards every step, a frame to
 HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output".
-Up to session 5 gravity was not scaled: at 100k the blocks then collapsed and splashed from
-step ~60 (up to 14 % of the particles past half the skin between refreshes, the neighbour
-count up by a half), and at step 88 the guard stops that run (a particle moved 2.03 h in one
-step): those tables timed steps `mfsim run` refuses.
+With gravity not scaled, the 100k blocks collapse and splash from step ~60 (up to 14 % of the
+particles past half the skin between refreshes, the neighbour count up by a half), and at
+step 88 the guard stops that run (a particle moves 2.03 h in one step).
 
     python scripts/bench_run.py                      # 10k and 100k particles
     python scripts/bench_run.py --sizes 10000 --steps 50 --json bench.json
@@ -23,7 +22,7 @@ step): those tables timed steps `mfsim run` refuses.
 When SPlisHSPlasH's ``splash`` is found (see scripts/splash_peer.py: a venv made with
 ``--copies`` and ``pip install pysplishsplash``), every size is also run through SPlisHSPlasH's
 dam break scene at the same particle count and thread counts, in the same run, and the ratio of
-particle-steps per second is printed (``--no-peer`` skips it). The host's speed drifts over
+particle-steps per second is printed (``--no-peer`` skips it). The machine's speed drifts over
 minutes, so each SPlisHSPlasH run follows mfsim's at the same thread count at once, and
 ``--rounds K`` repeats those pairs K times (the sequential reference runs once) and prints each
 ratio and the median:
@@ -69,7 +68,7 @@ def scaled_scene(target: int) -> dict:
             blk["radius"] *= s
     # gravity / s keeps g * height, so the blocks reach the shipped scene's speeds: with g
     # unchanged, the 100k scene's splash (parallel order) throws a particle 2.03 h in one
-    # step at step 88, which mfsim run's guard stops as an explosion (sessions 1-5 timed it)
+    # step at step 88, which mfsim run's guard stops as an explosion
     data["simulation"]["gravity"] = [g / s for g in data["simulation"]["gravity"]]
     return data
 
@@ -157,7 +156,7 @@ def measure(args, peer) -> tuple[list[dict], list[dict], str | None]:
                         rows.append(dict(json.loads(out.stdout.strip().splitlines()[-1]),
                                          round=rnd))
                     if peer is not None and order == "parallel":
-                        # right after mfsim's run at this thread count: the host's speed
+                        # right after mfsim's run at this thread count: the machine's speed
                         # drifts over minutes, so the pair is timed as close together as it can
                         try:
                             peer_rows.append(dict(peer(rows[-1]["particles"], threads,
@@ -234,7 +233,7 @@ def main() -> None:
         sys.exit(f"bench_run: {failure}")
 
 
-PEER_WORKDIR = Path("/tmp/mfsim-bench-peer")
+PEER_WORKDIR = Path(tempfile.gettempdir()) / "mfsim-bench-peer"
 
 
 def find_peer():

@@ -16,19 +16,19 @@ From Python (what scripts/bench_run.py calls)::
 
     from splash_peer import find_splash, run_splash
     if find_splash() is not None:
-        row = run_splash(particles=88740, threads=2, sim_time=0.1, workdir=Path("/tmp/peer"))
+        row = run_splash(particles=88740, threads=2, sim_time=0.1, workdir=Path("peer"))
         row["particle_steps_per_second"]
 
 Setting up the peer (optional, benchmark only; not needed by the tests or CI)
 ------------------------------------------------------------------------------
-Measured on this project's 2-vCPU x86_64 machine, Python 3.11.7 (pyenv), Debian::
+Checked with Python 3.11.7 (pyenv) on x86_64 Debian::
 
-    python3.11 -m venv --copies /tmp/splash-venv          # --copies: see (2)
-    /tmp/splash-venv/bin/pip install pysplishsplash==2.19.0   # cp311 x86_64 wheel, ~6 s
+    python3.11 -m venv --copies ~/.venvs/splash           # --copies: see (2)
+    ~/.venvs/splash/bin/pip install pysplishsplash==2.19.0   # cp311 x86_64 wheel
     ls /usr/lib/x86_64-linux-gnu/libGLdispatch.so.0       # else: apt-get install libglvnd0
     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libGLdispatch.so.0 OMP_NUM_THREADS=2 \\
-        /tmp/splash-venv/bin/splash --no-gui --no-initial-pause --stopAt 0.1 \\
-        --output-dir /tmp/peer/out /tmp/peer/DamBreakModel.json
+        ~/.venvs/splash/bin/splash --no-gui --no-initial-pause --stopAt 0.1 \\
+        --output-dir "$PWD/peer/out" "$PWD/peer/DamBreakModel.json"
 
 (``pip install mfsim[peer]`` names the same wheel, but the tricks below are still needed, so a
 separate venv is the simple way.) What this script works around:
@@ -40,7 +40,7 @@ separate venv is the simple way.) What this script works around:
 2. ``splash`` looks for ``resources/`` (GUI shaders and fonts, the emitter boundary meshes)
    next to the *real* interpreter (``/proc/self/exe``), and pip puts it in the venv's
    ``bin/``; a default venv's ``bin/python`` is a symlink to the base interpreter, so it looks
-   in the base Python's folder. Hence ``--copies``. (Measured here: the headless dam-break runs
+   in the base Python's folder. Hence ``--copies``. (Measured: the headless dam-break runs
    of this script do not touch ``resources/`` and also run from the base interpreter; the GUI
    and scenes with emitters need it.) The scenes (``data/Scenes``) are found next to it too.
 3. A relative scene path is resolved against the interpreter's folder, not the working
@@ -48,11 +48,11 @@ separate venv is the simple way.) What this script works around:
    ``geometryFile`` entries inside the scene are resolved against the scene's folder, so the
    copied scene gets absolute paths.
 4. The scene loader's ``simulator.py`` imports ``tkinter`` even with ``--no-gui``: the base
-   Python must have tkinter (pyenv's 3.11.7 here has).
+   Python must have tkinter (pyenv's 3.11.7 has).
 
 Where :func:`find_splash` looks: ``$MFSIM_SPLASH`` (the ``splash`` script, or a venv folder),
 else ``splash`` on ``PATH``, else next to the running interpreter, else
-``/tmp/splash-venv/bin/splash`` and ``~/.venvs/splash/bin/splash``. ``$MFSIM_SPLASH_PRELOAD``
+``~/.venvs/splash/bin/splash``. ``$MFSIM_SPLASH_PRELOAD``
 overrides the libGLdispatch path.
 
 What is measured (see docs/peer_splishsplash.md)
@@ -93,15 +93,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE_NAME = "DamBreakModel.json"
-DEFAULT_VENVS = (Path("/tmp/splash-venv"), Path.home() / ".venvs" / "splash")
+DEFAULT_VENVS = (Path.home() / ".venvs" / "splash",)
 PRELOAD_CANDIDATES = (
     "/usr/lib/x86_64-linux-gnu/libGLdispatch.so.0",
     "/lib/x86_64-linux-gnu/libGLdispatch.so.0",
     "/usr/lib64/libGLdispatch.so.0",
     "/usr/lib/libGLdispatch.so.0",
 )
-SETUP_HINT = ("python3.11 -m venv --copies /tmp/splash-venv && "
-              "/tmp/splash-venv/bin/pip install pysplishsplash==2.19.0")
+SETUP_HINT = ("python3.11 -m venv --copies ~/.venvs/splash && "
+              "~/.venvs/splash/bin/pip install pysplishsplash==2.19.0")
 #: the tank of DamBreakModel.json (UnitBox scaled 4 x 3 x 1.5, centred at y = 1.5): its inner
 #: z extent is [-0.75, 0.75]; a fluid block deeper than this would not fit
 TANK_DEPTH = 1.5

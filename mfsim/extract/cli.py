@@ -1,4 +1,4 @@
-"""``mfsim extract``: interface meshes from the frames of an ``mfsim run`` file (issue 3).
+"""``mfsim extract``: interface meshes from the frames of an ``mfsim run`` file.
 
 Everything is validated (file, frames, grid, formats, memory estimate) before the output folder
 is created or any file is written; bad input raises :class:`mfsim.errors.InputError`, which the

@@ -1,4 +1,4 @@
-"""Open sides of the box (``[domain] open``, issue 7): walls with holes, and outflow.
+"""Open sides of the box (``[domain] open``): walls with holes, and outflow.
 
 A particle that crosses an open side leaves the simulation for good. The solvers keep their
 full-size arrays and an active count ``n_active``: the active particles are the prefix
