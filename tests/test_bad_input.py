@@ -1,4 +1,4 @@
-"""Bad input through the real command line (issue 6): one line, exit code 2, no traceback, and
+"""Bad input through the real command line: one line, exit code 2, no traceback, and
 nothing written.
 
 ``tests/bad_scenes/*.toml`` is a corpus of malformed scene files, each starting with a line

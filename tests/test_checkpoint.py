@@ -1,4 +1,4 @@
-"""Checkpoints, resume and crash safety (issue 6).
+"""Checkpoints, resume and crash safety.
 
 * a resumed run's frames equal an uninterrupted run's bit for bit (in-process, and after a real
   SIGKILL of a subprocess at a chosen step, and after a kill in the middle of a checkpoint);
@@ -46,7 +46,7 @@ def _scene(base2d, order="sequential", steps=30):
 
 
 def _open_scene(base2d, order="sequential", steps=30):
-    """_scene with open sides (issue 7) that particles cross from step ~10 on."""
+    """_scene with open sides that particles cross from step ~10 on."""
     d = _scene(base2d, order, steps)
     d["domain"]["open"] = ["x_max", "y_min"]
     for blk in d["blocks"]:

@@ -1,4 +1,4 @@
-"""Hard cases for the DDR solver (issue 6): the fast versions of scripts/hard_cases.py.
+"""Hard cases for the DDR solver: the fast versions of scripts/hard_cases.py.
 
 Each case asserts, after every step, finite positions and velocities, every particle inside the
 domain, and KE(t) <= KE(0) + released potential energy + U(0) (the seeding's pressure energy;

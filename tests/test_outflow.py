@@ -1,4 +1,4 @@
-"""Open sides of the box (``[domain] open``, issue 7): outflow.
+"""Open sides of the box (``[domain] open``): outflow.
 
 * a particle that crosses an open side leaves at that step, and is frozen from then on; closed
   sides still project (DDR in both orders, and the SPH baseline);

@@ -1,4 +1,4 @@
-"""Small versions of the validation cases (issue 8) and checks of the measurement helpers.
+"""Small versions of the validation cases and checks of the measurement helpers.
 
 Each solver test runs a reduced scene (a few hundred to about a thousand 2D particles) and
 checks a measured quantity against its analytic or experimental reference with a tolerance a
