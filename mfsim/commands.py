@@ -50,7 +50,7 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     sc = load_scene(scene)
     pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene,
                     lock=False)
-    a = build_arrays(sc)
+    a = build_arrays(sc, progress=True)  # a bar on stderr when seeding takes a while
     solver = make_solver(a, sc.simulation.solver)
     click.echo(f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
                f"dt = {a.dt:g}, h = {a.h:g})")

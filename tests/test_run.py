@@ -87,8 +87,15 @@ def test_output_is_not_overwritten_without_flag(tmp_path, make_scene, base2d):
     with pytest.raises(InputError, match="--overwrite"):
         run_scene(make_scene(base2d), out, progress=False)
     assert out.read_text() == "precious"
-    run_scene(make_scene(base2d), out, overwrite=True, progress=False)
-    assert h5py.is_hdf5(out)
+    # --overwrite replaces only run files: a file of another kind is never clobbered
+    with pytest.raises(InputError, match="is not an HDF5 file; --overwrite replaces only"):
+        run_scene(make_scene(base2d), out, overwrite=True, progress=False)
+    assert out.read_text() == "precious"
+    run = tmp_path / "r.h5"
+    run_scene(make_scene(base2d), run, progress=False)
+    first = run.stat().st_ino
+    run_scene(make_scene(base2d), run, overwrite=True, progress=False)
+    assert h5py.is_hdf5(run) and run.stat().st_ino != first
 
 
 def test_blow_up_stops_with_step_and_particles_and_keeps_frames(tmp_path, make_scene, base2d):

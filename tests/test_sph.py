@@ -300,10 +300,10 @@ def test_sph_params_to_arrays():
 
 
 @pytest.mark.parametrize("sph,needle", [
-    ({"viscosity": {"sand": 1.0}}, "sph.viscosity.sand: unknown fluid 'sand'"),
+    ({"viscosity": {"sand": 1.0}}, 'sph.viscosity.sand: unknown fluid "sand"'),
     ({"rest_density": {"w": -1.0}}, "sph.rest_density.w"),
     ({"interface_pairs": [{"fluids": ["w", "x"], "tension": 1.0}]},
-     "sph.interface_pairs[0].fluids: unknown fluid 'x'"),
+     'sph.interface_pairs[0].fluids: unknown fluid "x"'),
     ({"interface_pairs": [{"fluids": ["w", "w"], "tension": 1.0}]}, "two different fluids"),
     ({"density": "volume"}, "sph.density"),
     ({"stiffness": 0.0}, "sph.stiffness"),
