@@ -45,11 +45,13 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     from mfsim.config import load_scene
     from mfsim.driver import preflight, seeding_hints
     from mfsim.simulation import Simulation
+    from mfsim.scene import build_arrays
 
     sc = load_scene(scene)
     pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene,
                     lock=False)
-    sim = Simulation(sc, warm_up=False)  # seeded and planned, nothing compiled or stepped
+    # seeded (a bar on stderr when seeding takes a while) and planned; nothing compiled
+    sim = Simulation(sc, arrays=build_arrays(sc, progress=True), warm_up=False)
     a = sim.arrays
     click.echo(f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
                f"dt = {a.dt:g}, h = {a.h:g})")
