@@ -433,8 +433,8 @@ def _dist8_of_path(x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q):
 def _probe_run(x, indices, c2, counts, buf, rbuf, wbuf):
     """Every (start, lanes) of the three helpers of one path (the globals _hits, _near,
     _dist of its copy, :func:`_probe_kernel`) over x (24, 3), indices (32,) int32, from row 0's
-    position: counts (3, 9, 9) of hits, buf (3, 9, 9, 8) the hits, rbuf and wbuf (9, 9, 8) the
-    distances and weights of the live lanes."""
+    position: counts (2, 9, 9) of hits (of hits8 and near8), buf (2, 9, 9, 8) the hits, rbuf
+    and wbuf (9, 9, 8) the distances and weights of dist8's live lanes."""
     xi0, xi1, xi2 = x[0, 0], x[0, 1], x[0, 2]
     tmp = np.empty(16, dtype=np.int32)
     r = np.empty(16)
@@ -474,7 +474,7 @@ def _probe_case():
     x[3] = x[0] + np.array([0.0, 0.9, 0.0])  # about at the cutoff
     x[5, 1] = np.nan
     indices = rng.integers(0, 24, 32).astype(np.int32)
-    return (x, indices, 0.81, np.zeros((3, 9, 9), np.int64), np.zeros((3, 9, 9, 8), np.int32),
+    return (x, indices, 0.81, np.zeros((2, 9, 9), np.int64), np.zeros((2, 9, 9, 8), np.int32),
             np.zeros((9, 9, 8)), np.zeros((9, 9, 8)))
 
 
@@ -515,9 +515,10 @@ def _in_cache(disp, case) -> bool:
 
 def _run_child(code: str, timeout: float = 900.0) -> str | None:
     """Run ``python -c code`` (this mfsim first on its path): None if it exits 0, else why not
-    (its last line of error output, or the signal that ended it)."""
+    (its last line of error output, or the signal that ended it). The child runs with
+    ``MFSIM_SIMD=0``: a kernel it compiles never probes again."""
     root = str(Path(__file__).resolve().parents[2])
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+    env = {**os.environ, "MFSIM_SIMD": "0", "PYTHONPATH": os.pathsep.join(
         [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
     try:
         done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
