@@ -358,7 +358,7 @@ def first_dt(scene: dict) -> float:
 
 
 def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, curve,
-                  threads: int, rel: float, log) -> dict:
+                  threads: int, rel: float, log, calibration_runs: int = 10) -> dict:
     """Calibrate, bisect and measure one (scene, solver, compression level)."""
     scene = realise(phys, solver, ARGS_DDR_MODEL[0])
     base = mfsim_scene(scene)
@@ -367,7 +367,21 @@ def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, 
     elif solver == "ddr":  # the paper's k = 1 compresses about 15 %: start from that guess
         base = C.with_stiffness(base, C.get_stiffness(base) * 0.15 / level)
     t0 = time.perf_counter()
-    calibrated, history = C.calibrate_stiffness(base, level, log=log)
+    history_seen: list = []
+    try:
+        calibrated, history = C.calibrate_stiffness(base, level, log=log,
+                                                    max_iter=calibration_runs,
+                                                    history=history_seen)
+    except C.InputError as exc:  # the compression does not get to the target
+        log(f"  not reached: {exc}")
+        return {"solver": solver, "level": level, "reached": False, "why": str(exc),
+                "stiffness": history_seen[-1].stiffness if history_seen else None,
+                "compression": history_seen[-1].compression if history_seen else None,
+                "calibration": [{"stiffness": c.stiffness, "compression": c.compression,
+                                 "dt": c.dt, "settled_time": c.settled_time,
+                                 "seconds": c.seconds} for c in history_seen],
+                "calibration_seconds": time.perf_counter() - t0, "dt_stable": None,
+                "dt_unstable": None, "runs": [], "n": None}
     cal_seconds = time.perf_counter() - t0
     scene = dict(copy.deepcopy(calibrated), protocol=scene["protocol"])
 
@@ -391,7 +405,7 @@ def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, 
         "calibration": [{"stiffness": c.stiffness, "compression": c.compression, "dt": c.dt,
                          "settled_time": c.settled_time, "seconds": c.seconds}
                         for c in history],
-        "dt_stable": bis.lo, "dt_unstable": bis.hi, "runs": runs,
+        "dt_stable": bis.lo, "dt_unstable": bis.hi, "runs": runs, "reached": True,
         "spacing": scene["protocol"]["spacing"], "n": runs[0]["n"] if runs else None,
     }
 
@@ -444,10 +458,14 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
     }
     tag = f"mm3d_{n}x{2 * n}x{nz}"
     out_dir = Path(workdir).resolve() / f"out_{tag}_t{threads}"
-    import shutil
+    done = finished_splash_run(out_dir, Path(workdir).resolve() / f"{tag}.json", scene)
+    if done is not None:  # the same scene ran to its end before (a resumed protocol)
+        res, log, command = done
+    else:
+        import shutil
 
-    shutil.rmtree(out_dir / "vtk", ignore_errors=True)
-    res, log, command = P.run_scene(scene, threads, t_end, Path(workdir), tag, timeout)
+        shutil.rmtree(out_dir / "vtk", ignore_errors=True)
+        res, log, command = P.run_scene(scene, threads, t_end, Path(workdir), tag, timeout)
     steps, _ = P._steps(log)
     seconds = log["sum_ms"]["SimStep"] / 1000.0
     sim_seconds = log["count_total"].get("Time step size")
@@ -486,6 +504,28 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
         "own_density_error": float(np.mean(own)) if own else float("nan"),
         "T": list(T), "Z": list(Z), "command": command, "particle_radius": r,
     }
+
+
+def finished_splash_run(out_dir: Path, scene_path: Path, scene: dict):
+    """(facts, parsed log, command) of a splash run of exactly ``scene`` that ran to its end in
+    ``out_dir`` (its log file holds the exit summary), else None. Facts that only the live
+    process gave (CPU share, other cores busy) are None then."""
+    import splash_peer as P
+
+    log_file = out_dir / "log" / "SPH_log.txt"
+    try:
+        same = json.loads(scene_path.read_text()) == json.loads(json.dumps(scene))
+        text = log_file.read_text(errors="replace")
+    except (OSError, ValueError):
+        return None
+    # the log file's lines carry a "[time] Info:" prefix that splash's stdout has not
+    plain = "\n".join(line.split("Info:", 1)[-1].strip() for line in text.splitlines())
+    log = P.parse_log(plain)
+    if not same or "SimStep" not in log["sum_ms"] or "SimStep" not in log["avg_ms"]:
+        return None
+    log["particle_in_boundary_warnings"] = text.count("Particle in boundary")
+    command = f"splash --no-gui --no-initial-pause --output-dir {out_dir.name} {scene_path.name}"
+    return {"other_cores_busy": None}, log, command
 
 
 def front_errors(T: np.ndarray, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -590,6 +630,12 @@ def table(results: dict) -> str:
                   "| solver | target | k | compression | n | dt stable / unstable |",
                   "|---|---|---|---|---|---|"]
         for c in cases.values():
+            if not c.get("reached", True):
+                steps = ", ".join(f"{100 * m['compression']:.2f} % at k = {m['stiffness']:.4g}"
+                                  for m in c["calibration"])
+                lines.append(f"| {c['solver']} | {100 * c['level']:g} % | not reached in "
+                             f"{len(c['calibration'])} runs: {steps} | - | - | - |")
+                continue
             lines.append(f"| {c['solver']} | {100 * c['level']:g} % | {fmt(c['stiffness'], '.4g')} "
                          f"| {fmt(100 * c['compression'], '.2f')} % | {c['n']} | "
                          f"{fmt(c['dt_stable'], '.4g')} / {fmt(c['dt_unstable'], '.4g')} |")
@@ -624,13 +670,15 @@ def plot(results: dict, path: Path) -> bool:
               ("dam_break", "front_error", "wall_per_second"),
               ("dam_break", "density_error", "wall_per_second")]
     panels = [p for p in panels if p[0] in results["cases"]]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.2), squeeze=False)
+    cols = 2 if len(panels) > 1 else 1
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 4.6 * rows), squeeze=False)
     colours = {"ddr": "tab:blue", "sph": "tab:red"}
     marks = {lev: m for lev, m in zip(results["levels"], "o^sDv")}
-    for ax, (kind, err, tk) in zip(axes[0], panels):
+    for ax, (kind, err, tk) in zip(axes.ravel(), panels):
         for c in results["cases"][kind].values():
-            pts = sorted((r[tk], r[err]) for r in c["runs"] if r["stable"]
-                         and r.get(err) is not None and math.isfinite(r[err]))
+            pts = [(r[tk], r[err]) for r in sorted(c["runs"], key=lambda r: r["dt"])
+                   if r["stable"] and r.get(err) is not None and math.isfinite(r[err])]
             if pts:
                 ax.plot([p[0] for p in pts], [max(p[1], 1e-5) for p in pts],
                         marker=marks.get(c["level"], "o"), color=colours[c["solver"]],
@@ -645,8 +693,8 @@ def plot(results: dict, path: Path) -> bool:
         ax.set_ylabel(ERROR_NAMES[err])
         ax.set_title(kind)
         ax.legend(fontsize=7)
-    fig.suptitle("error against wall time (one curve per solver and compression level; "
-                 "points: dt)", fontsize=10)
+    fig.suptitle("error against wall time (one curve per solver and compression level, "
+                 "its points in order of dt)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -664,8 +712,14 @@ def cpu_name() -> str:
         return platform.processor() or platform.machine()
     flags = info.get("flags", "").split()
     simd = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
-    return (f"{info.get('model name', '?')} (family {info.get('cpu family', '?')} model "
-            f"{info.get('model', '?')}), {os.cpu_count()} vCPUs, {simd}")
+    fam, mod = info.get("cpu family", "?"), info.get("model", "?")
+    name = info.get("model name", "?")
+    # a bare model name: say which generation the family and model are
+    series = {("25", "1"): "7003-series (Zen 3", ("25", "17"): "9004-series (Zen 4"}
+    if name.strip() == "AMD EPYC" and (fam, mod) in series:
+        return f"AMD EPYC {series[(fam, mod)]}, family {fam} model {mod}), " \
+            f"{os.cpu_count()} vCPUs, {simd}"
+    return f"{name} (family {fam} model {mod}), {os.cpu_count()} vCPUs, {simd}"
 
 
 def write_doc(results: dict, path: Path, command: str, section: str = "main") -> None:
@@ -673,11 +727,10 @@ def write_doc(results: dict, path: Path, command: str, section: str = "main") ->
     a doc without them gets them appended)."""
     begin = f"<!-- generated by scripts/speed_vs_error.py ({section}): begin -->"
     end = f"<!-- generated by scripts/speed_vs_error.py ({section}): end -->"
-    body = [begin, "", *ratio_lines(results), "", *sooner_lines(results), "",
-            (f"Made by `{command}` on {results['cpu']}, {results['threads']} threads, "
-             f"{results['wall_seconds'] / 60:.0f} minutes (load average at the start "
-             f"{results['load_start']}, at the end {results['load_end']}); options: "
-             f"{results['options']}."), "", table(results), end]
+    body = [begin, ""]
+    for line in ratio_lines(results) + sooner_lines(results):
+        body += [line, ""]
+    body += [*made_by(results, command), "", table(results), end]
     text = "\n".join(body) + "\n"
     if path.exists():
         old = path.read_text()
@@ -686,6 +739,17 @@ def write_doc(results: dict, path: Path, command: str, section: str = "main") ->
         else:
             text = old.rstrip("\n") + "\n\n" + text
     path.write_text(text)
+
+
+def made_by(results: dict, command: str) -> list[str]:
+    out = ["Runs:", ""]
+    for r in results.get("runs_made_by", []):
+        for c in r["commands"]:
+            out.append(f"* `{c}`: {r['minutes']:.0f} minutes on {r['cpu']}, {r['threads']} "
+                       f"thread(s), load average {r['load'][0]} at the start, {r['load'][1]} "
+                       "at the end")
+    out += ["", f"Lines, tables and plot: `{command}`."]
+    return out
 
 
 def _load() -> str:
@@ -723,11 +787,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="the dam break's extra runs (default as --curve, quick none)")
     ap.add_argument("--report-only", action="store_true",
                     help="no runs: the lines, tables, doc and plot from --out's results.json")
-    ap.add_argument("--merge", type=Path, nargs="*", default=[],
+    ap.add_argument("--merge", nargs="*", default=[], metavar="JSON[:SCENES]",
                     help="results.json files of other runs whose cases (and SPlisHSPlasH rows) "
-                    "join this one's in the report")
+                    "join this one's in the report; :bubbles,dam_break takes those scenes only")
     ap.add_argument("--ddr-model", choices=("unit", "density"), default="unit")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--calibration-runs", type=int, default=10,
+                    help="column measurements before a level counts as not reached")
     ap.add_argument("--splash", default="auto", choices=("auto", "yes", "no"),
                     help="SPlisHSPlasH on the dam break (auto: where splash_peer finds it)")
     ap.add_argument("--splash-threads", default="2", help="comma-separated thread counts")
@@ -752,12 +818,23 @@ def main(argv: list[str] | None = None) -> int:
     ARGS_DDR_MODEL[0] = args.ddr_model
     args.out.mkdir(parents=True, exist_ok=True)
     store = args.out / "results.json"
-    results = json.loads(store.read_text()) if args.resume and store.exists() else {}
-    results.update({"levels": levels, "cpu": cpu_name(), "threads": args.threads,
-                    "options": {"quick": quick, "bubbles_time": t_bub, "dam_particles": n_dam,
+    resume = args.resume or args.report_only
+    results = json.loads(store.read_text()) if resume and store.exists() else {}
+    if args.report_only and not results:
+        log_line = f"--report-only: no results.json in {args.out}"
+        print(log_line, file=sys.stderr)
+        return 2
+    command = "python scripts/speed_vs_error.py " + " ".join(
+        a for a in (argv if argv is not None else sys.argv[1:]))
+    if not args.report_only:
+        results.setdefault("commands", []).append(command)
+    if not args.report_only:
+        results.update({"levels": levels, "cpu": cpu_name(), "threads": args.threads,
+                        "options": {"quick": quick, "bubbles_time": t_bub, "dam_particles": n_dam,
                                 "dam_depth_a": args.dam_depth, "dam_time_T": t_dam,
                                 "curve": curve, "rel": args.rel, "dam_rel": dam_rel,
                                 "dam_curve": dam_curve, "ddr_model": args.ddr_model}})
+    results.setdefault("levels", levels)
     results.setdefault("cases", {})
     results.setdefault("load_start", _load())
     t_all = time.perf_counter() - results.get("wall_seconds", 0.0)
@@ -792,32 +869,39 @@ def main(argv: list[str] | None = None) -> int:
                                                  args.splash_timeout))
                 results["splash"] = rows
                 save()
-        for solver in args.solvers.split(","):
+        for solver in [v for v in args.solvers.split(",") if v]:
             k_prev = None
             for level in levels:
                 key = f"{solver}@{level:g}"
                 if key in cases:
                     c = cases[key]
-                    k_prev = c["stiffness"] * c["compression"] / level
+                    if c.get("reached", True):
+                        k_prev = c["stiffness"] * c["compression"] / level
                     continue
                 log(f"{name} {solver} compression {100 * level:g} %")
-                c = protocol_case(phys, solver, level, k_prev, crv, args.threads, rel, log)
+                c = protocol_case(phys, solver, level, k_prev, crv, args.threads, rel, log,
+                                  args.calibration_runs)
                 cases[key] = c
-                k_prev = c["stiffness"] * c["compression"] / level
+                if c["reached"]:
+                    k_prev = c["stiffness"] * c["compression"] / level
                 save()
     if not args.report_only:
         save()
+    runs = [results]
     for other in args.merge:
-        more = json.loads(Path(other).read_text())
+        path, _, kinds = other.partition(":")
+        more = json.loads(Path(path).read_text())
+        take = set(kinds.split(",")) if kinds else set(more.get("cases", {})) | {"dam_break"}
         for kind, cases in more.get("cases", {}).items():
-            results["cases"].setdefault(kind, {}).update(cases)
-        results["splash"] = results.get("splash") or more.get("splash")
-        results.setdefault("merged", []).append({"options": more.get("options"),
-                                                 "wall_seconds": more.get("wall_seconds"),
-                                                 "load": [more.get("load_start"),
-                                                          more.get("load_end")]})
-    command = "python scripts/speed_vs_error.py " + " ".join(
-        a for a in (argv if argv is not None else sys.argv[1:]))
+            if kind in take:
+                results["cases"].setdefault(kind, {}).update(cases)
+        if "dam_break" in take:
+            results["splash"] = results.get("splash") or more.get("splash")
+        runs.append(more)
+    results["runs_made_by"] = [{"commands": r.get("commands", []),
+                                "minutes": r.get("wall_seconds", 0.0) / 60.0,
+                                "load": [r.get("load_start"), r.get("load_end")],
+                                "cpu": r.get("cpu"), "threads": r.get("threads")} for r in runs]
     for line in ratio_lines(results) + sooner_lines(results):
         print(line)
     print(table(results))

@@ -321,21 +321,23 @@ def measure_compression(data: dict, t_max: float | None = None, tol: float = 1e-
 
 
 def calibrate_stiffness(data: dict, target: float, rel_tol: float = 0.1, max_iter: int = 10,
-                        log: Callable[[str], None] | None = None) -> tuple[dict, list[Compression]]:
+                        log: Callable[[str], None] | None = None,
+                        history: list | None = None) -> tuple[dict, list[Compression]]:
     """The scene with the stiffness (DDR: k and k_near together) whose hydrostatic column
     compresses by ``target`` (a fraction, e.g. 0.03) to within ``rel_tol`` of it.
 
     The compression falls like 1/k (it is |g| depth / k for a linear equation of state), so each
     step solves c(k) = target on the power law through the last two measurements (slope -1 for
     the first); each column after the first starts from the previous one, settled. Returns (the scene, every measurement); raises :class:`InputError` if
-    ``max_iter`` measurements do not get there.
+    ``max_iter`` measurements do not get there (``history``, if given, is filled with the
+    measurements as they are made, so a caller still has them then).
     """
     if not (0.0 < target < 0.5):
         raise InputError(f"--compression: {target:g} must lie between 0 and 0.5")
     k = get_stiffness(data)
     if not k > 0.0:
         raise InputError("stiffness: must be positive to calibrate")
-    history: list[Compression] = []
+    history = [] if history is None else history
     cur = data
     tol = 0.02 * target  # the settled value's wobble, well inside rel_tol
     for _ in range(max_iter):
