@@ -44,8 +44,8 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     """
     from mfsim.config import load_scene
     from mfsim.driver import preflight, seeding_hints
-    from mfsim.simulation import Simulation
     from mfsim.scene import build_arrays
+    from mfsim.simulation import Simulation
 
     sc = load_scene(scene)
     pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene,

@@ -58,7 +58,9 @@ def three_fluid_frame(s: float, seed: int = 0):
     ax = np.arange(s / 2, 1.0, s)
     x = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1).reshape(-1, 3)
     x = x + rng.uniform(-0.1 * s, 0.1 * s, x.shape)
-    wave = lambda p, a, k: a * np.sin(k * 2 * np.pi * p[:, 0]) * np.cos(k * 2 * np.pi * p[:, 1])
+    def wave(p, a, k):
+        return a * np.sin(k * 2 * np.pi * p[:, 0]) * np.cos(k * 2 * np.pi * p[:, 1])
+
     surface = 0.7 + wave(x, 0.04, 2)
     keep = x[:, 2] < surface
     lab = np.where(x[:, 2] < 0.25 + wave(x, 0.03, 3), 0, np.where(x[:, 2] < 0.5 + wave(x, 0.03, 1), 1, 2))
@@ -118,8 +120,13 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
 
     from mfsim.extract.cli import _write_pair
     from mfsim.extract.density import make_grid
-    from mfsim.extract.pipeline import (extract_frame, material_name, pair_name, peak_memory,
-                                        reset_peak_memory)
+    from mfsim.extract.pipeline import (
+        extract_frame,
+        material_name,
+        pair_name,
+        peak_memory,
+        reset_peak_memory,
+    )
 
     numba.set_num_threads(threads)
     names = ["heavy", "mid", "light"]

@@ -367,7 +367,7 @@ def run_case(case: Case) -> Run:
     sim = Simulation(scene, arrays=arrays, guards=False)
     solver = sim.solver
     lo, hi = arrays.domain_min, arrays.domain_max
-    grav, n, dt = arrays.gravity, arrays.n, arrays.dt
+    grav = arrays.gravity
     ke0 = kinetic(arrays.velocities)
     pe0 = potential(arrays.positions, arrays.labels, grav)
     e_seed = pressure_energy(arrays.positions, arrays.labels, arrays.rest_density,

@@ -176,7 +176,6 @@ def conv_lines(conv) -> list[str]:
 
 
 def run_info(results, seconds: float, args) -> str:
-    n = sum(r.n_particles for r in results)
     return (f"size {args.size:g}{' (--large)' if args.large else ''}; {len(results)} runs "
             f"(+ convergence runs), {seconds:.0f} s wall on {cpu_name()}, python "
             f"{platform.python_version()}; DDR in its default parallel order")

@@ -5,18 +5,17 @@ from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import h5py
 import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_extract_cli import write_run
 
 from mfsim.cli import main
 from mfsim.config import scene_from_dict
 from mfsim.driver import run_scene
-from test_extract_cli import write_run
 
 
 @pytest.fixture(scope="module")

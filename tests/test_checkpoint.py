@@ -14,11 +14,9 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 import signal
 import subprocess
 import sys
-import textwrap
 
 import h5py
 import numpy as np

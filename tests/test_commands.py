@@ -7,8 +7,8 @@ import pytest
 from click.testing import CliRunner
 
 from mfsim.cli import main
-from mfsim.driver import run_scene
 from mfsim.config import scene_from_dict
+from mfsim.driver import run_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

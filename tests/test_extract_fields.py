@@ -12,8 +12,13 @@ import pytest
 
 from mfsim.extract.density import Grid
 from mfsim.extract.labels import label_vertices
-from mfsim.extract.mesh import (check_interfaces, extract_interfaces, min_angles,
-                                quality_histogram, smooth)
+from mfsim.extract.mesh import (
+    check_interfaces,
+    extract_interfaces,
+    min_angles,
+    quality_histogram,
+    smooth,
+)
 from mfsim.extract.pipeline import polylines
 
 

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-
 _PATH = Path(__file__).resolve().parents[1] / "scripts" / "hard_cases.py"
 _spec = importlib.util.spec_from_file_location("hard_cases", _PATH)
 hc = importlib.util.module_from_spec(_spec)

@@ -12,7 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from mfsim.scene.calibrate import lattice_density, lattice_sums, rest_density_at_rest, spacing_at_rest
+from mfsim.scene.calibrate import (
+    lattice_density,
+    lattice_sums,
+    rest_density_at_rest,
+    spacing_at_rest,
+)
 from mfsim.validation import cases as C
 from mfsim.validation import measure as M
 from mfsim.validation.sim import simulate

@@ -18,12 +18,11 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import BASE_2D
 
 import mfsim
 from mfsim.errors import InputError
 from mfsim.io.xdmf import write_xdmf, xdmf_command
-
-from conftest import BASE_2D
 
 SCENE_3D = {
     "simulation": {"dimensions": 3, "dt": 0.2, "steps": 6, "kernel_radius": 1.0,

@@ -255,15 +255,24 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
     through an open side (/frames/active) are left out. OBJ files use materials.mtl (one
     material per fluid in its colour, one for empty space) and their first side's material.
     """
+
     from mfsim.extract import writers
     from mfsim.extract.mesh import check_interfaces, quality_histogram
-    from mfsim.extract.pipeline import (RECORD_NAME, all_pairs, available_memory, empty_name,
-                                        estimate_memory, extract_frame, material_name,
-                                        materials, mesh_files, pair_name, parse_frames,
-                                        run_threshold)
+    from mfsim.extract.pipeline import (
+        RECORD_NAME,
+        all_pairs,
+        available_memory,
+        empty_name,
+        estimate_memory,
+        extract_frame,
+        material_name,
+        materials,
+        mesh_files,
+        pair_name,
+        parse_frames,
+        run_threshold,
+    )
     from mfsim.io.hdf5 import open_run
-
-    import numpy as np
 
     say = (lambda msg: None) if quiet else (lambda msg: click.echo(msg, err=True))
     warn = lambda msg: click.echo(msg, err=True)  # noqa: E731 - warnings even when quiet

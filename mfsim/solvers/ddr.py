@@ -68,13 +68,13 @@ from mfsim.scene.build import SceneArrays
 from mfsim.solvers import ddr_kernels as K
 from mfsim.solvers import ddr_kernels_3d as K3
 from mfsim.solvers import outflow as O
-from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.neighbours import (
     NeighbourList,
     SortedNeighbourList,
     permute_state,
     seeding_order,
 )
+from mfsim.solvers.plan import Pass, PlanSolver
 
 
 def masses_differ(mass: np.ndarray | None) -> bool:

@@ -32,10 +32,10 @@ from mfsim.errors import InputError
 from mfsim.scene.build import SceneArrays
 from mfsim.solvers import outflow as O
 from mfsim.solvers import sph_kernels as K
-from mfsim.solvers.plan import Pass, PlanSolver
-from mfsim.solvers.sph_params import SPHArrays
 from mfsim.solvers.ddr_kernels import apply_gravity_uniform, state_check
 from mfsim.solvers.neighbours import NeighbourList, seeding_order
+from mfsim.solvers.plan import Pass, PlanSolver
+from mfsim.solvers.sph_params import SPHArrays
 
 
 class SPHSolver(PlanSolver):

@@ -28,7 +28,6 @@ import math
 
 from mfsim.jit import kernel
 
-
 # Pairs closer than this fraction of h have no usable direction.
 _COINCIDENT = 1e-9
 

@@ -39,8 +39,13 @@ def extract_one(run_file: str, k: int, out_dir: str, grid, threshold: float, wid
 
     from mfsim.extract.cli import _write_pair
     from mfsim.extract.mesh import check_interfaces, quality_histogram
-    from mfsim.extract.pipeline import (all_pairs, empty_name, extract_frame, material_name,
-                                        pair_name)
+    from mfsim.extract.pipeline import (
+        all_pairs,
+        empty_name,
+        extract_frame,
+        material_name,
+        pair_name,
+    )
     from mfsim.io.hdf5 import open_run
 
     out = Path(out_dir)
