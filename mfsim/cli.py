@@ -47,20 +47,43 @@ def main() -> None:
 
 @main.command("run")
 @click.argument("scene", type=click.Path(path_type=str))
-@click.option("-o", "--output", type=click.Path(path_type=str), default=None,
-              help="Output HDF5 file (overrides [output] path).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=str),
+    default=None,
+    help="Output HDF5 file (overrides [output] path).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace the output file if it exists.")
-@click.option("--resume", is_flag=True,
-              help="Continue the output file from its last checkpoint (the scene must be the "
-              "one it was started with); start it if it does not exist.")
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the output file from its last checkpoint (the scene must be the "
+    "one it was started with); start it if it does not exist.",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no status lines.")
-@click.option("-v", "--verbose", is_flag=True,
-              help="Also time every pass and report the split per step at the end.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="Threads for the parallel passes (default: all cores, or NUMBA_NUM_THREADS); "
-              "results do not depend on it.")
-def run_command(scene: str, output: str | None, overwrite: bool, resume: bool,
-                quiet: bool, verbose: bool, threads: int | None) -> None:
+@click.option(
+    "-v",
+    "--verbose",
+    is_flag=True,
+    help="Also time every pass and report the split per step at the end.",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Threads for the parallel passes (default: all cores, or NUMBA_NUM_THREADS); "
+    "results do not depend on it.",
+)
+def run_command(
+    scene: str,
+    output: str | None,
+    overwrite: bool,
+    resume: bool,
+    quiet: bool,
+    verbose: bool,
+    threads: int | None,
+) -> None:
     """Run the TOML SCENE and store its frames in an HDF5 file.
 
     SIGINT (Ctrl-C) or SIGTERM finishes the current step, writes a checkpoint and exits with
@@ -72,8 +95,16 @@ def run_command(scene: str, output: str | None, overwrite: bool, resume: bool,
     sc = load_scene(scene)
     _set_threads(threads)
     log = None if quiet else (lambda msg: click.echo(msg, err=True))
-    run_scene(sc, output, overwrite=overwrite, resume=resume, progress=not quiet, log=log,
-              scene_path=scene, verbose=verbose and not quiet)
+    run_scene(
+        sc,
+        output,
+        overwrite=overwrite,
+        resume=resume,
+        progress=not quiet,
+        log=log,
+        scene_path=scene,
+        verbose=verbose and not quiet,
+    )
 
 
 def _set_threads(threads: int | None) -> None:
@@ -85,8 +116,10 @@ def _set_threads(threads: int | None) -> None:
     from mfsim.errors import InputError
 
     if threads > numba.config.NUMBA_NUM_THREADS:
-        raise InputError(f"--threads: {threads} is more than the {numba.config.NUMBA_NUM_THREADS} "
-                         "threads numba was started with (set NUMBA_NUM_THREADS)")
+        raise InputError(
+            f"--threads: {threads} is more than the {numba.config.NUMBA_NUM_THREADS} "
+            "threads numba was started with (set NUMBA_NUM_THREADS)"
+        )
     numba.set_num_threads(threads)
 
 

@@ -30,8 +30,13 @@ def _mb(b: float) -> str:
 
 @click.command("validate")
 @click.argument("scene", type=click.Path(path_type=str))
-@click.option("-o", "--output", type=click.Path(path_type=str), default=None,
-              help="Output HDF5 file to check (as for mfsim run; overrides [output] path).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=str),
+    default=None,
+    help="Output HDF5 file to check (as for mfsim run; overrides [output] path).",
+)
 @click.option("--overwrite", is_flag=True, help="Check as for mfsim run --overwrite.")
 @click.option("--resume", is_flag=True, help="Check as for mfsim run --resume.")
 def validate_command(scene: str, output: str | None, overwrite: bool, resume: bool) -> None:
@@ -48,24 +53,27 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     from mfsim.simulation import Simulation
 
     sc = load_scene(scene)
-    pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene,
-                    lock=False)
+    pre = preflight(sc, output, overwrite=overwrite, resume=resume, scene_path=scene, lock=False)
     # seeded (a bar on stderr when seeding takes a while) and planned; nothing compiled
     sim = Simulation(sc, arrays=build_arrays(sc, progress=True), warm_up=False)
     a = sim.arrays
-    click.echo(f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
-               f"dt = {a.dt:g}, h = {a.h:g})")
+    click.echo(
+        f"{scene}: valid ({sc.simulation.solver}, {a.d}D, {a.n_steps} steps of "
+        f"dt = {a.dt:g}, h = {a.h:g})"
+    )
     for k, name in enumerate(a.fluid_names):
         click.echo(f"  {name}: {int((a.labels == k).sum())} particles")
     click.echo(f"  total: {a.n} particles; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
     if pre.resuming:
-        what = ("complete: nothing to resume" if pre.done is not None
-                else "resumable from its last checkpoint")
+        what = (
+            "complete: nothing to resume"
+            if pre.done is not None
+            else "resumable from its last checkpoint"
+        )
         click.echo(f"  output: {pre.out} exists, same scene, {what}")
     else:
         state = "replaced (--overwrite)" if pre.out.exists() else "new"
-        click.echo(f"  output: {pre.out} ({state}; frames and checkpoints about "
-                   f"{_mb(pre.disk)})")
+        click.echo(f"  output: {pre.out} ({state}; frames and checkpoints about {_mb(pre.disk)})")
     click.echo(f"  plan: {sim.describe()}")
     # dt hint: how far the fastest particle may move per step, against h
     g = float(np.abs(a.gravity).max(initial=0.0) if a.gravity.size else 0.0)
@@ -74,8 +82,10 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     v_fall = float(np.sqrt(2.0 * g * height))
     per_step = (v0 + v_fall) * a.dt / a.h
     verdict = "fine" if per_step < 0.5 else "large: consider a smaller dt"
-    click.echo(f"  dt hint: fastest plausible motion (initial {v0:.3g} + free fall over the box "
-               f"{v_fall:.3g}) moves {per_step:.3g} h per step ({verdict})")
+    click.echo(
+        f"  dt hint: fastest plausible motion (initial {v0:.3g} + free fall over the box "
+        f"{v_fall:.3g}) moves {per_step:.3g} h per step ({verdict})"
+    )
     from mfsim.scene.masses import mass_hints
 
     for hint in seeding_hints(sc) + mass_hints(sc):
@@ -92,46 +102,64 @@ def info_command(path: str) -> None:
     with open_run(path) as run:
         at = run.attrs
         n = int(at.get("n_particles", 0))
-        out.append(f"{path}: {at.get('format')} v{at.get('format_version')}, "
-                   f"solver {at.get('solver')}, {run.dimensions}D, {n} particles")
-        out.append(f"  scene: {at.get('scene_path') or '(not from a file)'}; "
-                   f"status: {run.status}")
+        out.append(
+            f"{path}: {at.get('format')} v{at.get('format_version')}, "
+            f"solver {at.get('solver')}, {run.dimensions}D, {n} particles"
+        )
+        out.append(f"  scene: {at.get('scene_path') or '(not from a file)'}; status: {run.status}")
         out.append(f"  plan: {at.get('plan', '')}")
         last = run.frame(run.n_frames - 1) if run.n_frames else None
         # particles per fluid still in the simulation in the last frame
-        counts = (np.bincount(last.labels[last.active], minlength=len(run.fluid_names))
-                  if last else None)
+        counts = (
+            np.bincount(last.labels[last.active], minlength=len(run.fluid_names)) if last else None
+        )
         for k, name in enumerate(run.fluid_names):
             row = run.fluids[k]
             extra = f", {int(counts[k])} particles" if counts is not None else ""
-            rho = (f"rest_density {float(row['rest_density']):g}"
-                   if "rest_density" in (row.dtype.names or ()) else "(no rest_density)")
+            rho = (
+                f"rest_density {float(row['rest_density']):g}"
+                if "rest_density" in (row.dtype.names or ())
+                else "(no rest_density)"
+            )
             out.append(f"  fluid {k} {name}: {rho}{extra}")
         if "density" in (run.fluids.dtype.names or ()):
-            dens = ", ".join(f"{name} {float(run.fluids[k]['density']):g}"
-                             for k, name in enumerate(run.fluid_names))
+            dens = ", ".join(
+                f"{name} {float(run.fluids[k]['density']):g}"
+                for k, name in enumerate(run.fluid_names)
+            )
             out.append(f"  particle mass: {at.get('particle_mass', '?')}; mass densities: {dens}")
         if run.has_active:
             sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
             if last is not None:
-                out.append(f"  outflow: open at {sides}; {last.n_active} of {n} particles remain "
-                           f"in the last frame (step {last.step}), {n - last.n_active} left")
+                out.append(
+                    f"  outflow: open at {sides}; {last.n_active} of {n} particles remain "
+                    f"in the last frame (step {last.step}), {n - last.n_active} left"
+                )
             else:
                 out.append(f"  outflow: open at {sides}")
         if run.n_frames:
             first = run.frame(0)
-            out.append(f"  frames: {run.n_frames}, steps {first.step}..{last.step}, "
-                       f"time {first.time:g}..{last.time:g} (planned {at.get('steps_planned')} "
-                       f"steps, every {at.get('every')})")
+            out.append(
+                f"  frames: {run.n_frames}, steps {first.step}..{last.step}, "
+                f"time {first.time:g}..{last.time:g} (planned {at.get('steps_planned')} "
+                f"steps, every {at.get('every')})"
+            )
         else:
             out.append("  frames: none")
         steps_ck = run.checkpoint_steps() if hasattr(run, "checkpoint_steps") else []
-        out.append(f"  checkpoints: {', '.join(f'step {s}' for s in steps_ck) or 'none'}"
-                   + (f" (resume with: mfsim resume {path})"
-                      if steps_ck and str(run.status) != "complete" else ""))
-        vers = ", ".join(f"{k.removesuffix('_version')} {at[k]}" for k in
-                         ("mfsim_version", "numpy_version", "numba_version", "h5py_version")
-                         if k in at)
+        out.append(
+            f"  checkpoints: {', '.join(f'step {s}' for s in steps_ck) or 'none'}"
+            + (
+                f" (resume with: mfsim resume {path})"
+                if steps_ck and str(run.status) != "complete"
+                else ""
+            )
+        )
+        vers = ", ".join(
+            f"{k.removesuffix('_version')} {at[k]}"
+            for k in ("mfsim_version", "numpy_version", "numba_version", "h5py_version")
+            if k in at
+        )
         out.append(f"  versions: {vers}; created {at.get('created', '?')}")
         complete = str(run.status) == "complete"
         out.append(f"  completed: {'yes' if complete else 'no'}")
@@ -140,8 +168,13 @@ def info_command(path: str) -> None:
 
 
 @click.command("schema")
-@click.option("-o", "--output", type=click.Path(path_type=str), default=None,
-              help="Write the schema to this file instead of standard output.")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=str),
+    default=None,
+    help="Write the schema to this file instead of standard output.",
+)
 def schema_command(output: str | None) -> None:
     """Print the JSON Schema of the scene format (for editor completion and checking)."""
     from mfsim.config.schema import Scene
@@ -150,13 +183,16 @@ def schema_command(output: str | None) -> None:
     if output:
         p = Path(output)
         if p.is_dir():
-            raise InputError(f"-o {output}: is a folder; give a file name such as "
-                             f"{(p / 'scene.schema.json').as_posix()}")
+            raise InputError(
+                f"-o {output}: is a folder; give a file name such as "
+                f"{(p / 'scene.schema.json').as_posix()}"
+            )
         if p.suffix.lower() != ".json":
             raise InputError(f"-o {output}: the schema is JSON; give a file name ending in .json")
         if p.exists() and not _is_json(p):
-            raise InputError(f"-o {output}: exists and is not a JSON file; move it or give "
-                             "another name")
+            raise InputError(
+                f"-o {output}: exists and is not a JSON file; move it or give another name"
+            )
         _write_atomic(p, (text + "\n").encode(), "-o")
         click.echo(f"wrote the scene schema to {p}", err=True)
     else:
@@ -192,12 +228,28 @@ def _write_atomic(p: Path, data: bytes, key: str) -> None:
 
 @click.command("preview")
 @click.argument("path", type=click.Path(path_type=str))
-@click.option("--frame", "frame_index", type=int, default=-1, show_default=True,
-              help="Frame to draw (negative counts from the end).")
-@click.option("-o", "--output", type=click.Path(path_type=str), default="preview.png",
-              show_default=True, help="PNG file to write (.png is added to a name without a suffix).")
-@click.option("--axes", default="xy", show_default=True,
-              help="3D: the two axes to project onto (xy, xz, zy...).")
+@click.option(
+    "--frame",
+    "frame_index",
+    type=int,
+    default=-1,
+    show_default=True,
+    help="Frame to draw (negative counts from the end).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=str),
+    default="preview.png",
+    show_default=True,
+    help="PNG file to write (.png is added to a name without a suffix).",
+)
+@click.option(
+    "--axes",
+    default="xy",
+    show_default=True,
+    help="3D: the two axes to project onto (xy, xz, zy...).",
+)
 def preview_command(path: str, frame_index: int, output: str, axes: str) -> None:
     """Draw one frame of an mfsim run file as a PNG (2D scatter, or a 3D projection).
 
@@ -215,7 +267,7 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
     png = _preview_path(output, path)
     names = "xyz"
     if len(axes) != 2 or any(c not in names for c in axes) or axes[0] == axes[1]:
-        raise InputError(f"--axes: \"{axes}\" is not two different letters of x, y, z")
+        raise InputError(f'--axes: "{axes}" is not two different letters of x, y, z')
     with open_run(path) as run:
         if run.n_frames == 0:
             raise InputError(f"{path}: has no complete frame to draw")
@@ -225,11 +277,12 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         fr = run.frame(k)
         ia, ib = names.index(axes[0]), names.index(axes[1])
         if max(ia, ib) >= run.dimensions:
-            raise InputError(f"--axes: \"{axes}\" needs 3D frames; this file is 2D")
+            raise InputError(f'--axes: "{axes}" needs 3D frames; this file is 2D')
         x, labels = fr.positions[fr.active], fr.labels[fr.active]  # not those that left
         lo, hi = run.domain_min, run.domain_max
-        fig, ax = plt.subplots(figsize=(6, 6 * (hi[ib] - lo[ib]) / max(hi[ia] - lo[ia], 1e-9)),
-                               dpi=120)
+        fig, ax = plt.subplots(
+            figsize=(6, 6 * (hi[ib] - lo[ib]) / max(hi[ia] - lo[ia], 1e-9)), dpi=120
+        )
         # draw the deepest particles first so the nearest show (3D projection)
         depth = x[:, 3 - ia - ib] if run.dimensions == 3 else np.zeros(len(x))
         order = np.argsort(depth, kind="stable")
@@ -244,8 +297,10 @@ def preview_command(path: str, frame_index: int, output: str, axes: str) -> None
         ax.set_ylabel(axes[1])
         ax.legend(loc="upper right", fontsize=8)
         gone = fr.labels.shape[0] - fr.n_active
-        ax.set_title(f"{Path(path).name}: step {fr.step}, t = {fr.time:g}"
-                     + (f" ({gone} particles left)" if gone else ""))
+        ax.set_title(
+            f"{Path(path).name}: step {fr.step}, t = {fr.time:g}"
+            + (f" ({gone} particles left)" if gone else "")
+        )
         fig.tight_layout()
         import io
 
@@ -264,8 +319,9 @@ def _preview_path(output: str, run_path: str) -> Path:
     Refuses other suffixes, folders, the run file and existing files that are not PNG."""
     p = Path(output)
     if output.endswith(("/", "\\")) or p.is_dir():
-        raise InputError(f"-o {output}: is a folder; give a file name such as "
-                         f"{(p / 'preview.png').as_posix()}")
+        raise InputError(
+            f"-o {output}: is a folder; give a file name such as {(p / 'preview.png').as_posix()}"
+        )
     if p.suffix == "":
         p = p.with_name(p.name + ".png")
     if p.suffix.lower() != ".png":
@@ -276,8 +332,9 @@ def _preview_path(output: str, run_path: str) -> Path:
         if p.exists():
             with open(p, "rb") as f:
                 if f.read(8) != PNG_SIGNATURE:
-                    raise InputError(f"-o {output}: exists and is not a PNG image; move it or "
-                                     "give another name")
+                    raise InputError(
+                        f"-o {output}: exists and is not a PNG image; move it or give another name"
+                    )
     except OSError as exc:
         raise InputError(f"-o {output}: cannot read it ({exc.strerror or exc})") from None
     parent = p.parent if str(p.parent) else Path(".")

@@ -105,12 +105,20 @@ def scene_differences(stored: dict, current: dict) -> list[str]:
                     out.append(f"{_path_str(path + (k,))}: missing from the new scene")
                 else:
                     walk(a[k], b[k], path + (k,))
-        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and \
-                any(isinstance(e, (dict, list)) for e in a + b):
+        elif (
+            isinstance(a, list)
+            and isinstance(b, list)
+            and len(a) == len(b)
+            and any(isinstance(e, (dict, list)) for e in a + b)
+        ):
             for i, (ea, eb) in enumerate(zip(a, b)):
                 walk(ea, eb, path + (i,))
-        elif isinstance(a, list) and isinstance(b, list) and len(a) != len(b) and \
-                any(isinstance(e, dict) for e in a + b):
+        elif (
+            isinstance(a, list)
+            and isinstance(b, list)
+            and len(a) != len(b)
+            and any(isinstance(e, dict) for e in a + b)
+        ):
             out.append(f"{name}: {len(a)} entries in the file, {len(b)} now")
         elif a != b:
             out.append(f"{name}: {_short(a)} in the file, {_short(b)} now")
@@ -175,7 +183,7 @@ def seeding_hints(scene: Scene) -> list[str]:
             out.append(
                 f"warning: {_block_list(ids)}: spacing {spacing:.4g} seeds kernel-sum density "
                 f"{lattice:.3g} (bulk at rest for rest_density {at_rest:.3g}), but "
-                f"\"{fluid}\" has rest_density {want:.4g}: it will {verb} at the start "
+                f'"{fluid}" has rest_density {want:.4g}: it will {verb} at the start '
                 f"({better})"
             )
     return out
@@ -223,9 +231,13 @@ def available_memory() -> int:
             avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
         except (ValueError, OSError, AttributeError):
             avail = 1 << 62
-    for limit_f, usage_f in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-                             ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                              "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+    for limit_f, usage_f in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
+    ):
         try:
             limit = Path(limit_f).read_text().strip()
             usage = int(Path(usage_f).read_text().strip())
@@ -293,8 +305,13 @@ def _is_xdmf(path: Path) -> bool:
     return head.lstrip().startswith(b"<?xml") and b"<Xdmf" in head
 
 
-def check_output_path(path: str | Path, overwrite: bool, *, key: str = "output.path",
-                      scene_path: str | Path | None = None) -> Path:
+def check_output_path(
+    path: str | Path,
+    overwrite: bool,
+    *,
+    key: str = "output.path",
+    scene_path: str | Path | None = None,
+) -> Path:
     """Fail early, before anything is computed or written, if ``path`` cannot be written.
 
     ``key`` names where the path came from (``-o`` or ``output.path``) in the messages.
@@ -305,33 +322,48 @@ def check_output_path(path: str | Path, overwrite: bool, *, key: str = "output.p
     text = str(path)
     p = Path(path)
     if text.endswith(("/", "\\")) or p.is_dir():
-        raise InputError(f"{key}: {text} is a directory; give a file name such as "
-                         f"{(p / 'out.h5').as_posix()}")
+        raise InputError(
+            f"{key}: {text} is a directory; give a file name such as {(p / 'out.h5').as_posix()}"
+        )
     if scene_path and _same_file(p, Path(scene_path)):
-        raise InputError(f"{key}: {text} is the scene file itself; give the run file another "
-                         "name (such as out.h5)")
+        raise InputError(
+            f"{key}: {text} is the scene file itself; give the run file another "
+            "name (such as out.h5)"
+        )
     if p.suffix.lower() not in RUN_SUFFIXES:
-        raise InputError(f"{key}: {text} does not end in .h5 or .hdf5 (the run file is HDF5, "
-                         f"and its XDMF index goes beside it as {p.with_suffix('.xdmf').name})")
+        raise InputError(
+            f"{key}: {text} does not end in .h5 or .hdf5 (the run file is HDF5, "
+            f"and its XDMF index goes beside it as {p.with_suffix('.xdmf').name})"
+        )
     index = p.with_suffix(".xdmf")
     if scene_path and _same_file(index, Path(scene_path)):
-        raise InputError(f"{key}: {text}'s XDMF index {index} would replace the scene file; "
-                         "give the run file another name")
+        raise InputError(
+            f"{key}: {text}'s XDMF index {index} would replace the scene file; "
+            "give the run file another name"
+        )
     if index.exists() and not _is_xdmf(index):
-        raise InputError(f"{key}: {text}'s XDMF index {index} exists and is not an XDMF "
-                         "file; move it or give the run file another name")
+        raise InputError(
+            f"{key}: {text}'s XDMF index {index} exists and is not an XDMF "
+            "file; move it or give the run file another name"
+        )
     if p.exists():
         if not overwrite:
-            raise InputError(f"{p}: output file exists; pass --overwrite to replace it "
-                             "(or --resume to continue it)")
+            raise InputError(
+                f"{p}: output file exists; pass --overwrite to replace it "
+                "(or --resume to continue it)"
+            )
         if not _is_hdf5(p):
-            raise InputError(f"{p}: exists and is not an HDF5 file; --overwrite replaces only "
-                             "mfsim run files (move it, or give another output name)")
+            raise InputError(
+                f"{p}: exists and is not an HDF5 file; --overwrite replaces only "
+                "mfsim run files (move it, or give another output name)"
+            )
         from mfsim.io.hdf5 import is_mfsim_file
 
         if is_mfsim_file(p) is False:
-            raise InputError(f"{p}: is an HDF5 file not written by mfsim run; --overwrite "
-                             "replaces only mfsim run files (move it, or give another name)")
+            raise InputError(
+                f"{p}: is an HDF5 file not written by mfsim run; --overwrite "
+                "replaces only mfsim run files (move it, or give another name)"
+            )
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"{p}: output directory {parent} does not exist; create it first")
@@ -340,8 +372,9 @@ def check_output_path(path: str | Path, overwrite: bool, *, key: str = "output.p
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise InputError(f"{p}: output directory {parent} is not writable "
-                         f"({exc.strerror or exc})") from None
+        raise InputError(
+            f"{p}: output directory {parent} is not writable ({exc.strerror or exc})"
+        ) from None
     return p
 
 
@@ -350,10 +383,13 @@ def frames_bytes(scene: Scene, n: int) -> int:
     d = scene.simulation.dimensions
     item = np.dtype(scene.output.precision).itemsize
     store_active = bool(scene.domain.open)
-    per_frame = n * (d * item * (2 if scene.output.velocities else 1) + 1
-                     + (1 if store_active else 0)) + 16
-    return frames_planned(scene.simulation.n_steps, scene.output.every) * per_frame \
-        + 2 * n * (d * 32 + 32)
+    per_frame = (
+        n * (d * item * (2 if scene.output.velocities else 1) + 1 + (1 if store_active else 0))
+        + 16
+    )
+    return frames_planned(scene.simulation.n_steps, scene.output.every) * per_frame + 2 * n * (
+        d * 32 + 32
+    )
 
 
 def check_disk(path: Path, need: int) -> None:
@@ -363,9 +399,11 @@ def check_disk(path: Path, need: int) -> None:
     except OSError:
         return
     if need > free:
-        raise InputError(f"{path}: the run's frames need about {need / 2**30:.3g} GiB, but only "
-                         f"{free / 2**30:.3g} GiB are free there (store fewer frames: raise "
-                         "output.every, or use output.precision = \"float32\")")
+        raise InputError(
+            f"{path}: the run's frames need about {need / 2**30:.3g} GiB, but only "
+            f"{free / 2**30:.3g} GiB are free there (store fewer frames: raise "
+            'output.every, or use output.precision = "float32")'
+        )
 
 
 @dataclass
@@ -383,8 +421,15 @@ class Preflight:
     lock: object | None = None
 
 
-def preflight(scene: Scene, output: str | Path | None = None, *, overwrite: bool = False,
-              resume: bool = False, scene_path: str = "", lock: bool = True) -> Preflight:
+def preflight(
+    scene: Scene,
+    output: str | Path | None = None,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+    scene_path: str = "",
+    lock: bool = True,
+) -> Preflight:
     """Every check ``mfsim run`` makes before it seeds a particle, in the order it makes them:
     memory (from the blocks' particle counts), the output path (or, resuming, the file's
     stored scene), the output's lock (``lock``), the disk. ``mfsim validate`` calls it with
@@ -501,8 +546,14 @@ class FrameOutput:
     manager that closes the file.
     """
 
-    def __init__(self, sim: Simulation, writer: FrameWriter, path: Path, steps: int,
-                 last_checkpoint: int = -1):
+    def __init__(
+        self,
+        sim: Simulation,
+        writer: FrameWriter,
+        path: Path,
+        steps: int,
+        last_checkpoint: int = -1,
+    ):
         self.sim, self.writer, self.path, self.steps = sim, writer, Path(path), int(steps)
         self.every = sim.scene.output.every
         self.checkpoint_every = sim.scene.output.checkpoint_every
@@ -511,15 +562,22 @@ class FrameOutput:
         self._t_index = time.perf_counter()
 
     @classmethod
-    def create(cls, sim: Simulation, path: str | Path, *, steps: int | None = None,
-               scene_path: str = "") -> "FrameOutput":
+    def create(
+        cls, sim: Simulation, path: str | Path, *, steps: int | None = None, scene_path: str = ""
+    ) -> "FrameOutput":
         """A new frame file for a run to step ``steps`` (default: the scene's)."""
         a, out = sim.arrays, sim.scene.output
         steps = sim.n_steps if steps is None else int(steps)
         writer = FrameWriter.create(
-            path, run_metadata(sim, steps, scene_path), _fluid_columns(a), n_particles=a.n,
-            dimensions=a.d, frames=frames_planned(steps, out.every), precision=out.precision,
-            store_velocities=out.velocities, store_active=a.has_open_sides,  # can leave
+            path,
+            run_metadata(sim, steps, scene_path),
+            _fluid_columns(a),
+            n_particles=a.n,
+            dimensions=a.d,
+            frames=frames_planned(steps, out.every),
+            precision=out.precision,
+            store_velocities=out.velocities,
+            store_active=a.has_open_sides,  # can leave
             state_template=sim.solver.state(),
         )
         return cls(sim, writer, Path(path), steps)
@@ -560,8 +618,9 @@ class FrameOutput:
 
     def _frame(self, step: int) -> None:
         x, v, lab = self.sim.frame(self.writer.dtype)
-        self.writer.write_frame(step, self.sim.time, x, v, lab,
-                                active=self.sim.active if self.store_active else None)
+        self.writer.write_frame(
+            step, self.sim.time, x, v, lab, active=self.sim.active if self.store_active else None
+        )
 
     def index(self) -> None:
         """Write the XDMF index of the frames stored so far."""
@@ -590,10 +649,16 @@ class FrameOutput:
         self.close()
 
 
-def step_and_store(sim: Simulation, output: FrameOutput, until: int, *,
-                   stop: "_StopSignals | None" = None, progress: bool = False,
-                   after_step: Callable[[int], None] | None = None,
-                   timed: bool = False) -> float:
+def step_and_store(
+    sim: Simulation,
+    output: FrameOutput,
+    until: int,
+    *,
+    stop: "_StopSignals | None" = None,
+    progress: bool = False,
+    after_step: Callable[[int], None] | None = None,
+    timed: bool = False,
+) -> float:
     """The stepping loop of ``mfsim run``: step ``sim`` up to step ``until``, storing what is
     due after each step (:meth:`FrameOutput.store`), with a progress bar if asked.
 
@@ -621,8 +686,10 @@ def step_and_store(sim: Simulation, output: FrameOutput, until: int, *,
             if stop is not None and stop.signum is not None:
                 output.checkpoint(s)
                 name = signal.Signals(stop.signum).name
-                msg = (f"interrupted by {name} after step {s} of {until}; checkpoint written "
-                       f"to {out}; resume with: mfsim resume {out}")
+                msg = (
+                    f"interrupted by {name} after step {s} of {until}; checkpoint written "
+                    f"to {out}; resume with: mfsim resume {out}"
+                )
                 output.index()
                 writer.set_status(f"interrupted: by {name} after step {s}")
                 raise RunInterrupted(msg, stop.signum, s)
@@ -647,7 +714,10 @@ def step_and_store(sim: Simulation, output: FrameOutput, until: int, *,
         signum = (stop.signum if stop is not None else None) or signal.SIGINT
         raise RunInterrupted(
             f"interrupted after step {s} of {until}; the last checkpoint (step {ck}) is in "
-            f"{out}; resume with: mfsim resume {out}", signum, s) from None
+            f"{out}; resume with: mfsim resume {out}",
+            signum,
+            s,
+        ) from None
     bar.close()
     return time.perf_counter() - t_loop
 
@@ -680,15 +750,31 @@ def run_scene(
     say = log or (lambda msg: None)
     pre = preflight(scene, output, overwrite=overwrite, resume=resume, scene_path=scene_path)
     try:
-        return _run_locked(scene, pre, say, progress=progress, scene_path=scene_path,
-                           handle_signals=handle_signals, after_step=after_step,
-                           verbose=verbose)
+        return _run_locked(
+            scene,
+            pre,
+            say,
+            progress=progress,
+            scene_path=scene_path,
+            handle_signals=handle_signals,
+            after_step=after_step,
+            verbose=verbose,
+        )
     finally:
         pre.lock.release()
 
 
-def _run_locked(scene: Scene, pre: Preflight, say, *, progress: bool, scene_path: str,
-                handle_signals: bool, after_step, verbose: bool) -> RunResult:
+def _run_locked(
+    scene: Scene,
+    pre: Preflight,
+    say,
+    *,
+    progress: bool,
+    scene_path: str,
+    handle_signals: bool,
+    after_step,
+    verbose: bool,
+) -> RunResult:
     """:func:`run_scene` once the checks have passed and the output is locked."""
     out, resuming = pre.out, pre.resuming
     steps = scene.simulation.n_steps
@@ -710,34 +796,48 @@ def _run_locked(scene: Scene, pre: Preflight, say, *, progress: bool, scene_path
         say(hint)
 
     compile_s = sim.warm_up()
-    say(f"kernels ready in {compile_s:.1f} s (the first run compiles them; later runs load a cache)")
+    say(
+        f"kernels ready in {compile_s:.1f} s (the first run compiles them; later runs load a cache)"
+    )
 
     stop = _StopSignals(handle_signals)
     with stop:
         if resuming:
             store = FrameOutput.resume(sim, out)
             start = sim.step_index
-            say(f"resuming {out} from the checkpoint of step {start} "
-                f"({steps - start} steps to go, {store.writer.n_frames} frames kept)")
+            say(
+                f"resuming {out} from the checkpoint of step {start} "
+                f"({steps - start} steps to go, {store.writer.n_frames} frames kept)"
+            )
         else:
             store = FrameOutput.create(sim, out, scene_path=scene_path)
             start = 0
         with store:
             if not resuming:
                 store.start()
-            seconds = step_and_store(sim, store, steps, stop=stop, progress=progress,
-                                     after_step=after_step, timed=verbose)
+            seconds = step_and_store(
+                sim,
+                store,
+                steps,
+                stop=stop,
+                progress=progress,
+                after_step=after_step,
+                timed=verbose,
+            )
             frames = store.finish()
-    result = RunResult(out, n, steps - start, frames, seconds, compile_s,
-                       resumed_from=start if resuming else None)
+    result = RunResult(
+        out, n, steps - start, frames, seconds, compile_s, resumed_from=start if resuming else None
+    )
     say(
         f"wrote {frames} frames to {out} in {seconds:.1f} s "
         f"({result.particle_steps_per_second:.3g} particle-steps/s)"
     )
     if store_active:
         left = n - sim.n_active
-        say(f"outflow: {left} of {n} particles left through {', '.join(arrays.open_side_names())}"
-            f"; {n - left} remain")
+        say(
+            f"outflow: {left} of {n} particles left through {', '.join(arrays.open_side_names())}"
+            f"; {n - left} remain"
+        )
     if verbose and steps > start:
         say(f"time per step by pass: {sim.pass_split()}")
         if sim.neighbour_summary():
@@ -749,14 +849,17 @@ def _check_resumable(scene: Scene, out: Path, src: str) -> int | None:
     """Refuse to resume ``out`` with a different scene. Returns its frame count if complete."""
     with RunFile(out) as run:
         if run.format_version < 2:
-            raise InputError(f"{out}: cannot resume: format version {run.format_version} files "
-                             "have no checkpoints")
+            raise InputError(
+                f"{out}: cannot resume: format version {run.format_version} files "
+                "have no checkpoints"
+            )
         stored = run.scene
         try:  # re-validate with this mfsim: keys added since then compare at their defaults
             from mfsim.config import scene_from_dict
 
-            stored = json.loads(json.dumps(effective_scene(scene_from_dict(stored, str(out))),
-                                           sort_keys=True))
+            stored = json.loads(
+                json.dumps(effective_scene(scene_from_dict(stored, str(out))), sort_keys=True)
+            )
         except InputError:
             pass
         current = json.loads(json.dumps(effective_scene(scene), sort_keys=True))
@@ -777,8 +880,11 @@ def _check_resumable(scene: Scene, out: Path, src: str) -> int | None:
     if changed:
         import sys
 
-        print(f"warning: {out} was written with other versions ({', '.join(changed)}); "
-              "resumed frames may differ in the last bits", file=sys.stderr)
+        print(
+            f"warning: {out} was written with other versions ({', '.join(changed)}); "
+            "resumed frames may differ in the last bits",
+            file=sys.stderr,
+        )
     return None
 
 
@@ -793,8 +899,10 @@ def resume_run(path: str | Path, **kwargs) -> RunResult:
     p = Path(path)
     with RunFile(p) as run:
         if run.format_version < 2:
-            raise InputError(f"{p}: cannot resume: format version {run.format_version} files "
-                             "have no checkpoints")
+            raise InputError(
+                f"{p}: cannot resume: format version {run.format_version} files "
+                "have no checkpoints"
+            )
         scene = scene_from_dict(run.scene, f"{p} (stored scene)")
         scene_path = _decode_attr(run.attrs.get("scene_path", ""))
     kwargs.setdefault("scene_path", scene_path)

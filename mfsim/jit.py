@@ -92,17 +92,24 @@ def vector_path() -> str:
         elif want in PATHS:
             path = want
         else:
-            warnings.warn(f"MFSIM_SIMD={want!r} is not one of 0, 4, 8, auto: choosing by the CPU",
-                          RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"MFSIM_SIMD={want!r} is not one of 0, 4, 8, auto: choosing by the CPU",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             path = auto_path(target_features())
         if path != "0":
             from mfsim.solvers.simd import probe
 
             why = probe(path)
             if why is not None:
-                warnings.warn(f"mfsim: the {path}-lane vector code is unusable here ({why}); "
-                              "running the plain kernels instead (same results; MFSIM_SIMD=0 "
-                              "skips this check)", RuntimeWarning, stacklevel=2)
+                warnings.warn(
+                    f"mfsim: the {path}-lane vector code is unusable here ({why}); "
+                    "running the plain kernels instead (same results; MFSIM_SIMD=0 "
+                    "skips this check)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
                 path = "0"
         _path = path
     return _path

@@ -17,9 +17,17 @@ from tqdm import tqdm
 class LineProgress:
     """The part of tqdm's interface mfsim uses (update, set_postfix_str, close), as lines."""
 
-    def __init__(self, total: int | None, *, initial: int = 0, unit: str = "it",
-                 desc: str | None = None, interval: float = 10.0, delay: float = 0.0,
-                 file=None):
+    def __init__(
+        self,
+        total: int | None,
+        *,
+        initial: int = 0,
+        unit: str = "it",
+        desc: str | None = None,
+        interval: float = 10.0,
+        delay: float = 0.0,
+        file=None,
+    ):
         self.total, self.n, self.unit = total, initial, unit
         self.desc, self.interval, self.file = desc, interval, file or sys.stderr
         self.postfix = ""
@@ -67,9 +75,16 @@ class LineProgress:
         self.close()
 
 
-def progress_bar(total: int | None, *, enabled: bool = True, initial: int = 0,
-                 unit: str = "it", desc: str | None = None, delay: float = 0.0,
-                 interval: float = 10.0):
+def progress_bar(
+    total: int | None,
+    *,
+    enabled: bool = True,
+    initial: int = 0,
+    unit: str = "it",
+    desc: str | None = None,
+    delay: float = 0.0,
+    interval: float = 10.0,
+):
     """A tqdm bar on a terminal, :class:`LineProgress` otherwise; ``enabled=False``: silent.
 
     ``delay``: seconds before anything is shown (short tasks stay quiet).
@@ -79,7 +94,17 @@ def progress_bar(total: int | None, *, enabled: bool = True, initial: int = 0,
         return tqdm(total=total, disable=True)
     isatty = getattr(stream, "isatty", None)
     if isatty is not None and isatty():
-        return tqdm(total=total, initial=initial, unit=unit, desc=desc, dynamic_ncols=True,
-                    mininterval=0.5, leave=False, delay=delay, file=stream)
-    return LineProgress(total, initial=initial, unit=unit, desc=desc, interval=interval,
-                        delay=delay, file=stream)
+        return tqdm(
+            total=total,
+            initial=initial,
+            unit=unit,
+            desc=desc,
+            dynamic_ncols=True,
+            mininterval=0.5,
+            leave=False,
+            delay=delay,
+            file=stream,
+        )
+    return LineProgress(
+        total, initial=initial, unit=unit, desc=desc, interval=interval, delay=delay, file=stream
+    )

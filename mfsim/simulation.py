@@ -88,14 +88,33 @@ class Simulation:
     the last :meth:`reset_timers`).
     """
 
-    def __init__(self, scene: Scene | dict, *, arrays: SceneArrays | None = None,
-                 guards: bool = True, warm_up: bool = True, source: str = "scene"):
+    def __init__(
+        self,
+        scene: Scene | dict,
+        *,
+        arrays: SceneArrays | None = None,
+        guards: bool = True,
+        warm_up: bool = True,
+        source: str = "scene",
+    ):
         self.scene = scene if isinstance(scene, Scene) else scene_from_dict(scene, source)
         self.arrays = a = build_arrays(self.scene) if arrays is None else arrays
         self.solver: Solver = make_solver(a, self.scene.simulation.solver)
         # the energy bound of the seeded state: a resumed run checks exactly what a whole one does
-        self.guard = Guard(a.positions, a.velocities, a.labels, a.gravity, a.domain_min,
-                           a.domain_max, a.h, a.dt) if guards else None
+        self.guard = (
+            Guard(
+                a.positions,
+                a.velocities,
+                a.labels,
+                a.gravity,
+                a.domain_min,
+                a.domain_max,
+                a.h,
+                a.dt,
+            )
+            if guards
+            else None
+        )
         self.compile_seconds = 0.0
         self.timed_steps = 0
         if warm_up:
@@ -126,8 +145,13 @@ class Simulation:
             self._step(timed)
             yield self.solver.step_index
 
-    def run(self, steps: int | None = None, callback: Callable[["Simulation"], None] | None
-            = None, every: int = 1, timed: bool = False) -> float:
+    def run(
+        self,
+        steps: int | None = None,
+        callback: Callable[["Simulation"], None] | None = None,
+        every: int = 1,
+        timed: bool = False,
+    ) -> float:
         """Step ``steps`` more steps (default: up to the scene's :attr:`n_steps`), calling
         ``callback(self)`` after every step whose index is a multiple of ``every``, and after
         the last. Returns the wall seconds of the loop, callbacks included."""
@@ -199,8 +223,7 @@ class Simulation:
         """The time per step by pass, longest first: ``"relax 12.3 ms (40 %), ..."``."""
         per = self.pass_seconds_per_step()
         total = sum(per.values()) or 1.0
-        return ", ".join(f"{k} {v * 1e3:.3g} ms ({100 * v / total:.0f} %)"
-                         for k, v in per.items())
+        return ", ".join(f"{k} {v * 1e3:.3g} ms ({100 * v / total:.0f} %)" for k, v in per.items())
 
     def neighbour_summary(self) -> str:
         """One line of neighbour-list statistics ("" for a solver without lists)."""
@@ -210,8 +233,10 @@ class Simulation:
         patched = ""
         if isinstance(nb, SortedNeighbourList) and nb.patches:
             patched = f", {nb.patches} patches ({nb.patched_pairs} missing pairs found)"
-        return (f"neighbour lists: {nb.builds} builds{patched}, "
-                f"{int(nb.offsets[-1]) / max(self.arrays.n, 1):.0f} candidates per particle")
+        return (
+            f"neighbour lists: {nb.builds} builds{patched}, "
+            f"{int(nb.offsets[-1]) / max(self.arrays.n, 1):.0f} candidates per particle"
+        )
 
     # -- state ----------------------------------------------------------------------------
     def frame(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

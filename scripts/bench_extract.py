@@ -48,7 +48,7 @@ import numpy as np
 
 N_AT_001 = 723087  # particles of three_fluid_frame(0.01)
 SPLASH_SMOOTHING_LENGTH = 2.0  # x particle radius s/2: compact support 2 x 2 x s/2 = h
-SPLASH_CUBE_SIZE = 1.0         # x particle radius: s/2 = h/4
+SPLASH_CUBE_SIZE = 1.0  # x particle radius: s/2 = h/4
 SPLASH_ISO = 0.6
 
 
@@ -58,12 +58,15 @@ def three_fluid_frame(s: float, seed: int = 0):
     ax = np.arange(s / 2, 1.0, s)
     x = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1).reshape(-1, 3)
     x = x + rng.uniform(-0.1 * s, 0.1 * s, x.shape)
+
     def wave(p, a, k):
         return a * np.sin(k * 2 * np.pi * p[:, 0]) * np.cos(k * 2 * np.pi * p[:, 1])
 
     surface = 0.7 + wave(x, 0.04, 2)
     keep = x[:, 2] < surface
-    lab = np.where(x[:, 2] < 0.25 + wave(x, 0.03, 3), 0, np.where(x[:, 2] < 0.5 + wave(x, 0.03, 1), 1, 2))
+    lab = np.where(
+        x[:, 2] < 0.25 + wave(x, 0.03, 3), 0, np.where(x[:, 2] < 0.5 + wave(x, 0.03, 1), 1, 2)
+    )
     for _ in range(300):
         c = rng.uniform(0.05, 0.95, 3)
         r = rng.uniform(0.02, 0.07)
@@ -87,8 +90,9 @@ def frame_file(folder: Path, size: str) -> Path:
     if not path.exists():
         s = 0.01 * (N_AT_001 / parse_size(size)) ** (1 / 3)
         pos, lab = three_fluid_frame(s)
-        np.savez(path, positions=pos.astype(np.float32), labels=lab.astype(np.uint8),
-                 h=2 * s, spacing=s)
+        np.savez(
+            path, positions=pos.astype(np.float32), labels=lab.astype(np.uint8), h=2 * s, spacing=s
+        )
     return path
 
 
@@ -138,13 +142,25 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
     reset_peak_memory()
     for pair in res.interfaces.pairs():
         nm = pair_name(pair, names, "air")
-        _write_pair(out, f"0000_{nm}", ["obj", "vtu"], res.interfaces, pair, nm,
-                    material_name(pair[0], names, "air"))
+        _write_pair(
+            out,
+            f"0000_{nm}",
+            ["obj", "vtu"],
+            res.interfaces,
+            pair,
+            nm,
+            material_name(pair[0], names, "air"),
+        )
     write = time.perf_counter() - t0
     cpu = time.process_time() - c0
     tm = res.timings
-    row = dict(density=tm["density"], labels=tm["labels"], mesh=tm["mesh"], relax=tm["smooth"],
-               write=write)
+    row = dict(
+        density=tm["density"],
+        labels=tm["labels"],
+        mesh=tm["mesh"],
+        relax=tm["smooth"],
+        write=write,
+    )
     row["frame"] = sum(row.values())
     row["cpu"] = cpu
     row["peak_mb"] = max(max(res.memory.values()), peak_memory()) / 2**20
@@ -198,14 +214,22 @@ def worker_splashsurf(path: Path, threads: int) -> dict:
     for f in np.unique(lab):
         x = np.ascontiguousarray(pos[lab == f], np.float64)
         rec = pysplashsurf.reconstruct_surface(
-            x, particle_radius=s / 2, smoothing_length=SPLASH_SMOOTHING_LENGTH,
-            cube_size=SPLASH_CUBE_SIZE, iso_surface_threshold=SPLASH_ISO,
-            multi_threading=threads > 1)
+            x,
+            particle_radius=s / 2,
+            smoothing_length=SPLASH_SMOOTHING_LENGTH,
+            cube_size=SPLASH_CUBE_SIZE,
+            iso_surface_threshold=SPLASH_ISO,
+            multi_threading=threads > 1,
+        )
         tris += rec.mesh.triangles.shape[0]
     import resource
 
-    return dict(wall=time.perf_counter() - t0, cpu=time.process_time() - c0, triangles=tris,
-                peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    return dict(
+        wall=time.perf_counter() - t0,
+        cpu=time.process_time() - c0,
+        triangles=tris,
+        peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    )
 
 
 def worker_surfacenets(path: Path, threads: int) -> dict:
@@ -235,15 +259,33 @@ def worker_surfacenets(path: Path, threads: int) -> dict:
     faces = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).reshape(-1, 3).astype(np.int64)
     bl = vtk_to_numpy(out.GetCellData().GetArray("BoundaryLabels"))
     opened = sum(open_edges(faces[np.any(bl == f, axis=1)]) for f in range(1, nf + 1))
-    return dict(wall=wall, cpu=cpu, triangles=int(faces.shape[0]), open_edges=opened,
-                backend=vtk.vtkSMPTools.GetBackend(),
-                threads=vtk.vtkSMPTools.GetEstimatedNumberOfThreads())
+    return dict(
+        wall=wall,
+        cpu=cpu,
+        triangles=int(faces.shape[0]),
+        open_edges=opened,
+        backend=vtk.vtkSMPTools.GetBackend(),
+        threads=vtk.vtkSMPTools.GetEstimatedNumberOfThreads(),
+    )
 
 
 def run_worker(kind: str, path: Path, threads: int) -> dict | None:
     env = dict(os.environ, VTK_SMP_BACKEND_IN_USE="STDThread", RAYON_NUM_THREADS=str(threads))
-    r = subprocess.run([sys.executable, __file__, "--worker", kind, "--worker-file", str(path),
-                        "--threads", str(threads)], env=env, capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            __file__,
+            "--worker",
+            kind,
+            "--worker-file",
+            str(path),
+            "--threads",
+            str(threads),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0:
         print(f"{kind} worker failed: {r.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
         return None
@@ -265,8 +307,12 @@ def main() -> None:
     ap.add_argument("--sizes", default="100k,723k,1M", help="particle counts of the frames")
     ap.add_argument("--threads", default="1,2", help="thread counts to run")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (medians shown)")
-    ap.add_argument("--mesh-cells", type=int, default=256,
-                    help="cells per axis of the meshing comparison (0: skip it)")
+    ap.add_argument(
+        "--mesh-cells",
+        type=int,
+        default=256,
+        help="cells per axis of the meshing comparison (0: skip it)",
+    )
     ap.add_argument("--no-peers", action="store_true", help="mfsim only")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--worker", choices=["splashsurf", "surfacenets"], help=argparse.SUPPRESS)
@@ -339,11 +385,25 @@ def main() -> None:
         print(f"meshing: round {rnd + 1}/{args.rounds} done", file=sys.stderr)
     numba.set_num_threads(max(threads))
 
-    print(f"\nmfsim extract, one frame, grid spacing h/4, OBJ + VTU of every interface; "
-          f"medians of {args.rounds} interleaved rounds, seconds (wall); peak MB: resident "
-          f"memory of the process during the frame ({baseline_mb:.0f} MB before the first)\n")
-    head = ["particles", "cells", "threads", "density", "labels", "mesh", "relax", "write",
-            "frame", "cpu/wall", "peak MB", "triangles"]
+    print(
+        f"\nmfsim extract, one frame, grid spacing h/4, OBJ + VTU of every interface; "
+        f"medians of {args.rounds} interleaved rounds, seconds (wall); peak MB: resident "
+        f"memory of the process during the frame ({baseline_mb:.0f} MB before the first)\n"
+    )
+    head = [
+        "particles",
+        "cells",
+        "threads",
+        "density",
+        "labels",
+        "mesh",
+        "relax",
+        "write",
+        "frame",
+        "cpu/wall",
+        "peak MB",
+        "triangles",
+    ]
     if "splashsurf" in peers:
         head += ["splashsurf", "splash / frame", "splash / (dens+lab+mesh)"]
     print("| " + " | ".join(head) + " |")
@@ -353,13 +413,19 @@ def main() -> None:
         n = frames[size][0].shape[0]
         for t in threads:
             rs = rows[(size, t, "mfsim")]
-            r = {k: med(rs, k) for k in ("density", "labels", "mesh", "relax", "write",
-                                           "frame", "cpu", "peak_mb")}
+            r = {
+                k: med(rs, k)
+                for k in ("density", "labels", "mesh", "relax", "write", "frame", "cpu", "peak_mb")
+            }
             r.update(particles=n, threads=t, cells=rs[0]["cells"], triangles=rs[0]["triangles"])
-            cells = [f"{n:,}", r["cells"], str(t)] + [f"{r[k]:.3f}" for k in (
-                "density", "labels", "mesh", "relax", "write", "frame")]
-            cells += [f"{med([dict(x=q['cpu'] / q['frame']) for q in rs], 'x'):.2f}",
-                      f"{r['peak_mb']:.0f}", f"{r['triangles']:,}"]
+            cells = [f"{n:,}", r["cells"], str(t)] + [
+                f"{r[k]:.3f}" for k in ("density", "labels", "mesh", "relax", "write", "frame")
+            ]
+            cells += [
+                f"{med([dict(x=q['cpu'] / q['frame']) for q in rs], 'x'):.2f}",
+                f"{r['peak_mb']:.0f}",
+                f"{r['triangles']:,}",
+            ]
             ss = rows.get((size, t, "splashsurf"))
             if ss:
                 sw = med(ss, "wall")
@@ -374,8 +440,10 @@ def main() -> None:
     mesh_table = []
     if mesh_rows:
         c = args.mesh_cells
-        print(f"\nmeshing alone, {c}^3 cells (labels of the {N_AT_001:,}-particle frame), "
-              f"medians of {args.rounds} rounds, seconds (wall)\n")
+        print(
+            f"\nmeshing alone, {c}^3 cells (labels of the {N_AT_001:,}-particle frame), "
+            f"medians of {args.rounds} rounds, seconds (wall)\n"
+        )
         print("| method | threads | mesh s | cpu/wall | triangles | open edges |")
         print("|---|---|---|---|---|---|")
         for t in threads:
@@ -384,13 +452,26 @@ def main() -> None:
                 if not rs:
                     continue
                 w = med(rs, "wall")
-                name = "mfsim extract_interfaces" if method == "mfsim" else \
-                    "VTK SurfaceNets3D (smoothing off)"
+                name = (
+                    "mfsim extract_interfaces"
+                    if method == "mfsim"
+                    else "VTK SurfaceNets3D (smoothing off)"
+                )
                 opened = rs[0].get("open_edges", "-")
-                print(f"| {name} | {t} | {w:.3f} | {med(rs, 'cpu') / w:.2f} | "
-                      f"{rs[0]['triangles']:,} | {opened:,} |")
-                mesh_table.append(dict(method=method, threads=t, wall=w, cpu=med(rs, "cpu"),
-                                       triangles=rs[0]["triangles"], open_edges=opened))
+                print(
+                    f"| {name} | {t} | {w:.3f} | {med(rs, 'cpu') / w:.2f} | "
+                    f"{rs[0]['triangles']:,} | {opened:,} |"
+                )
+                mesh_table.append(
+                    dict(
+                        method=method,
+                        threads=t,
+                        wall=w,
+                        cpu=med(rs, "cpu"),
+                        triangles=rs[0]["triangles"],
+                        open_edges=opened,
+                    )
+                )
     if args.json:
         args.json.write_text(json.dumps(dict(frames=table, mesh=mesh_table), indent=2))
 

@@ -143,26 +143,51 @@ def measure(args, peer) -> tuple[list[dict], list[dict], str | None]:
             for order in args.orders:
                 if order == "sequential" and rnd > 0:
                     continue  # the slow reference: once
-                for threads in (args.threads if order == "parallel" else [1]):
+                for threads in args.threads if order == "parallel" else [1]:
                     for skin in args.skins:
-                        cmd = [sys.executable, __file__, "--worker", str(size), "--steps",
-                               str(steps), "--order", order, "--threads", str(threads)]
+                        cmd = [
+                            sys.executable,
+                            __file__,
+                            "--worker",
+                            str(size),
+                            "--steps",
+                            str(steps),
+                            "--order",
+                            order,
+                            "--threads",
+                            str(threads),
+                        ]
                         if skin is not None:
                             cmd += ["--skins", str(skin)]
                         out = subprocess.run(cmd, capture_output=True, text=True)
                         if out.returncode != 0:  # e.g. a guard stopped the run: say why, once
                             last = (out.stderr.strip().splitlines() or ["no message"])[-1]
-                            return rows, peer_rows, (f"the {size}-particle {order} run on "
-                                                     f"{threads} thread(s) failed: {last}")
-                        rows.append(dict(json.loads(out.stdout.strip().splitlines()[-1]),
-                                         round=rnd))
+                            return (
+                                rows,
+                                peer_rows,
+                                (
+                                    f"the {size}-particle {order} run on "
+                                    f"{threads} thread(s) failed: {last}"
+                                ),
+                            )
+                        rows.append(
+                            dict(json.loads(out.stdout.strip().splitlines()[-1]), round=rnd)
+                        )
                     if peer is not None and order == "parallel":
                         # right after mfsim's run at this thread count: the machine's speed
                         # drifts over minutes, so the pair is timed as close together as it can
                         try:
-                            peer_rows.append(dict(peer(rows[-1]["particles"], threads,
-                                                       args.peer_time, PEER_WORKDIR),
-                                                  round=rnd))
+                            peer_rows.append(
+                                dict(
+                                    peer(
+                                        rows[-1]["particles"],
+                                        threads,
+                                        args.peer_time,
+                                        PEER_WORKDIR,
+                                    ),
+                                    round=rnd,
+                                )
+                            )
                         except RuntimeError as exc:
                             print(f"SPlisHSPlasH: {exc}", file=sys.stderr)
     return rows, peer_rows, None
@@ -171,55 +196,113 @@ def measure(args, peer) -> tuple[list[dict], list[dict], str | None]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
-    ap.add_argument("--steps", type=int, default=0,
-                    help="steps per size, from the start (default: 200 up to 100k particles, "
-                         "fewer above: ~20M particle-steps, at least 10)")
-    ap.add_argument("--orders", nargs="+", default=["sequential", "parallel"],
-                    choices=["sequential", "parallel"])
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=0,
+        help="steps per size, from the start (default: 200 up to 100k particles, "
+        "fewer above: ~20M particle-steps, at least 10)",
+    )
+    ap.add_argument(
+        "--orders",
+        nargs="+",
+        default=["sequential", "parallel"],
+        choices=["sequential", "parallel"],
+    )
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--skins", type=float, nargs="+", default=[None],
-                    help="neighbour_skin values to try (default: the scene's)")
+    ap.add_argument(
+        "--skins",
+        type=float,
+        nargs="+",
+        default=[None],
+        help="neighbour_skin values to try (default: the scene's)",
+    )
     ap.add_argument("--no-peer", action="store_true", help="do not run SPlisHSPlasH")
-    ap.add_argument("--peer-time", type=float, default=0.1,
-                    help="simulated seconds of each SPlisHSPlasH run (default 0.1)")
-    ap.add_argument("--rounds", type=int, default=1,
-                    help="repeat the parallel runs (and SPlisHSPlasH's, each right after "
-                         "mfsim's at the same thread count) this many times; the ratio is "
-                         "taken within each round and its median printed (default 1)")
+    ap.add_argument(
+        "--peer-time",
+        type=float,
+        default=0.1,
+        help="simulated seconds of each SPlisHSPlasH run (default 0.1)",
+    )
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="repeat the parallel runs (and SPlisHSPlasH's, each right after "
+        "mfsim's at the same thread count) this many times; the ratio is "
+        "taken within each round and its median printed (default 1)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     ap.add_argument("--order", default="parallel", help=argparse.SUPPRESS)
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
     if args.worker is not None:
-        print(json.dumps(worker(args.worker, args.steps, args.order, args.threads[0],
-                                args.skins[0])))
+        print(
+            json.dumps(worker(args.worker, args.steps, args.order, args.threads[0], args.skins[0]))
+        )
         return
 
     peer = None if args.no_peer else find_peer()
     rows, peer_rows, failure = measure(args, peer)
 
-    passes = sorted({k for r in rows for k in r["pass_seconds_per_step"]},
-                    key=lambda k: ["gravity", "neighbours", "interface", "viscosity", "predict",
-                                   "relax", "walls", "velocity", "guards", "output"].index(k))
-    head = ["particles", "order", "threads", "round", "skin", "cpu/wall", "steps",
-            "particle-steps/s", "s/step"] + [f"{p} s" for p in passes] + [
-        "builds/step", "patches/step", "cand/particle", "compile s", "peak MB"]
+    passes = sorted(
+        {k for r in rows for k in r["pass_seconds_per_step"]},
+        key=lambda k: [
+            "gravity",
+            "neighbours",
+            "interface",
+            "viscosity",
+            "predict",
+            "relax",
+            "walls",
+            "velocity",
+            "guards",
+            "output",
+        ].index(k),
+    )
+    head = (
+        [
+            "particles",
+            "order",
+            "threads",
+            "round",
+            "skin",
+            "cpu/wall",
+            "steps",
+            "particle-steps/s",
+            "s/step",
+        ]
+        + [f"{p} s" for p in passes]
+        + ["builds/step", "patches/step", "cand/particle", "compile s", "peak MB"]
+    )
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
-        cells = [f"{r['particles']}", r["order"], f"{r['threads']}", f"{r.get('round', 0) + 1}",
-                 f"{r['skin']:g}",
-                 f"{r['cpu_over_wall']:.2f}",
-                 f"{r['steps']}",
-                 f"{r['particle_steps_per_second']:.3g}", f"{r['seconds_per_step']:.3g}"]
+        cells = [
+            f"{r['particles']}",
+            r["order"],
+            f"{r['threads']}",
+            f"{r.get('round', 0) + 1}",
+            f"{r['skin']:g}",
+            f"{r['cpu_over_wall']:.2f}",
+            f"{r['steps']}",
+            f"{r['particle_steps_per_second']:.3g}",
+            f"{r['seconds_per_step']:.3g}",
+        ]
         cells += [f"{r['pass_seconds_per_step'].get(p, 0.0):.3g}" for p in passes]
-        cells += [f"{r['builds_per_step']:.2f}", f"{r.get('patches_per_step', 0.0):.2f}",
-                  f"{r['candidates_per_particle']:.0f}",
-                  f"{r['compile_or_cache_seconds']:.1f}", f"{r['peak_rss_mb']:.0f}"]
+        cells += [
+            f"{r['builds_per_step']:.2f}",
+            f"{r.get('patches_per_step', 0.0):.2f}",
+            f"{r['candidates_per_particle']:.0f}",
+            f"{r['compile_or_cache_seconds']:.1f}",
+            f"{r['peak_rss_mb']:.0f}",
+        ]
         print("| " + " | ".join(cells) + " |")
-    print(f"\n(3D; cpu/wall near the thread count means the cores were ours; "
-          f"{platform.machine()}, python {platform.python_version()})")
+    print(
+        f"\n(3D; cpu/wall near the thread count means the cores were ours; "
+        f"{platform.machine()}, python {platform.python_version()})"
+    )
     if peer_rows:
         print_peer(rows, peer_rows)
     elif peer is None and not args.no_peer:
@@ -227,9 +310,17 @@ def main() -> None:
     elif peer is not None and "parallel" not in args.orders:
         print("\n(SPlisHSPlasH runs beside mfsim's parallel order only: add --orders parallel)")
     if args.json:
-        args.json.write_text(json.dumps({"rows": rows, "peer": peer_rows,
-                                         "command": " ".join(sys.argv), "failure": failure},
-                                        indent=2))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "rows": rows,
+                    "peer": peer_rows,
+                    "command": " ".join(sys.argv),
+                    "failure": failure,
+                },
+                indent=2,
+            )
+        )
     if failure:  # the finished runs are printed (and saved) above
         sys.exit(f"bench_run: {failure}")
 
@@ -250,9 +341,14 @@ def find_peer():
 def peer_ratio(rows: list[dict], p: dict) -> float:
     """mfsim's particle-steps per second over the SPlisHSPlasH row p's: mfsim's best parallel
     row of the same round and thread count at a particle count within 10 % (nan if none)."""
-    mine = [r for r in rows if r["order"] == "parallel" and r["threads"] == p["threads"]
-            and r.get("round", 0) == p.get("round", 0)
-            and abs(r["particles"] - p["particles"]) <= 0.1 * p["particles"]]
+    mine = [
+        r
+        for r in rows
+        if r["order"] == "parallel"
+        and r["threads"] == p["threads"]
+        and r.get("round", 0) == p.get("round", 0)
+        and abs(r["particles"] - p["particles"]) <= 0.1 * p["particles"]
+    ]
     best = max((r["particle_steps_per_second"] for r in mine), default=float("nan"))
     return best / p["particle_steps_per_second"]
 
@@ -268,25 +364,33 @@ def ratios_by_case(rows: list[dict], peer_rows: list[dict]) -> dict[tuple[int, i
 def print_peer(rows: list[dict], peer_rows: list[dict]) -> None:
     """SPlisHSPlasH rows with the mfsim/peer ratio of their round (:func:`peer_ratio`); with
     several rounds, each case's ratios and their median."""
-    print("\n| code | particles | threads | round | cpu/wall | steps | particle-steps/s | s/step "
-          "| mfsim (parallel) / this |")
+    print(
+        "\n| code | particles | threads | round | cpu/wall | steps | particle-steps/s | s/step "
+        "| mfsim (parallel) / this |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for p in peer_rows:
         cw = p.get("cpu_over_wall")
-        print(f"| {p['code']} ({p['method']}) | {p['particles']} | {p['threads']} | "
-              f"{p.get('round', 0) + 1} | {'-' if cw is None else f'{cw:.2f}'} | {p['steps']} | "
-              f"{p['particle_steps_per_second']:.3g} | {p['seconds_per_step']:.3g} | "
-              f"{peer_ratio(rows, p):.2f}x |")
-    print("\n(SPlisHSPlasH: its own 3D dam break at the same fluid particle count, DFSPH with "
-          "adaptive dt; mfsim: three_fluids scaled. Same run, same machine; a ratio is taken "
-          "within one round, where the two codes run one right after the other.)")
+        print(
+            f"| {p['code']} ({p['method']}) | {p['particles']} | {p['threads']} | "
+            f"{p.get('round', 0) + 1} | {'-' if cw is None else f'{cw:.2f}'} | {p['steps']} | "
+            f"{p['particle_steps_per_second']:.3g} | {p['seconds_per_step']:.3g} | "
+            f"{peer_ratio(rows, p):.2f}x |"
+        )
+    print(
+        "\n(SPlisHSPlasH: its own 3D dam break at the same fluid particle count, DFSPH with "
+        "adaptive dt; mfsim: three_fluids scaled. Same run, same machine; a ratio is taken "
+        "within one round, where the two codes run one right after the other.)"
+    )
     cases = ratios_by_case(rows, peer_rows)
     if any(len(v) > 1 for v in cases.values()):
         print("\n| SPlisHSPlasH particles | threads | ratio per round | median |")
         print("|---|---|---|---|")
         for (n, t), v in cases.items():
-            print(f"| {n} | {t} | {', '.join(f'{x:.2f}x' for x in v)} | "
-                  f"{statistics.median(v):.2f}x |")
+            print(
+                f"| {n} | {t} | {', '.join(f'{x:.2f}x' for x in v)} | "
+                f"{statistics.median(v):.2f}x |"
+            )
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 def scene_text(n_blocks: int) -> str:
-    side = int(n_blocks ** 0.5 + 0.999)
+    side = int(n_blocks**0.5 + 0.999)
     head = f"""[simulation]
 dimensions = 2
 dt = 0.1
@@ -43,7 +43,7 @@ path = "out.h5"
         i, j = b % side, b // side
         blocks.append(f"""
 [[blocks]]
-fluid = "{'water' if (i + j) % 2 else 'oil'}"
+fluid = "{"water" if (i + j) % 2 else "oil"}"
 min = [{i + 0.25}, {j + 0.25}]
 max = [{i + 1.25}, {j + 1.25}]
 spacing = 0.25
@@ -59,10 +59,14 @@ def timed(fn):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--blocks", default="500,1000,10000,160000",
-                    help="comma list of block counts [default: %(default)s]")
-    ap.add_argument("--folder", default=None,
-                    help="where the scene files go [default: a new temporary folder]")
+    ap.add_argument(
+        "--blocks",
+        default="500,1000,10000,160000",
+        help="comma list of block counts [default: %(default)s]",
+    )
+    ap.add_argument(
+        "--folder", default=None, help="where the scene files go [default: a new temporary folder]"
+    )
     args = ap.parse_args()
 
     from mfsim.config import load_scene
@@ -71,20 +75,25 @@ def main() -> None:
 
     folder = Path(args.folder or tempfile.mkdtemp(prefix="mfsim-seeding-"))
     folder.mkdir(parents=True, exist_ok=True)
-    print("| blocks | file MB | particles | load s | checks s | hints s | seeding s | "
-          "total s (wall) |")
+    print(
+        "| blocks | file MB | particles | load s | checks s | hints s | seeding s | "
+        "total s (wall) |"
+    )
     print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for n in (int(x) for x in args.blocks.split(",")):
         path = folder / f"blocks_{n}.toml"
         path.write_text(scene_text(n))
         sc, t_load, w1 = timed(lambda: load_scene(path))
-        _, t_pre, w2 = timed(lambda: preflight(sc, folder / f"b{n}.h5", scene_path=str(path),
-                                                lock=False))
+        _, t_pre, w2 = timed(
+            lambda: preflight(sc, folder / f"b{n}.h5", scene_path=str(path), lock=False)
+        )
         _, t_hint, w3 = timed(lambda: seeding_hints(sc))
         (pos, _, _), t_seed, w4 = timed(lambda: seed_blocks(sc))
-        print(f"| {n} | {path.stat().st_size / 1e6:.1f} | {len(pos)} | {t_load:.2f} | "
-              f"{t_pre:.2f} | {t_hint:.3f} | {t_seed:.2f} | "
-              f"{t_load + t_pre + t_hint + t_seed:.2f} ({w1 + w2 + w3 + w4:.2f}) |")
+        print(
+            f"| {n} | {path.stat().st_size / 1e6:.1f} | {len(pos)} | {t_load:.2f} | "
+            f"{t_pre:.2f} | {t_hint:.3f} | {t_seed:.2f} | "
+            f"{t_load + t_pre + t_hint + t_seed:.2f} ({w1 + w2 + w3 + w4:.2f}) |"
+        )
 
 
 if __name__ == "__main__":

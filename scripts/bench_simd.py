@@ -39,8 +39,11 @@ def for_path(disp, path: str, simd, memo: dict):
 
     if disp in memo:
         return memo[disp]
-    forms = {simd.hits8: simd.HITS8[path], simd.near8: simd.NEAR8[path],
-             simd.dist8: simd.DIST8[path]}
+    forms = {
+        simd.hits8: simd.HITS8[path],
+        simd.near8: simd.NEAR8[path],
+        simd.dist8: simd.DIST8[path],
+    }
     fn = disp.py_func
     env = dict(fn.__globals__)
     changed = False
@@ -49,8 +52,9 @@ def for_path(disp, path: str, simd, memo: dict):
         form = next((f for helper, f in forms.items() if value is helper), None)
         if form is not None:
             env[name], changed = form, True
-        elif isinstance(value, numba.core.dispatcher.Dispatcher) and \
-                value.py_func.__module__.startswith("mfsim"):
+        elif isinstance(
+            value, numba.core.dispatcher.Dispatcher
+        ) and value.py_func.__module__.startswith("mfsim"):
             copy = for_path(value, path, simd, memo)
             if copy is not value:
                 env[name], changed = copy, True
@@ -101,8 +105,8 @@ def main() -> None:
     sim.step(args.steps)
     solver, a = sim.solver, sim.arrays
     nb = solver.neighbours
-    x0 = solver.x[:solver.n_active].copy()
-    labels0 = solver.labels[:solver.n_active].copy()
+    x0 = solver.x[: solver.n_active].copy()
+    labels0 = solver.labels[: solver.n_active].copy()
     xs = x0.copy()
     nb.invalidate()
     labels = labels0[nb.refresh(xs)]  # the lists and x of the timed calls: cell-sorted x0
@@ -127,7 +131,7 @@ def main() -> None:
                 cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             finally:
                 N.sorted_upper_3d = originals["sweep"]
-            return cpu, wall, (x, nb.offsets.copy(), nb.indices[:nb.offsets[-1]].copy())
+            return cpu, wall, (x, nb.offsets.copy(), nb.indices[: nb.offsets[-1]].copy())
         if name == "cut":
             N.near_upper = k["cut"]
             try:
@@ -137,12 +141,35 @@ def main() -> None:
             finally:
                 N.near_upper = originals["cut"]
             ends = nb.near_ends.copy()
-            return cpu, wall, (ends, np.concatenate(
-                [nb.near_indices[nb.upper[i]:ends[i + 1]] for i in range(0, len(xs), 101)]))
+            return (
+                cpu,
+                wall,
+                (
+                    ends,
+                    np.concatenate(
+                        [
+                            nb.near_indices[nb.upper[i] : ends[i + 1]]
+                            for i in range(0, len(xs), 101)
+                        ]
+                    ),
+                ),
+            )
         x = xs.copy()
         c0, w0 = time.process_time(), time.perf_counter()
-        k["relax"](x, labels, a.rest_density, a.tension, a.stiffness, a.near_stiffness, a.h,
-                   a.dt, nb.offsets, nb.indices, nb.slabs, nb.tasks)
+        k["relax"](
+            x,
+            labels,
+            a.rest_density,
+            a.tension,
+            a.stiffness,
+            a.near_stiffness,
+            a.h,
+            a.dt,
+            nb.offsets,
+            nb.indices,
+            nb.slabs,
+            nb.tasks,
+        )
         return time.process_time() - c0, time.perf_counter() - w0, (x,)
 
     ref: dict = {}
@@ -150,9 +177,13 @@ def main() -> None:
         for path in args.paths:
             made = run(path, name)[2]
             ref.setdefault(name, made)
-            if not all(np.array_equal(u.view(np.int64) if u.dtype == np.float64 else u,
-                                      v.view(np.int64) if v.dtype == np.float64 else v)
-                       for u, v in zip(made, ref[name])):
+            if not all(
+                np.array_equal(
+                    u.view(np.int64) if u.dtype == np.float64 else u,
+                    v.view(np.int64) if v.dtype == np.float64 else v,
+                )
+                for u, v in zip(made, ref[name])
+            ):
                 sys.exit(f"path {path} gave other results in {name}")
     compile_s = time.perf_counter() - t0
 
@@ -166,9 +197,11 @@ def main() -> None:
                 cpu[name, path].append(c)
                 wall[name, path].append(w)
 
-    print(f"{len(x0)} particles, {args.threads} thread(s), {args.reps} calls of each pass and "
-          f"path, interleaved; CPU: {cpu_name()}; this CPU's path: "
-          f"{jit.auto_path(jit.target_features())}; compiling took {compile_s:.0f} s")
+    print(
+        f"{len(x0)} particles, {args.threads} thread(s), {args.reps} calls of each pass and "
+        f"path, interleaved; CPU: {cpu_name()}; this CPU's path: "
+        f"{jit.auto_path(jit.target_features())}; compiling took {compile_s:.0f} s"
+    )
     print()
     print("| pass | path | cpu ms (median) | wall ms (median) | cpu/wall | cpu vs path 0 |")
     print("|---|---|---|---|---|---|")
@@ -178,9 +211,11 @@ def main() -> None:
             ratio = "-"
             if "0" in args.paths and path != "0":
                 ratio = f"{statistics.median(u / v for u, v in zip(c, cpu[name, '0'])):.2f}"
-            print(f"| {name} | {path} | {1e3 * statistics.median(c):.2f} | "
-                  f"{1e3 * statistics.median(w):.2f} | "
-                  f"{statistics.median(u / v for u, v in zip(c, w)):.2f} | {ratio} |")
+            print(
+                f"| {name} | {path} | {1e3 * statistics.median(c):.2f} | "
+                f"{1e3 * statistics.median(w):.2f} | "
+                f"{statistics.median(u / v for u, v in zip(c, w)):.2f} | {ratio} |"
+            )
 
 
 if __name__ == "__main__":

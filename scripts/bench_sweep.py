@@ -102,8 +102,9 @@ def timed(cmd: list[str], cwd: Path) -> tuple[float, float, list[float]]:
 
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     peaks: dict[int, float] = {}
     stop = threading.Event()
 
@@ -137,8 +138,12 @@ def timed(cmd: list[str], cwd: Path) -> tuple[float, float, list[float]]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--workdir", type=Path, default=None,
-                    help="folder for the scene, runs and meshes [default: a new temp folder]")
+    ap.add_argument(
+        "--workdir",
+        type=Path,
+        default=None,
+        help="folder for the scene, runs and meshes [default: a new temp folder]",
+    )
     ap.add_argument("--steps", type=int, default=80, help="steps per variant [80]")
     ap.add_argument("--rounds", type=int, default=1, help="interleaved rounds (median) [1]")
     args = ap.parse_args(argv)
@@ -148,12 +153,17 @@ def main(argv=None) -> int:
     (wd / "sweep.toml").write_text(SWEEP)
     py = sys.executable
     serial = [py, "-c", SERIAL, "sweep.toml"]
-    subprocess.run(serial, cwd=wd, check=True,  # compile (or load) the kernels, make the runs
-                   env={**os.environ, "PYTHONPATH": str(ROOT)})
+    subprocess.run(
+        serial,
+        cwd=wd,
+        check=True,  # compile (or load) the kernels, make the runs
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     run = "runs/interface_strength=0.1_viscosity=0.2.h5"
     ex = [py, "-m", "mfsim", "extract", run, "--frames", "0:40", "-q"]
-    subprocess.run([*ex, "-o", "warm_meshes"], cwd=wd, check=True,
-                   env={**os.environ, "PYTHONPATH": str(ROOT)})
+    subprocess.run(
+        [*ex, "-o", "warm_meshes"], cwd=wd, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)}
+    )
     sweep = [py, "-m", "mfsim", "sweep", "sweep.toml", "--overwrite", "-q"]
     cases = [
         ("8-variant sweep", "serial loop (run_scene)", serial),
@@ -167,8 +177,10 @@ def main(argv=None) -> int:
     for _ in range(args.rounds):
         for _, label, cmd in cases:
             got[label].append(timed(cmd, wd))
-    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs; "
-          f"{args.steps} steps per variant, {args.rounds} round(s), medians\n")
+    print(
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs; "
+        f"{args.steps} steps per variant, {args.rounds} round(s), medians\n"
+    )
     print("| task | how | wall s | against the serial loop | client MiB | worker MiB |")
     print("|---|---|---|---|---|---|")
     base: dict[str, float] = {}
@@ -179,8 +191,9 @@ def main(argv=None) -> int:
         client = max(r[1] for r in rows)
         workers = [w for r in rows for w in r[2]]
         wmem = f"{max(workers):.0f}" if workers and "workers" in label else "-"
-        print(f"| {task} | {label} | {wall:.1f} | {wall / base[task]:.2f}x | {client:.0f} | "
-              f"{wmem} |")
+        print(
+            f"| {task} | {label} | {wall:.1f} | {wall / base[task]:.2f}x | {client:.0f} | {wmem} |"
+        )
     return 0
 
 

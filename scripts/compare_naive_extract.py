@@ -175,12 +175,20 @@ def measure(surfaces, grid: Grid, labels, core_cells):
     vol = float(np.prod(grid.spacing))
     gap = int(np.sum(claims == 0))
     over = int(np.sum(claims >= 2))
-    return dict(triangles=sum(p["triangles"] for p in per_fluid), open_edges=opened,
-                nonmanifold_edges=nonman, core_samples=n_core,
-                gap_share=gap / max(n_core, 1), overlap_share=over / max(n_core, 1),
-                gap_volume=gap * vol, overlap_volume=over * vol,
-                core_vertices=tested, unmatched_vertices=unmatched,
-                max_vertex_gap_cells=worst, per_fluid=per_fluid)
+    return dict(
+        triangles=sum(p["triangles"] for p in per_fluid),
+        open_edges=opened,
+        nonmanifold_edges=nonman,
+        core_samples=n_core,
+        gap_share=gap / max(n_core, 1),
+        overlap_share=over / max(n_core, 1),
+        gap_volume=gap * vol,
+        overlap_volume=over * vol,
+        core_vertices=tested,
+        unmatched_vertices=unmatched,
+        max_vertex_gap_cells=worst,
+        per_fluid=per_fluid,
+    )
 
 
 def best_time(fn, repeat):
@@ -210,8 +218,11 @@ def run_mfsim(dens, labels, grid, thr, nf, repeat):
         second = m.cell_pair[:, 1] == f
         faces = np.concatenate([m.cells[first], m.cells[second][:, ::-1]])
         surfaces.append((m.points, faces))
-    return surfaces, secs, dict(check_interfaces=check_interfaces(m) or "no problems",
-                                total_triangles=m.n_cells)
+    return (
+        surfaces,
+        secs,
+        dict(check_interfaces=check_interfaces(m) or "no problems", total_triangles=m.n_cells),
+    )
 
 
 def run_marching_cubes(fields, level, grid, repeat):
@@ -221,7 +232,8 @@ def run_marching_cubes(fields, level, grid, repeat):
     secs = np.zeros(2)
     for field in fields:
         (v, f, _, _), s = best_time(
-            lambda: marching_cubes(field, level=level, spacing=tuple(grid.spacing)), repeat)
+            lambda: marching_cubes(field, level=level, spacing=tuple(grid.spacing)), repeat
+        )
         secs += s
         surfaces.append((v.astype(np.float64) + grid.origin, f.astype(np.int64)))
     return surfaces, secs
@@ -261,21 +273,38 @@ def compare(name, dens, labels, grid, thr, repeat):
     core = liquid_core(labels)
     rows = []
     surfaces, secs, extra = run_mfsim(dens, labels, grid, thr, nf, repeat)
-    rows.append(dict(method="mfsim (Kuhn tetrahedra, shared points)", mesh_s=secs,
-                     **measure(surfaces, grid, labels, core), **extra))
+    rows.append(
+        dict(
+            method="mfsim (Kuhn tetrahedra, shared points)",
+            mesh_s=secs,
+            **measure(surfaces, grid, labels, core),
+            **extra,
+        )
+    )
     try:
         import skimage  # noqa: F401
     except ImportError:
-        print("scikit-image not installed: naive marching cubes skipped "
-              "(pip install scikit-image)")
+        print(
+            "scikit-image not installed: naive marching cubes skipped (pip install scikit-image)"
+        )
     else:
         s, secs = run_marching_cubes([dens[..., f] for f in range(nf)], thr, grid, repeat)
-        rows.append(dict(method="naive: marching cubes per fluid on D_f", mesh_s=secs,
-                         **measure(s, grid, labels, core)))
+        rows.append(
+            dict(
+                method="naive: marching cubes per fluid on D_f",
+                mesh_s=secs,
+                **measure(s, grid, labels, core),
+            )
+        )
         ind = [(labels == f + 1).astype(np.float32) for f in range(nf)]
         s, secs = run_marching_cubes(ind, 0.5, grid, repeat)
-        rows.append(dict(method="naive: marching cubes per fluid on label == f", mesh_s=secs,
-                         **measure(s, grid, labels, core)))
+        rows.append(
+            dict(
+                method="naive: marching cubes per fluid on label == f",
+                mesh_s=secs,
+                **measure(s, grid, labels, core),
+            )
+        )
     try:
         import vtk  # noqa: F401
     except ImportError:
@@ -283,9 +312,14 @@ def compare(name, dens, labels, grid, thr, repeat):
     else:
         for smoothing in (True, False):
             s, secs, ntri = run_surface_nets(labels, grid, nf, smoothing, repeat)
-            rows.append(dict(method=f"VTK SurfaceNets3D (smoothing {'on' if smoothing else 'off'})",
-                             mesh_s=secs, total_triangles=ntri,
-                             **measure(s, grid, labels, core)))
+            rows.append(
+                dict(
+                    method=f"VTK SurfaceNets3D (smoothing {'on' if smoothing else 'off'})",
+                    mesh_s=secs,
+                    total_triangles=ntri,
+                    **measure(s, grid, labels, core),
+                )
+            )
     for r in rows:
         r.setdefault("total_triangles", r["triangles"])
         r["mesh_s"] = [float(x) for x in r["mesh_s"]]  # wall, CPU
@@ -294,19 +328,35 @@ def compare(name, dens, labels, grid, thr, repeat):
 
 def print_table(result):
     c = result["cells"]
-    print(f"\n### {result['frame']} ({c[0]}x{c[1]}x{c[2]} cells, "
-          f"{result['methods'][0]['core_samples']} liquid-core samples)\n")
-    head = ("method", "triangles", "mesh s (wall / CPU)", "open edges", "non-manifold edges", "gap",
-            "overlap", "unmatched core vertices", "max vertex gap (cells)")
+    print(
+        f"\n### {result['frame']} ({c[0]}x{c[1]}x{c[2]} cells, "
+        f"{result['methods'][0]['core_samples']} liquid-core samples)\n"
+    )
+    head = (
+        "method",
+        "triangles",
+        "mesh s (wall / CPU)",
+        "open edges",
+        "non-manifold edges",
+        "gap",
+        "overlap",
+        "unmatched core vertices",
+        "max vertex gap (cells)",
+    )
     print("| " + " | ".join(head) + " |")
     print("|" + "|".join("---" for _ in head) + "|")
     for r in result["methods"]:
-        cells = [r["method"], f"{r['total_triangles']:,}",
-                 f"{r['mesh_s'][0]:.3f} / {r['mesh_s'][1]:.3f}",
-                 f"{r['open_edges']:,}", f"{r['nonmanifold_edges']:,}",
-                 f"{r['gap_share']:.3%}", f"{r['overlap_share']:.3%}",
-                 f"{r['unmatched_vertices']:,} / {r['core_vertices']:,}",
-                 f"{r['max_vertex_gap_cells']:.3f}"]
+        cells = [
+            r["method"],
+            f"{r['total_triangles']:,}",
+            f"{r['mesh_s'][0]:.3f} / {r['mesh_s'][1]:.3f}",
+            f"{r['open_edges']:,}",
+            f"{r['nonmanifold_edges']:,}",
+            f"{r['gap_share']:.3%}",
+            f"{r['overlap_share']:.3%}",
+            f"{r['unmatched_vertices']:,} / {r['core_vertices']:,}",
+            f"{r['max_vertex_gap_cells']:.3f}",
+        ]
         print("| " + " | ".join(cells) + " |")
     chk = result["methods"][0]["check_interfaces"]
     print(f"\nmfsim check_interfaces: {chk if isinstance(chk, str) else '; '.join(chk)}")
@@ -318,8 +368,12 @@ def main() -> None:
     ap.add_argument("--particles-spacing", type=float, default=0.01)
     ap.add_argument("--frame-file", default=None, help="also compare on a mfsim run file")
     ap.add_argument("--frame", type=int, default=-1, help="frame of --frame-file (default last)")
-    ap.add_argument("--spacing", type=float, default=None,
-                    help="grid spacing for --frame-file (default kernel radius / 4)")
+    ap.add_argument(
+        "--spacing",
+        type=float,
+        default=None,
+        help="grid spacing for --frame-file (default kernel radius / 4)",
+    )
     ap.add_argument("--repeat", type=int, default=3, help="timing: best of this many")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
@@ -336,8 +390,16 @@ def main() -> None:
     grid = make_grid(np.zeros(3), np.ones(3), h, resolution=[args.cells] * 3)
     dens = sample_density(pos.astype(np.float32), lab, 3, h, grid)
     thr = auto_threshold(dens)
-    results.append(compare(f"synthetic three-fluid frame ({pos.shape[0]:,} particles)", dens,
-                           label_vertices(dens, thr), grid, thr, args.repeat))
+    results.append(
+        compare(
+            f"synthetic three-fluid frame ({pos.shape[0]:,} particles)",
+            dens,
+            label_vertices(dens, thr),
+            grid,
+            thr,
+            args.repeat,
+        )
+    )
     del dens
     if args.frame_file:
         from mfsim.io.hdf5 import open_run
@@ -348,14 +410,21 @@ def main() -> None:
             k = args.frame if args.frame >= 0 else run.n_frames - 1
             fr = run.frame(k)
             hh = run.kernel_radius
-            grid = make_grid(run.domain_min, run.domain_max, hh,
-                             spacing=args.spacing or hh / 4)
+            grid = make_grid(run.domain_min, run.domain_max, hh, spacing=args.spacing or hh / 4)
             nf = len(run.fluid_names)
             dens = sample_density(fr.positions, fr.labels, nf, hh, grid)
             thr = auto_threshold(dens)
-            results.append(compare(f"{Path(args.frame_file).name} frame {k} "
-                                   f"({fr.positions.shape[0]:,} particles)", dens,
-                                   label_vertices(dens, thr), grid, thr, args.repeat))
+            results.append(
+                compare(
+                    f"{Path(args.frame_file).name} frame {k} "
+                    f"({fr.positions.shape[0]:,} particles)",
+                    dens,
+                    label_vertices(dens, thr),
+                    grid,
+                    thr,
+                    args.repeat,
+                )
+            )
     for r in results:
         print_table(r)
     if args.json:

@@ -109,8 +109,13 @@ def check_file(path: Path, ref: dict) -> dict:
     """What a kill left: opens, frames intact, checkpoint present (see the module docstring)."""
     from mfsim.io import open_run
 
-    res = {"exists": path.exists(), "opens": False, "frames": 0, "frames_ok": False,
-           "checkpoint": None}
+    res = {
+        "exists": path.exists(),
+        "opens": False,
+        "frames": 0,
+        "frames_ok": False,
+        "checkpoint": None,
+    }
     if not res["exists"]:
         return res
     try:
@@ -130,13 +135,13 @@ def check_file(path: Path, ref: dict) -> dict:
     return res
 
 
-def kill_at(cmd: list[str], out: Path, delay: float, wait_for_file: bool, env: dict,
-            cwd: Path) -> tuple[float, int]:
+def kill_at(
+    cmd: list[str], out: Path, delay: float, wait_for_file: bool, env: dict, cwd: Path
+) -> tuple[float, int]:
     """Start cmd, SIGKILL it ``delay`` s later (counted from the file's appearance if
     wait_for_file); returns (seconds it ran, return code)."""
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
-                         cwd=cwd)
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, cwd=cwd)
     if wait_for_file:
         while not out.exists() and p.poll() is None and time.perf_counter() - t0 < 120:
             time.sleep(0.002)
@@ -170,16 +175,21 @@ def main() -> int:
     ref_path = work / "ref.h5"
 
     print(f"workdir {work}")
-    subprocess.run(mfsim("run", str(scene), "-o", str(ref_path), "-q", "--overwrite"),
-                   check=True, env=env, cwd=work)  # compiles into the cache
+    subprocess.run(
+        mfsim("run", str(scene), "-o", str(ref_path), "-q", "--overwrite"),
+        check=True,
+        env=env,
+        cwd=work,
+    )  # compiles into the cache
     # time the phases of an uninterrupted run (twice; the faster): start-up until the file
     # appears, then stepping
     t_file, t_loop = 1e9, 1e9
     for _ in range(2):
         ref_path.unlink()
         t0 = time.perf_counter()
-        p = subprocess.Popen(mfsim("run", str(scene), "-o", str(ref_path), "-q"), env=env,
-                             cwd=work)
+        p = subprocess.Popen(
+            mfsim("run", str(scene), "-o", str(ref_path), "-q"), env=env, cwd=work
+        )
         while not ref_path.exists() and p.poll() is None:
             time.sleep(0.002)
         tf = time.perf_counter() - t0
@@ -189,13 +199,24 @@ def main() -> int:
     ref = frames_of(ref_path)
     with h5py.File(ref_path, "r") as f:
         n = int(f.attrs["n_particles"])
-    print(f"reference: {n} particles, {args.steps} steps, {len(ref)} frames; an uninterrupted "
-          f"run takes {t_run:.2f} s, {t_file:.2f} s of it before the output file appears")
+    print(
+        f"reference: {n} particles, {args.steps} steps, {len(ref)} frames; an uninterrupted "
+        f"run takes {t_run:.2f} s, {t_file:.2f} s of it before the output file appears"
+    )
 
     rng = random.Random(args.seed)
-    tally = {"trials": 0, "kills": 0, "no_file_yet": 0, "opens_ok": 0, "frames_intact": 0,
-             "checkpoint_present": 0, "resumes": 0, "resumes_bit_identical": 0,
-             "leftover_temp_files": 0, "failures": []}
+    tally = {
+        "trials": 0,
+        "kills": 0,
+        "no_file_yet": 0,
+        "opens_ok": 0,
+        "frames_intact": 0,
+        "checkpoint_present": 0,
+        "resumes": 0,
+        "resumes_bit_identical": 0,
+        "leftover_temp_files": 0,
+        "failures": [],
+    }
     out = work / "trial.h5"
     for trial in range(args.kills):
         out.unlink(missing_ok=True)
@@ -220,18 +241,26 @@ def main() -> int:
                 tally["opens_ok"] += res["opens"]
                 tally["frames_intact"] += res["opens"] and res["frames_ok"]
                 tally["checkpoint_present"] += res["checkpoint"] is not None
-                notes.append(f"kill {kill + 1} at {ran:.2f} s: {res['frames']} frames, "
-                             f"checkpoint {res['checkpoint']}"
-                             + ("" if res["opens"] and res["frames_ok"] else " BAD"))
+                notes.append(
+                    f"kill {kill + 1} at {ran:.2f} s: {res['frames']} frames, "
+                    f"checkpoint {res['checkpoint']}"
+                    + ("" if res["opens"] and res["frames_ok"] else " BAD")
+                )
                 if not (res["opens"] and res["frames_ok"] and res["checkpoint"] is not None):
                     tally["failures"].append({"trial": trial, "kill": kill, **res})
             if rng.random() < 0.5:
                 break
-            cmd = (mfsim("resume", str(out), "-q") if out.exists()
-                   else mfsim("run", str(scene), "-o", str(out), "-q", "--resume"))
+            cmd = (
+                mfsim("resume", str(out), "-q")
+                if out.exists()
+                else mfsim("run", str(scene), "-o", str(out), "-q", "--resume")
+            )
         # finish the run
-        cmd = (mfsim("resume", str(out), "-q") if out.exists()
-               else mfsim("run", str(scene), "-o", str(out), "-q", "--resume"))
+        cmd = (
+            mfsim("resume", str(out), "-q")
+            if out.exists()
+            else mfsim("run", str(scene), "-o", str(out), "-q", "--resume")
+        )
         p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=work)
         tally["resumes"] += 1
         same = False
@@ -244,26 +273,38 @@ def main() -> int:
         leftovers = list(work.glob(".trial.h5.*"))
         tally["leftover_temp_files"] += len(leftovers)
         if not same:
-            tally["failures"].append({"trial": trial, "resume_rc": p.returncode,
-                                      "stderr": p.stderr[-500:]})
-        print(f"trial {trial:3d}: {'; '.join(notes)}; resumed: "
-              f"{'bit-identical' if same else 'DIFFERENT rc=' + str(p.returncode)}", flush=True)
+            tally["failures"].append(
+                {"trial": trial, "resume_rc": p.returncode, "stderr": p.stderr[-500:]}
+            )
+        print(
+            f"trial {trial:3d}: {'; '.join(notes)}; resumed: "
+            f"{'bit-identical' if same else 'DIFFERENT rc=' + str(p.returncode)}",
+            flush=True,
+        )
 
     print()
-    print(f"trials {tally['trials']}, kills {tally['kills']} "
-          f"({tally['no_file_yet']} before the output file existed)")
+    print(
+        f"trials {tally['trials']}, kills {tally['kills']} "
+        f"({tally['no_file_yet']} before the output file existed)"
+    )
     with_file = tally["kills"] - tally["no_file_yet"]
     print(f"  file opens with h5py:       {tally['opens_ok']} / {with_file}")
     print(f"  completed frames intact:    {tally['frames_intact']} / {with_file}")
     print(f"  valid checkpoint present:   {tally['checkpoint_present']} / {with_file}")
-    print(f"  resumed to the end, frames bit-identical to the uninterrupted run: "
-          f"{tally['resumes_bit_identical']} / {tally['resumes']}")
-    print(f"  temporary files left behind (killed while creating the file): "
-          f"{tally['leftover_temp_files']}")
+    print(
+        f"  resumed to the end, frames bit-identical to the uninterrupted run: "
+        f"{tally['resumes_bit_identical']} / {tally['resumes']}"
+    )
+    print(
+        f"  temporary files left behind (killed while creating the file): "
+        f"{tally['leftover_temp_files']}"
+    )
     if args.json:
         args.json.write_text(json.dumps(tally, indent=2))
-    ok = (tally["opens_ok"] == with_file == tally["frames_intact"] == tally["checkpoint_present"]
-          and tally["resumes_bit_identical"] == tally["resumes"])
+    ok = (
+        tally["opens_ok"] == with_file == tally["frames_intact"] == tally["checkpoint_present"]
+        and tally["resumes_bit_identical"] == tally["resumes"]
+    )
     return 0 if ok else 1
 
 

@@ -61,17 +61,24 @@ def run_one(name: str, order: str, factor: int) -> dict:
         for _ in run.iter_steps(steps):  # the guards check the particles still in
             peak = max(peak, run.guard.last_kinetic_energy / n)
     except BlowUpError as exc:
-        status = (f"blew up at step {exc.step}: "
-                  f"{str(exc).split(':')[1].split(';')[0].strip()}")
-    return {"scene": name, "order": order, "dt": run.arrays.dt, "steps": steps, "status": status,
-            "peak_ke_per_particle": peak, "seconds": time.perf_counter() - t0,
-            "outcome": outcome(name, run.solver) if status == "stable" else ""}
+        status = f"blew up at step {exc.step}: {str(exc).split(':')[1].split(';')[0].strip()}"
+    return {
+        "scene": name,
+        "order": order,
+        "dt": run.arrays.dt,
+        "steps": steps,
+        "status": status,
+        "peak_ke_per_particle": peak,
+        "seconds": time.perf_counter() - t0,
+        "outcome": outcome(name, run.solver) if status == "stable" else "",
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+",
-                    default=["three_fluids", "bubbles", "dam_break", "outflow"])
+    ap.add_argument(
+        "--scenes", nargs="+", default=["three_fluids", "bubbles", "dam_break", "outflow"]
+    )
     ap.add_argument("--factors", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -83,8 +90,10 @@ def main() -> None:
             for order in ("sequential", "parallel"):
                 r = run_one(name, order, factor)
                 rows.append(r)
-                print(f"| {r['scene']} | {r['order']} | {r['dt']:g} | {r['steps']} | {r['status']} "
-                      f"| {r['peak_ke_per_particle']:.3g} | {r['outcome']} | {r['seconds']:.1f} |")
+                print(
+                    f"| {r['scene']} | {r['order']} | {r['dt']:g} | {r['steps']} | {r['status']} "
+                    f"| {r['peak_ke_per_particle']:.3g} | {r['outcome']} | {r['seconds']:.1f} |"
+                )
                 sys.stdout.flush()
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "command": " ".join(sys.argv)}, indent=2))

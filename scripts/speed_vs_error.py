@@ -96,11 +96,25 @@ from mfsim.validation import calibration as C  # noqa: E402
 #: liquid columns on a rigid horizontal plane", Phil. Trans. R. Soc. Lond. A 244 (882), 312-324:
 #: the column of width a = 2.25 in and height 2a (n^2 = 2); surge front Z = x / a (steps of half
 #: an inch, 1 + k / 4.5) against T = t sqrt(2 g / a) (their n t sqrt(g / a), n^2 = 2).
-MARTIN_MOYCE = np.array([
-    (0.41, 1.11), (0.84, 1.22), (1.19, 1.44), (1.43, 1.67), (1.63, 1.89), (1.83, 2.11),
-    (1.98, 2.33), (2.20, 2.56), (2.32, 2.78), (2.51, 3.00), (2.65, 3.22), (2.83, 3.44),
-    (2.98, 3.67), (3.11, 3.89), (3.33, 4.11),
-])
+MARTIN_MOYCE = np.array(
+    [
+        (0.41, 1.11),
+        (0.84, 1.22),
+        (1.19, 1.44),
+        (1.43, 1.67),
+        (1.63, 1.89),
+        (1.83, 2.11),
+        (1.98, 2.33),
+        (2.20, 2.56),
+        (2.32, 2.78),
+        (2.51, 3.00),
+        (2.65, 3.22),
+        (2.83, 3.44),
+        (2.98, 3.67),
+        (3.11, 3.89),
+        (3.33, 4.11),
+    ]
+)
 MARTIN_MOYCE_A = 0.05715  #: m, their 2.25 in column
 G_PHYS = 9.81
 
@@ -147,16 +161,18 @@ def bubbles_physical(t_end: float = 60.0) -> dict:
         b.pop("jitter", None)
     ddr = phys["ddr"]
     ref = _densest(phys)
-    phys["resolution"] = spacing_at_rest(ref["rest_density"], 1.0, 2, ddr["stiffness"],
-                                         ddr["near_stiffness"])
+    phys["resolution"] = spacing_at_rest(
+        ref["rest_density"], 1.0, 2, ddr["stiffness"], ddr["near_stiffness"]
+    )
     phys["simulation"].pop("steps", None)
     phys["simulation"]["end_time"] = float(t_end)
     phys["protocol"] = {"kind": "bubbles"}
     return phys
 
 
-def dam_break_physical(particles: int = 100_000, depth: float = 0.5, d: int = 3,
-                       t_star_end: float = 3.5) -> dict:
+def dam_break_physical(
+    particles: int = 100_000, depth: float = 0.5, d: int = 3, t_star_end: float = 3.5
+) -> dict:
     """Martin and Moyce's n^2 = 2 column in DDR units (h = 1, |g| = 0.05): n particles across
     its width a, 2n up, ``depth`` a deep (3D; the flow is along x), in a 6a x 3a tank; water
     (rest_density 3.0, the validation case's DDR parameters); n from ``particles``."""
@@ -176,16 +192,35 @@ def dam_break_physical(particles: int = 100_000, depth: float = 0.5, d: int = 3,
     hi = [6.0 * a, 3.0 * a, nz * s][:d]
     t_end = t_star_end / math.sqrt(2.0 * g / a)
     return {
-        "simulation": {"solver": "ddr", "dimensions": d, "dt": 0.2, "end_time": t_end,
-                       "kernel_radius": 1.0, "gravity": [0.0, -g, 0.0][:d], "seed": 0},
+        "simulation": {
+            "solver": "ddr",
+            "dimensions": d,
+            "dt": 0.2,
+            "end_time": t_end,
+            "kernel_radius": 1.0,
+            "gravity": [0.0, -g, 0.0][:d],
+            "seed": 0,
+        },
         "ddr": {"stiffness": k, "near_stiffness": kn},
         "domain": {"min": lo, "max": hi},
-        "fluids": [{"name": "water", "rest_density": 3.0, "density": 3.0, "viscosity": 0.3,
-                    "quadratic_viscosity": 0.1}],
+        "fluids": [
+            {
+                "name": "water",
+                "rest_density": 3.0,
+                "density": 3.0,
+                "viscosity": 0.3,
+                "quadratic_viscosity": 0.1,
+            }
+        ],
         "blocks": [{"fluid": "water", "min": lo, "max": [a, 2.0 * a, nz * s][:d]}],
         "resolution": s,
-        "protocol": {"kind": "dam_break", "a": a, "n_across": n, "n_depth": nz,
-                     "t_star_end": t_star_end},
+        "protocol": {
+            "kind": "dam_break",
+            "a": a,
+            "n_across": n,
+            "n_depth": nz,
+            "t_star_end": t_star_end,
+        },
     }
 
 
@@ -213,13 +248,16 @@ def realise(phys: dict, solver: str, ddr_model: str = "unit") -> dict:
                 continue
             sp = s_ref * (dens[ref] / dens[f["name"]]) ** (1.0 / d)
             if sp >= 0.95 * s["simulation"]["kernel_radius"]:
-                raise ValueError(f"fluids.{f['name']}: mass-density ratio "
-                                 f"{dens[ref] / dens[f['name']]:g} needs spacing {sp:.3g} h in "
-                                 "the paper's unit-mass model (over 0.95 h); use --ddr-model "
-                                 "density")
+                raise ValueError(
+                    f"fluids.{f['name']}: mass-density ratio "
+                    f"{dens[ref] / dens[f['name']]:g} needs spacing {sp:.3g} h in "
+                    "the paper's unit-mass model (over 0.95 h); use --ddr-model "
+                    "density"
+                )
             spacing[f["name"]] = sp
-            f["rest_density"] = rho_ref if f["name"] == ref else \
-                rest_density_at_rest(sp, 1.0, d, k, kn)
+            f["rest_density"] = (
+                rho_ref if f["name"] == ref else rest_density_at_rest(sp, 1.0, d, k, kn)
+            )
             f.pop("density", None)
         if ddr_model == "density":
             ddr["particle_mass"] = "density"
@@ -236,16 +274,26 @@ def realise(phys: dict, solver: str, ddr_model: str = "unit") -> dict:
             for key in ("density", "viscosity", "quadratic_viscosity", "tension"):
                 f.pop(key, None)
         s.pop("ddr", None)
-        s["sph"] = {"stiffness": g * max(depth - 1.5 * h, h) / 0.03,
-                    "viscosity": {n: r * nu for n, r in dens.items()},
-                    "interface_tension": sigma, "surface_tension": sigma,
-                    "particle_mass": "lattice", "spacing": s_ref, "density": "mass"}
+        s["sph"] = {
+            "stiffness": g * max(depth - 1.5 * h, h) / 0.03,
+            "viscosity": {n: r * nu for n, r in dens.items()},
+            "interface_tension": sigma,
+            "surface_tension": sigma,
+            "particle_mass": "lattice",
+            "spacing": s_ref,
+            "density": "mass",
+        }
     for b in s["blocks"]:
         b["spacing"] = spacing[b["fluid"]]
         b.pop("jitter", None)
     s["simulation"]["order"] = "parallel" if solver == "ddr" else "sequential"
-    s["protocol"] = dict(s.get("protocol", {}), spacing=spacing, solver=solver,
-                         mass_density=dens, ddr_model=ddr_model if solver == "ddr" else None)
+    s["protocol"] = dict(
+        s.get("protocol", {}),
+        spacing=spacing,
+        solver=solver,
+        mass_density=dens,
+        ddr_model=ddr_model if solver == "ddr" else None,
+    )
     return s
 
 
@@ -267,7 +315,7 @@ def density_ratio(x: np.ndarray, labels: np.ndarray, spacing: np.ndarray) -> np.
     nd = C.number_density(np.ascontiguousarray(x, dtype=np.float64), radius, labels)
     from mfsim.solvers.sph_kernels import lattice_poly6_sum
 
-    lat = np.array([lattice_poly6_sum(float(sp), radius, d, 1.0 / radius ** 6) for sp in spacing])
+    lat = np.array([lattice_poly6_sum(float(sp), radius, d, 1.0 / radius**6) for sp in spacing])
     return nd / lat[labels]
 
 
@@ -320,11 +368,21 @@ def run_one(scene: dict, threads: int | None = None) -> dict:
     else:
         every = 0.1 / math.sqrt(2.0 * g / a)  # 0.1 in T
     res = C.run_checked(data, dt, t_end, sample=sample, sample_every=every, threads=threads)
-    out = {"kind": kind, "solver": sim["solver"], "dt": dt, "t_end": t_end, "n": res.n,
-           "steps": res.steps, "stable": res.stable, "why": res.why, "seconds": res.seconds,
-           "wall_per_time": res.seconds / max(res.simulated_time, 1e-300),
-           "cpu_over_wall": res.cpu_seconds / res.seconds if res.seconds > 0 else None,
-           "stiffness": C.get_stiffness(data), "threads": threads}
+    out = {
+        "kind": kind,
+        "solver": sim["solver"],
+        "dt": dt,
+        "t_end": t_end,
+        "n": res.n,
+        "steps": res.steps,
+        "stable": res.stable,
+        "why": res.why,
+        "seconds": res.seconds,
+        "wall_per_time": res.seconds / max(res.simulated_time, 1e-300),
+        "cpu_over_wall": res.cpu_seconds / res.seconds if res.seconds > 0 else None,
+        "stiffness": C.get_stiffness(data),
+        "threads": threads,
+    }
     if not res.stable:
         return out
     smp = res.samples
@@ -332,17 +390,26 @@ def run_one(scene: dict, threads: int | None = None) -> dict:
         tail = [p for p in smp if p["t"] >= 0.8 * t_end - 1e-9]
         want = reference_surface(scene, res.labels) - floor
         got = float(np.mean([p["height"] for p in tail]))
-        out.update(height=got, height_ref=want, height_error=abs(got - want) / want,
-                   density_error=float(np.mean([p["density"] for p in tail])))
+        out.update(
+            height=got,
+            height_ref=want,
+            height_error=abs(got - want) / want,
+            density_error=float(np.mean([p["density"] for p in tail])),
+        )
     else:
         T = np.array([0.0] + [p["t"] for p in smp]) * math.sqrt(2.0 * g / a)
         Z = np.array([1.0 + 0.5 * s_ref / a] + [p["front"] for p in smp])
         zi, err = front_errors(T, Z)
         tau = math.sqrt(g * (MARTIN_MOYCE_A / a) / G_PHYS)  # seconds per scene time unit
-        out.update(front_error=float(np.sqrt(np.mean(err ** 2))),
-                   front_mean_error=float(np.mean(err)), front_last=float(zi[-1]),
-                   density_error=float(np.mean([p["density"] for p in smp])),
-                   wall_per_second=out["wall_per_time"] / tau, T=T.tolist(), Z=Z.tolist())
+        out.update(
+            front_error=float(np.sqrt(np.mean(err**2))),
+            front_mean_error=float(np.mean(err)),
+            front_last=float(zi[-1]),
+            density_error=float(np.mean([p["density"] for p in smp])),
+            wall_per_second=out["wall_per_time"] / tau,
+            T=T.tolist(),
+            Z=Z.tolist(),
+        )
     return out
 
 
@@ -357,8 +424,17 @@ def first_dt(scene: dict) -> float:
     return math.sqrt(0.04 / k)
 
 
-def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, curve,
-                  threads: int, rel: float, log, calibration_runs: int = 10) -> dict:
+def protocol_case(
+    phys: dict,
+    solver: str,
+    level: float,
+    k_start: float | None,
+    curve,
+    threads: int,
+    rel: float,
+    log,
+    calibration_runs: int = 10,
+) -> dict:
     """Calibrate, bisect and measure one (scene, solver, compression level)."""
     scene = realise(phys, solver, ARGS_DDR_MODEL[0])
     base = mfsim_scene(scene)
@@ -369,27 +445,49 @@ def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, 
     t0 = time.perf_counter()
     history_seen: list = []
     try:
-        calibrated, history = C.calibrate_stiffness(base, level, log=log,
-                                                    max_iter=calibration_runs,
-                                                    history=history_seen)
+        calibrated, history = C.calibrate_stiffness(
+            base, level, log=log, max_iter=calibration_runs, history=history_seen
+        )
     except C.InputError as exc:  # the compression does not get to the target
         log(f"  not reached: {exc}")
-        return {"solver": solver, "level": level, "reached": False, "why": str(exc),
-                "stiffness": history_seen[-1].stiffness if history_seen else None,
-                "compression": history_seen[-1].compression if history_seen else None,
-                "calibration": [{"stiffness": c.stiffness, "compression": c.compression,
-                                 "dt": c.dt, "settled_time": c.settled_time,
-                                 "seconds": c.seconds} for c in history_seen],
-                "calibration_seconds": time.perf_counter() - t0, "dt_stable": None,
-                "dt_unstable": None, "runs": [], "n": None}
+        return {
+            "solver": solver,
+            "level": level,
+            "reached": False,
+            "why": str(exc),
+            "stiffness": history_seen[-1].stiffness if history_seen else None,
+            "compression": history_seen[-1].compression if history_seen else None,
+            "calibration": [
+                {
+                    "stiffness": c.stiffness,
+                    "compression": c.compression,
+                    "dt": c.dt,
+                    "settled_time": c.settled_time,
+                    "seconds": c.seconds,
+                }
+                for c in history_seen
+            ],
+            "calibration_seconds": time.perf_counter() - t0,
+            "dt_stable": None,
+            "dt_unstable": None,
+            "runs": [],
+            "n": None,
+        }
     cal_seconds = time.perf_counter() - t0
     scene = dict(copy.deepcopy(calibrated), protocol=scene["protocol"])
 
     def stable(dt):
-        r = run_one(dict(copy.deepcopy(scene), simulation=dict(scene["simulation"], dt=dt)),
-                    threads)
-        log(f"  dt = {dt:.4g}: " + (f"stable, {r['wall_per_time']:.3g} s per time unit"
-                                    if r["stable"] else f"unstable ({r['why']})"))
+        r = run_one(
+            dict(copy.deepcopy(scene), simulation=dict(scene["simulation"], dt=dt)), threads
+        )
+        log(
+            f"  dt = {dt:.4g}: "
+            + (
+                f"stable, {r['wall_per_time']:.3g} s per time unit"
+                if r["stable"]
+                else f"unstable ({r['why']})"
+            )
+        )
         return type("R", (), {"stable": r["stable"], "result": r})()
 
     bis = C.largest_stable_dt(stable, first_dt(scene), rel=rel)
@@ -399,14 +497,28 @@ def protocol_case(phys: dict, solver: str, level: float, k_start: float | None, 
             if frac != 1.0 and not any(abs(r["dt"] - frac * bis.lo) < 1e-12 for r in runs):
                 runs.append(stable(frac * bis.lo).result)
     return {
-        "solver": solver, "level": level, "stiffness": C.get_stiffness(mfsim_scene(scene)),
+        "solver": solver,
+        "level": level,
+        "stiffness": C.get_stiffness(mfsim_scene(scene)),
         "near_stiffness": scene.get("ddr", {}).get("near_stiffness"),
-        "compression": history[-1].compression, "calibration_seconds": cal_seconds,
-        "calibration": [{"stiffness": c.stiffness, "compression": c.compression, "dt": c.dt,
-                         "settled_time": c.settled_time, "seconds": c.seconds}
-                        for c in history],
-        "dt_stable": bis.lo, "dt_unstable": bis.hi, "runs": runs, "reached": True,
-        "spacing": scene["protocol"]["spacing"], "n": runs[0]["n"] if runs else None,
+        "compression": history[-1].compression,
+        "calibration_seconds": cal_seconds,
+        "calibration": [
+            {
+                "stiffness": c.stiffness,
+                "compression": c.compression,
+                "dt": c.dt,
+                "settled_time": c.settled_time,
+                "seconds": c.seconds,
+            }
+            for c in history
+        ],
+        "dt_stable": bis.lo,
+        "dt_unstable": bis.hi,
+        "runs": runs,
+        "reached": True,
+        "spacing": scene["protocol"]["spacing"],
+        "n": runs[0]["n"] if runs else None,
     }
 
 
@@ -435,26 +547,56 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
     base = json.loads((P.data_dir(splash) / "Scenes" / P.SCENE_NAME).read_text())
     cfg = dict(base["Configuration"])
     dt_max = float(cfg.get("cflMaxTimeStepSize", 0.005)) * math.sqrt(r / 0.025)
-    cfg.update({"particleRadius": r, "sim2D": False, "pause": False,
-                "gravitation": [0, -G_PHYS, 0], "timeStepSize": 0.2 * dt_max,
-                "cflMaxTimeStepSize": dt_max, "particleAttributes": "velocity;density"})
+    cfg.update(
+        {
+            "particleRadius": r,
+            "sim2D": False,
+            "pause": False,
+            "gravitation": [0, -G_PHYS, 0],
+            "timeStepSize": 0.2 * dt_max,
+            "cflMaxTimeStepSize": dt_max,
+            "particleAttributes": "velocity;density",
+        }
+    )
     P._no_export(cfg)
     cfg.update({"enableVTKExport": True, "dataExportFPS": fps})
     L, H = 6.0 * a, 3.0 * a
     scene = {
         "Configuration": cfg,
-        "Materials": [{"id": "Fluid", "density0": 1000, "viscosityMethod": 1,
-                       "Standard viscosity": {"viscosity": 1.0e-6, "viscosityBoundary": 0.0}}],
+        "Materials": [
+            {
+                "id": "Fluid",
+                "density0": 1000,
+                "viscosityMethod": 1,
+                "Standard viscosity": {"viscosity": 1.0e-6, "viscosityBoundary": 0.0},
+            }
+        ],
         # the tank's mesh 2r beyond the particles' lattice on every side, as in splash's own
         # scenes (see splash_peer.dam_break_scene)
-        "RigidBodies": [{
-            "geometryFile": str(P.data_dir(splash) / "models" / "UnitBox.obj"),
-            "translation": [0.5 * L - 2 * r, 0.5 * H - 2 * r, 0.5 * D],
-            "rotationAxis": [1, 0, 0], "rotationAngle": 0, "scale": [L, H, D + 4 * r],
-            "color": [0.1, 0.4, 0.6, 1.0], "isDynamic": False, "isWall": True,
-            "mapInvert": True, "mapThickness": 0.0, "mapResolution": [60, 30, 15]}],
-        "FluidBlocks": [{"denseMode": 0, "start": [-r, -r, -r], "end": [a + r, 2 * a + r, D + r],
-                         "translation": [0, 0, 0], "scale": [1, 1, 1]}],
+        "RigidBodies": [
+            {
+                "geometryFile": str(P.data_dir(splash) / "models" / "UnitBox.obj"),
+                "translation": [0.5 * L - 2 * r, 0.5 * H - 2 * r, 0.5 * D],
+                "rotationAxis": [1, 0, 0],
+                "rotationAngle": 0,
+                "scale": [L, H, D + 4 * r],
+                "color": [0.1, 0.4, 0.6, 1.0],
+                "isDynamic": False,
+                "isWall": True,
+                "mapInvert": True,
+                "mapThickness": 0.0,
+                "mapResolution": [60, 30, 15],
+            }
+        ],
+        "FluidBlocks": [
+            {
+                "denseMode": 0,
+                "start": [-r, -r, -r],
+                "end": [a + r, 2 * a + r, D + r],
+                "translation": [0, 0, 0],
+                "scale": [1, 1, 1],
+            }
+        ],
     }
     tag = f"mm3d_{n}x{2 * n}x{nz}"
     out_dir = Path(workdir).resolve() / f"out_{tag}_t{threads}"
@@ -469,8 +611,10 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
     steps, _ = P._steps(log)
     seconds = log["sum_ms"]["SimStep"] / 1000.0
     sim_seconds = log["count_total"].get("Time step size")
-    frames = sorted((out_dir / "vtk").glob("ParticleData_Fluid_*.vtk"),
-                    key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    frames = sorted(
+        (out_dir / "vtk").glob("ParticleData_Fluid_*.vtk"),
+        key=lambda p: int(p.stem.rsplit("_", 1)[1]),
+    )
     if not frames:
         raise RuntimeError(f"splash wrote no VTK frames in {out_dir / 'vtk'}")
     T, Z, dens, own = [], [], [], []
@@ -481,28 +625,42 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
         T.append(t * math.sqrt(2.0 * G_PHYS / a))
         Z.append((float(np.sort(x[x[:, 1] <= FRONT_BAND * 2 * r, 0])[-3]) + r) / a)
         if k > 1:  # the common number density of :func:`density_ratio` (spacing 2r)
-            dens.append(density_error(density_ratio(x, np.zeros(x.shape[0], dtype=np.int64),
-                                                    np.array([2.0 * r]))))
+            dens.append(
+                density_error(
+                    density_ratio(x, np.zeros(x.shape[0], dtype=np.int64), np.array([2.0 * r]))
+                )
+            )
             rho = read_vtk_field(f, "density")
             if rho is not None:
                 own.append(density_error(rho / 1000.0))
     zi, err = front_errors(np.asarray(T), np.asarray(Z))
     return {
-        "code": f"SPlisHSPlasH {log.get('version', '?')} DFSPH", "solver": "splash",
-        "kind": "dam_break", "n": log.get("fluid_particles"), "threads": threads,
-        "steps": steps, "seconds": seconds, "sim_seconds": sim_seconds, "stable": True,
+        "code": f"SPlisHSPlasH {log.get('version', '?')} DFSPH",
+        "solver": "splash",
+        "kind": "dam_break",
+        "n": log.get("fluid_particles"),
+        "threads": threads,
+        "steps": steps,
+        "seconds": seconds,
+        "sim_seconds": sim_seconds,
+        "stable": True,
         "wall_per_second": seconds / sim_seconds if sim_seconds else float("nan"),
         "mean_dt": log["count_avg"].get("Time step size"),
         "pressure_iterations_per_step": log["count_avg"].get("DFSPH - iterations"),
         "other_cores_busy": res.get("other_cores_busy"),
         "cpu_over_wall": (res["loop_cpu_seconds"] / res["loop_seconds"])
-        if res.get("loop_seconds") and res.get("loop_cpu_seconds") is not None else None,
-        "front_error": float(np.sqrt(np.mean(err ** 2))), "front_mean_error": float(np.mean(err)),
+        if res.get("loop_seconds") and res.get("loop_cpu_seconds") is not None
+        else None,
+        "front_error": float(np.sqrt(np.mean(err**2))),
+        "front_mean_error": float(np.mean(err)),
         "front_last": float(zi[-1]),
         "density_error": float(np.mean(dens)) if dens else float("nan"),
         # DFSPH's own density (boundary volume maps included) in the same measure
         "own_density_error": float(np.mean(own)) if own else float("nan"),
-        "T": list(T), "Z": list(Z), "command": command, "particle_radius": r,
+        "T": list(T),
+        "Z": list(Z),
+        "command": command,
+        "particle_radius": r,
     }
 
 
@@ -543,7 +701,7 @@ def read_vtk_field(path: Path, name: str) -> np.ndarray | None:
     if i < 0:
         return None
     j = data.index(b"\n", i + 1)
-    _, _, n, kind = data[i + 1:j].split()
+    _, _, n, kind = data[i + 1 : j].split()
     dtype = ">f8" if kind == b"double" else ">f4"
     return np.frombuffer(data, dtype=dtype, count=int(n), offset=j + 1).astype(float)
 
@@ -565,30 +723,44 @@ def ratio_lines(results: dict) -> list[str]:
         if a and b:
             val = f"{a / b:.2f} (DDR {a:.3g}, SPH {b:.3g})"
         elif ca and cb and a and not b:
-            val = (f"none: no SPH dt passes the stability test, down to {cb['dt_unstable']:.3g} "
-                   f"(DDR {a:.3g})")
+            val = (
+                f"none: no SPH dt passes the stability test, down to {cb['dt_unstable']:.3g} "
+                f"(DDR {a:.3g})"
+            )
         elif ca and cb and b and not a:
-            val = (f"0: no DDR dt passes the stability test, down to {ca['dt_unstable']:.3g} "
-                   f"(SPH {b:.3g})")
+            val = (
+                f"0: no DDR dt passes the stability test, down to {ca['dt_unstable']:.3g} "
+                f"(SPH {b:.3g})"
+            )
         else:
             val = "not measured"
-        out.append(f"Largest stable dt ratio (ddr/sph) on bubbles at matched compression "
-                   f"{100 * level:g} %: {val}")
+        out.append(
+            f"Largest stable dt ratio (ddr/sph) on bubbles at matched compression "
+            f"{100 * level:g} %: {val}"
+        )
     return out
 
 
-ERROR_LEVELS = {"height_error": (0.10, 0.05, 0.02), "front_error": (0.4, 0.2, 0.1),
-                "density_error": (0.03, 0.01, 0.003)}
-ERROR_NAMES = {"height_error": "fluid height error", "front_error":
-               "dam-break front RMS error (a)", "density_error": "density error"}
+ERROR_LEVELS = {
+    "height_error": (0.10, 0.05, 0.02),
+    "front_error": (0.4, 0.2, 0.1),
+    "density_error": (0.03, 0.01, 0.003),
+}
+ERROR_NAMES = {
+    "height_error": "fluid height error",
+    "front_error": "dam-break front RMS error (a)",
+    "density_error": "density error",
+}
 
 
 def sooner_lines(results: dict) -> list[str]:
     """Which code reaches each error level at the least wall time per simulated time."""
     out = []
     names = {"ddr": "DDR", "sph": "SPH", "splash": "SPlisHSPlasH"}
-    for kind, errs in (("bubbles", ("height_error", "density_error")),
-                       ("dam_break", ("front_error", "density_error"))):
+    for kind, errs in (
+        ("bubbles", ("height_error", "density_error")),
+        ("dam_break", ("front_error", "density_error")),
+    ):
         runs = []
         for case in results["cases"].get(kind, {}).values():
             runs += [r for r in case.get("runs", []) if r.get("stable")]
@@ -611,11 +783,14 @@ def sooner_lines(results: dict) -> list[str]:
                     parts.append(f"{fmt(lev, 'g')}: none")
                     continue
                 win = min(best, key=best.get)
-                others = ", ".join(f"{names[s]} {fmt(v)}" for s, v in sorted(best.items())
-                                   if s != win)
-                parts.append(f"{fmt(lev, 'g')}: {names[win]} ({fmt(best[win])} {unit}"
-                             + (f"; {others}" if others else "; the others never get there")
-                             + ")")
+                others = ", ".join(
+                    f"{names[s]} {fmt(v)}" for s, v in sorted(best.items()) if s != win
+                )
+                parts.append(
+                    f"{fmt(lev, 'g')}: {names[win]} ({fmt(best[win])} {unit}"
+                    + (f"; {others}" if others else "; the others never get there")
+                    + ")"
+                )
             out.append(f"{kind}, {ERROR_NAMES[err]} at or under " + "; ".join(parts) + ".")
     return out
 
@@ -623,36 +798,58 @@ def sooner_lines(results: dict) -> list[str]:
 def table(results: dict) -> str:
     lines = []
     for kind, cases in results["cases"].items():
-        err = ("height_error", "density_error") if kind == "bubbles" else \
-            ("front_error", "density_error")
+        err = (
+            ("height_error", "density_error")
+            if kind == "bubbles"
+            else ("front_error", "density_error")
+        )
         tcol = "wall s / time unit" if kind == "bubbles" else "wall s / sim s"
-        lines += [f"### {kind}", "",
-                  "| solver | target | k | compression | n | dt stable / unstable |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            f"### {kind}",
+            "",
+            "| solver | target | k | compression | n | dt stable / unstable |",
+            "|---|---|---|---|---|---|",
+        ]
         for c in cases.values():
             if not c.get("reached", True):
-                steps = ", ".join(f"{100 * m['compression']:.2f} % at k = {m['stiffness']:.4g}"
-                                  for m in c["calibration"])
-                lines.append(f"| {c['solver']} | {100 * c['level']:g} % | not reached in "
-                             f"{len(c['calibration'])} runs: {steps} | - | - | - |")
+                steps = ", ".join(
+                    f"{100 * m['compression']:.2f} % at k = {m['stiffness']:.4g}"
+                    for m in c["calibration"]
+                )
+                lines.append(
+                    f"| {c['solver']} | {100 * c['level']:g} % | not reached in "
+                    f"{len(c['calibration'])} runs: {steps} | - | - | - |"
+                )
                 continue
-            lines.append(f"| {c['solver']} | {100 * c['level']:g} % | {fmt(c['stiffness'], '.4g')} "
-                         f"| {fmt(100 * c['compression'], '.2f')} % | {c['n']} | "
-                         f"{fmt(c['dt_stable'], '.4g')} / {fmt(c['dt_unstable'], '.4g')} |")
-        lines += ["", (f"| solver | target | dt | stable | {tcol} | {ERROR_NAMES[err[0]]} | "
-                       f"{ERROR_NAMES[err[1]]} |"), "|---|---|---|---|---|---|---|"]
+            lines.append(
+                f"| {c['solver']} | {100 * c['level']:g} % | {fmt(c['stiffness'], '.4g')} "
+                f"| {fmt(100 * c['compression'], '.2f')} % | {c['n']} | "
+                f"{fmt(c['dt_stable'], '.4g')} / {fmt(c['dt_unstable'], '.4g')} |"
+            )
+        lines += [
+            "",
+            (
+                f"| solver | target | dt | stable | {tcol} | {ERROR_NAMES[err[0]]} | "
+                f"{ERROR_NAMES[err[1]]} |"
+            ),
+            "|---|---|---|---|---|---|---|",
+        ]
         for c in cases.values():
             for r in sorted(c["runs"], key=lambda r: r["dt"]):
                 t = r.get("wall_per_second") if kind == "dam_break" else r.get("wall_per_time")
                 st = "yes" if r["stable"] else "no: " + r["why"].split(":", 1)[-1].strip()[:60]
-                lines.append(f"| {c['solver']} | {100 * c['level']:g} % | {r['dt']:.4g} | {st} | "
-                             f"{fmt(t)} | {fmt(r.get(err[0]))} | {fmt(r.get(err[1]))} |")
+                lines.append(
+                    f"| {c['solver']} | {100 * c['level']:g} % | {r['dt']:.4g} | {st} | "
+                    f"{fmt(t)} | {fmt(r.get(err[0]))} | {fmt(r.get(err[1]))} |"
+                )
         if kind == "dam_break":
             for r in results.get("splash", []):
-                lines.append(f"| SPlisHSPlasH ({r['threads']} thr., {r['n']} particles, mean dt "
-                             f"{fmt(r['mean_dt'])} s) | - | adaptive | yes | "
-                             f"{fmt(r['wall_per_second'])} | {fmt(r['front_error'])} | "
-                             f"{fmt(r['density_error'])} |")
+                lines.append(
+                    f"| SPlisHSPlasH ({r['threads']} thr., {r['n']} particles, mean dt "
+                    f"{fmt(r['mean_dt'])} s) | - | adaptive | yes | "
+                    f"{fmt(r['wall_per_second'])} | {fmt(r['front_error'])} | "
+                    f"{fmt(r['density_error'])} |"
+                )
         lines.append("")
     return "\n".join(lines)
 
@@ -665,10 +862,12 @@ def plot(results: dict, path: Path) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    panels = [("bubbles", "height_error", "wall_per_time"),
-              ("bubbles", "density_error", "wall_per_time"),
-              ("dam_break", "front_error", "wall_per_second"),
-              ("dam_break", "density_error", "wall_per_second")]
+    panels = [
+        ("bubbles", "height_error", "wall_per_time"),
+        ("bubbles", "density_error", "wall_per_time"),
+        ("dam_break", "front_error", "wall_per_second"),
+        ("dam_break", "density_error", "wall_per_second"),
+    ]
     panels = [p for p in panels if p[0] in results["cases"]]
     cols = 2 if len(panels) > 1 else 1
     rows = (len(panels) + cols - 1) // cols
@@ -677,24 +876,39 @@ def plot(results: dict, path: Path) -> bool:
     marks = {lev: m for lev, m in zip(results["levels"], "o^sDv")}
     for ax, (kind, err, tk) in zip(axes.ravel(), panels):
         for c in results["cases"][kind].values():
-            pts = [(r[tk], r[err]) for r in sorted(c["runs"], key=lambda r: r["dt"])
-                   if r["stable"] and r.get(err) is not None and math.isfinite(r[err])]
+            pts = [
+                (r[tk], r[err])
+                for r in sorted(c["runs"], key=lambda r: r["dt"])
+                if r["stable"] and r.get(err) is not None and math.isfinite(r[err])
+            ]
             if pts:
-                ax.plot([p[0] for p in pts], [max(p[1], 1e-5) for p in pts],
-                        marker=marks.get(c["level"], "o"), color=colours[c["solver"]],
-                        label=f"{c['solver'].upper()} {100 * c['level']:g} %")
+                ax.plot(
+                    [p[0] for p in pts],
+                    [max(p[1], 1e-5) for p in pts],
+                    marker=marks.get(c["level"], "o"),
+                    color=colours[c["solver"]],
+                    label=f"{c['solver'].upper()} {100 * c['level']:g} %",
+                )
         if kind == "dam_break":
             for r in results.get("splash", []):
-                ax.plot([r["wall_per_second"]], [max(r[err], 1e-5)], "k*", ms=11,
-                        label=f"SPlisHSPlasH ({r['threads']} thr.)")
+                ax.plot(
+                    [r["wall_per_second"]],
+                    [max(r[err], 1e-5)],
+                    "k*",
+                    ms=11,
+                    label=f"SPlisHSPlasH ({r['threads']} thr.)",
+                )
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("wall s per simulated " + ("s" if tk == "wall_per_second" else "time unit"))
         ax.set_ylabel(ERROR_NAMES[err])
         ax.set_title(kind)
         ax.legend(fontsize=7)
-    fig.suptitle("error against wall time (one curve per solver and compression level, "
-                 "its points in order of dt)", fontsize=10)
+    fig.suptitle(
+        "error against wall time (one curve per solver and compression level, "
+        "its points in order of dt)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -717,8 +931,10 @@ def cpu_name() -> str:
     # a bare model name: say which generation the family and model are
     series = {("25", "1"): "7003-series (Zen 3", ("25", "17"): "9004-series (Zen 4"}
     if name.strip() == "AMD EPYC" and (fam, mod) in series:
-        return f"AMD EPYC {series[(fam, mod)]}, family {fam} model {mod}), " \
+        return (
+            f"AMD EPYC {series[(fam, mod)]}, family {fam} model {mod}), "
             f"{os.cpu_count()} vCPUs, {simd}"
+        )
     return f"{name} (family {fam} model {mod}), {os.cpu_count()} vCPUs, {simd}"
 
 
@@ -735,7 +951,7 @@ def write_doc(results: dict, path: Path, command: str, section: str = "main") ->
     if path.exists():
         old = path.read_text()
         if begin in old and end in old:
-            text = old[:old.index(begin)] + text.rstrip("\n") + old[old.index(end) + len(end):]
+            text = old[: old.index(begin)] + text.rstrip("\n") + old[old.index(end) + len(end) :]
         else:
             text = old.rstrip("\n") + "\n\n" + text
     path.write_text(text)
@@ -745,9 +961,11 @@ def made_by(results: dict, command: str) -> list[str]:
     out = ["Runs:", ""]
     for r in results.get("runs_made_by", []):
         for c in r["commands"]:
-            out.append(f"* `{c}`: {r['minutes']:.0f} minutes on {r['cpu']}, {r['threads']} "
-                       f"thread(s), load average {r['load'][0]} at the start, {r['load'][1]} "
-                       "at the end")
+            out.append(
+                f"* `{c}`: {r['minutes']:.0f} minutes on {r['cpu']}, {r['threads']} "
+                f"thread(s), load average {r['load'][0]} at the start, {r['load'][1]} "
+                "at the end"
+            )
     out += ["", f"Lines, tables and plot: `{command}`."]
     return out
 
@@ -761,48 +979,101 @@ def _load() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, required=True, help="folder for results.json (and the "
-                    "SPlisHSPlasH work files); created if missing")
-    ap.add_argument("--quick", action="store_true",
-                    help="a small version: bubbles to T = 20, a 3D dam break of about 1500 "
-                    "particles to T = 1.5, bisections to 20 %% there, curves of two points")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="folder for results.json (and the SPlisHSPlasH work files); created if missing",
+    )
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a small version: bubbles to T = 20, a 3D dam break of about 1500 "
+        "particles to T = 1.5, bisections to 20 %% there, curves of two points",
+    )
     ap.add_argument("--scenes", default="bubbles,dam_break")
     ap.add_argument("--solvers", default="ddr,sph")
-    ap.add_argument("--levels", default=",".join(f"{v:g}" for v in LEVELS),
-                    help="target compressions (fractions)")
-    ap.add_argument("--time", type=float, default=None, help="bubbles: simulated time "
-                    "(default 60, quick 20)")
-    ap.add_argument("--dam-particles", type=int, default=None,
-                    help="dam break particles (default 100000, quick 4000)")
+    ap.add_argument(
+        "--levels",
+        default=",".join(f"{v:g}" for v in LEVELS),
+        help="target compressions (fractions)",
+    )
+    ap.add_argument(
+        "--time", type=float, default=None, help="bubbles: simulated time (default 60, quick 20)"
+    )
+    ap.add_argument(
+        "--dam-particles",
+        type=int,
+        default=None,
+        help="dam break particles (default 100000, quick 4000)",
+    )
     ap.add_argument("--dam-depth", type=float, default=0.5, help="dam break depth, in a")
-    ap.add_argument("--dam-time", type=float, default=None,
-                    help="dam break end, in T = t sqrt(2 g / a) (default 3.5, quick 2)")
-    ap.add_argument("--curve", default=None,
-                    help="extra runs at these fractions of the largest stable dt "
-                    "(default 0.5,0.25; quick 0.5)")
+    ap.add_argument(
+        "--dam-time",
+        type=float,
+        default=None,
+        help="dam break end, in T = t sqrt(2 g / a) (default 3.5, quick 2)",
+    )
+    ap.add_argument(
+        "--curve",
+        default=None,
+        help="extra runs at these fractions of the largest stable dt "
+        "(default 0.5,0.25; quick 0.5)",
+    )
     ap.add_argument("--rel", type=float, default=0.05, help="bisection's bracket (5 %%)")
-    ap.add_argument("--dam-rel", type=float, default=None,
-                    help="the dam break's bisection bracket (default 0.05, quick 0.2)")
-    ap.add_argument("--dam-curve", default=None,
-                    help="the dam break's extra runs (default as --curve, quick none)")
-    ap.add_argument("--report-only", action="store_true",
-                    help="no runs: the lines, tables, doc and plot from --out's results.json")
-    ap.add_argument("--merge", nargs="*", default=[], metavar="JSON[:SCENES]",
-                    help="results.json files of other runs whose cases (and SPlisHSPlasH rows) "
-                    "join this one's in the report; :bubbles,dam_break takes those scenes only")
+    ap.add_argument(
+        "--dam-rel",
+        type=float,
+        default=None,
+        help="the dam break's bisection bracket (default 0.05, quick 0.2)",
+    )
+    ap.add_argument(
+        "--dam-curve",
+        default=None,
+        help="the dam break's extra runs (default as --curve, quick none)",
+    )
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="no runs: the lines, tables, doc and plot from --out's results.json",
+    )
+    ap.add_argument(
+        "--merge",
+        nargs="*",
+        default=[],
+        metavar="JSON[:SCENES]",
+        help="results.json files of other runs whose cases (and SPlisHSPlasH rows) "
+        "join this one's in the report; :bubbles,dam_break takes those scenes only",
+    )
     ap.add_argument("--ddr-model", choices=("unit", "density"), default="unit")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--calibration-runs", type=int, default=10,
-                    help="column measurements before a level counts as not reached")
-    ap.add_argument("--splash", default="auto", choices=("auto", "yes", "no"),
-                    help="SPlisHSPlasH on the dam break (auto: where splash_peer finds it)")
+    ap.add_argument(
+        "--calibration-runs",
+        type=int,
+        default=10,
+        help="column measurements before a level counts as not reached",
+    )
+    ap.add_argument(
+        "--splash",
+        default="auto",
+        choices=("auto", "yes", "no"),
+        help="SPlisHSPlasH on the dam break (auto: where splash_peer finds it)",
+    )
     ap.add_argument("--splash-threads", default="2", help="comma-separated thread counts")
     ap.add_argument("--splash-timeout", type=float, default=3600.0)
     ap.add_argument("--resume", action="store_true", help="keep the cases results.json has")
-    ap.add_argument("--doc", type=Path, default=None, help="write the lines and tables into "
-                    "this Markdown file (between its generated-part markers)")
-    ap.add_argument("--doc-section", default="main",
-                    help="which generated part of --doc to replace (its markers name it)")
+    ap.add_argument(
+        "--doc",
+        type=Path,
+        default=None,
+        help="write the lines and tables into "
+        "this Markdown file (between its generated-part markers)",
+    )
+    ap.add_argument(
+        "--doc-section",
+        default="main",
+        help="which generated part of --doc to replace (its markers name it)",
+    )
     ap.add_argument("--plot", type=Path, default=None, help="PNG of error against wall time")
     args = ap.parse_args(argv)
 
@@ -812,8 +1083,15 @@ def main(argv: list[str] | None = None) -> int:
     t_dam = args.dam_time or (1.5 if quick else 3.5)
     curve = [float(v) for v in (args.curve or ("0.5" if quick else "0.5,0.25")).split(",") if v]
     dam_rel = args.dam_rel or (0.2 if quick else args.rel)
-    dam_curve = [float(v) for v in (args.dam_curve if args.dam_curve is not None else
-                                    ("" if quick else ",".join(map(str, curve)))).split(",") if v]
+    dam_curve = [
+        float(v)
+        for v in (
+            args.dam_curve
+            if args.dam_curve is not None
+            else ("" if quick else ",".join(map(str, curve)))
+        ).split(",")
+        if v
+    ]
     levels = [float(v) for v in args.levels.split(",")]
     ARGS_DDR_MODEL[0] = args.ddr_model
     args.out.mkdir(parents=True, exist_ok=True)
@@ -825,15 +1103,30 @@ def main(argv: list[str] | None = None) -> int:
         print(log_line, file=sys.stderr)
         return 2
     command = "python scripts/speed_vs_error.py " + " ".join(
-        a for a in (argv if argv is not None else sys.argv[1:]))
+        a for a in (argv if argv is not None else sys.argv[1:])
+    )
     if not args.report_only:
         results.setdefault("commands", []).append(command)
     if not args.report_only:
-        results.update({"levels": levels, "cpu": cpu_name(), "threads": args.threads,
-                        "options": {"quick": quick, "bubbles_time": t_bub, "dam_particles": n_dam,
-                                "dam_depth_a": args.dam_depth, "dam_time_T": t_dam,
-                                "curve": curve, "rel": args.rel, "dam_rel": dam_rel,
-                                "dam_curve": dam_curve, "ddr_model": args.ddr_model}})
+        results.update(
+            {
+                "levels": levels,
+                "cpu": cpu_name(),
+                "threads": args.threads,
+                "options": {
+                    "quick": quick,
+                    "bubbles_time": t_bub,
+                    "dam_particles": n_dam,
+                    "dam_depth_a": args.dam_depth,
+                    "dam_time_T": t_dam,
+                    "curve": curve,
+                    "rel": args.rel,
+                    "dam_rel": dam_rel,
+                    "dam_curve": dam_curve,
+                    "ddr_model": args.ddr_model,
+                },
+            }
+        )
     results.setdefault("levels", levels)
     results.setdefault("cases", {})
     results.setdefault("load_start", _load())
@@ -847,9 +1140,11 @@ def main(argv: list[str] | None = None) -> int:
         results["load_end"] = _load()
         store.write_text(json.dumps(results, indent=1))
 
-    phys_of = {"bubbles": lambda: bubbles_physical(t_bub),
-               "dam_break": lambda: dam_break_physical(n_dam, args.dam_depth, 3, t_dam)}
-    for name in ([] if args.report_only else args.scenes.split(",")):
+    phys_of = {
+        "bubbles": lambda: bubbles_physical(t_bub),
+        "dam_break": lambda: dam_break_physical(n_dam, args.dam_depth, 3, t_dam),
+    }
+    for name in [] if args.report_only else args.scenes.split(","):
         phys = phys_of[name]()
         rel, crv = (dam_rel, dam_curve) if name == "dam_break" else (args.rel, curve)
         cases = results["cases"].setdefault(name, {})
@@ -865,8 +1160,9 @@ def main(argv: list[str] | None = None) -> int:
                 rows = []
                 for t in [int(v) for v in args.splash_threads.split(",")]:
                     log(f"SPlisHSPlasH dam break, {t} thread(s)")
-                    rows.append(splash_dam_break(phys, t, args.out / "splash",
-                                                 args.splash_timeout))
+                    rows.append(
+                        splash_dam_break(phys, t, args.out / "splash", args.splash_timeout)
+                    )
                 results["splash"] = rows
                 save()
         for solver in [v for v in args.solvers.split(",") if v]:
@@ -879,8 +1175,9 @@ def main(argv: list[str] | None = None) -> int:
                         k_prev = c["stiffness"] * c["compression"] / level
                     continue
                 log(f"{name} {solver} compression {100 * level:g} %")
-                c = protocol_case(phys, solver, level, k_prev, crv, args.threads, rel, log,
-                                  args.calibration_runs)
+                c = protocol_case(
+                    phys, solver, level, k_prev, crv, args.threads, rel, log, args.calibration_runs
+                )
                 cases[key] = c
                 if c["reached"]:
                     k_prev = c["stiffness"] * c["compression"] / level
@@ -898,10 +1195,16 @@ def main(argv: list[str] | None = None) -> int:
         if "dam_break" in take:
             results["splash"] = results.get("splash") or more.get("splash")
         runs.append(more)
-    results["runs_made_by"] = [{"commands": r.get("commands", []),
-                                "minutes": r.get("wall_seconds", 0.0) / 60.0,
-                                "load": [r.get("load_start"), r.get("load_end")],
-                                "cpu": r.get("cpu"), "threads": r.get("threads")} for r in runs]
+    results["runs_made_by"] = [
+        {
+            "commands": r.get("commands", []),
+            "minutes": r.get("wall_seconds", 0.0) / 60.0,
+            "load": [r.get("load_start"), r.get("load_end")],
+            "cpu": r.get("cpu"),
+            "threads": r.get("threads"),
+        }
+        for r in runs
+    ]
     for line in ratio_lines(results) + sooner_lines(results):
         print(line)
     print(table(results))

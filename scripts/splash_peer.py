@@ -100,8 +100,10 @@ PRELOAD_CANDIDATES = (
     "/usr/lib64/libGLdispatch.so.0",
     "/usr/lib/libGLdispatch.so.0",
 )
-SETUP_HINT = ("python3.11 -m venv --copies ~/.venvs/splash && "
-              "~/.venvs/splash/bin/pip install pysplishsplash==2.19.0")
+SETUP_HINT = (
+    "python3.11 -m venv --copies ~/.venvs/splash && "
+    "~/.venvs/splash/bin/pip install pysplishsplash==2.19.0"
+)
 #: the tank of DamBreakModel.json (UnitBox scaled 4 x 3 x 1.5, centred at y = 1.5): its inner
 #: z extent is [-0.75, 0.75]; a fluid block deeper than this would not fit
 TANK_DEPTH = 1.5
@@ -195,8 +197,10 @@ def setup_problem() -> str | None:
         tried = "; ".join(f"{c}: {splash_problem(c)}" for c in _candidates())
         return f"SPlisHSPlasH's splash not found or unusable ({tried}); set up with: {SETUP_HINT}"
     if find_ld_preload() is None:
-        return ("system libGLdispatch.so.0 not found (importing pysplishsplash segfaults without "
-                "it in LD_PRELOAD): apt-get install libglvnd0, or set MFSIM_SPLASH_PRELOAD")
+        return (
+            "system libGLdispatch.so.0 not found (importing pysplishsplash segfaults without "
+            "it in LD_PRELOAD): apt-get install libglvnd0, or set MFSIM_SPLASH_PRELOAD"
+        )
     return None
 
 
@@ -265,9 +269,16 @@ def _absolute_geometry(scene: dict, scenes_dir: Path) -> None:
 
 
 def _no_export(cfg: dict) -> None:
-    for key in ("enablePartioExport", "enableVTKExport", "enableRigidBodyExport",
-                "enableRigidBodyOBJExport", "enableRigidBodyPLYExport",
-                "enableRigidBodyVTKExport", "enableStateExport", "enableAsyncExport"):
+    for key in (
+        "enablePartioExport",
+        "enableVTKExport",
+        "enableRigidBodyExport",
+        "enableRigidBodyOBJExport",
+        "enableRigidBodyPLYExport",
+        "enableRigidBodyVTKExport",
+        "enableStateExport",
+        "enableAsyncExport",
+    ):
         cfg[key] = False
 
 
@@ -351,8 +362,14 @@ def _launch(cmd: list[str], env: dict, cwd: Path, timeout: float) -> dict:
     """Run cmd, stamping each output line with wall time and the process's CPU time.
     Returns text, rc, wall, rusage cpu, peak RSS and the start-up / stepping split."""
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        cmd,
+        env=env,
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+    )
     killed = threading.Event()
 
     def _kill():
@@ -367,8 +384,14 @@ def _launch(cmd: list[str], env: dict, cwd: Path, timeout: float) -> dict:
     lines: list[tuple[float, float | None, float | None, str]] = []
     try:
         for raw in iter(p.stdout.readline, b""):
-            lines.append((time.perf_counter() - t0, _proc_cpu(p.pid), _machine_busy(),
-                          raw.decode(errors="replace").rstrip("\n")))
+            lines.append(
+                (
+                    time.perf_counter() - t0,
+                    _proc_cpu(p.pid),
+                    _machine_busy(),
+                    raw.decode(errors="replace").rstrip("\n"),
+                )
+            )
     finally:
         p.stdout.close()
         _, status, ru = os.wait4(p.pid, 0)
@@ -380,14 +403,23 @@ def _launch(cmd: list[str], env: dict, cwd: Path, timeout: float) -> dict:
     split = {}
     if end_i is not None and end_i > 0:
         (ta, ca, ma, _), (tb, cb, mb, _) = lines[end_i - 1], lines[end_i]
-        split = {"startup_seconds": ta, "loop_seconds": tb - ta,
-                 "loop_cpu_seconds": (cb - ca) if (ca is not None and cb is not None) else None}
+        split = {
+            "startup_seconds": ta,
+            "loop_seconds": tb - ta,
+            "loop_cpu_seconds": (cb - ca) if (ca is not None and cb is not None) else None,
+        }
         if split["loop_cpu_seconds"] is not None and ma is not None and mb is not None and tb > ta:
             # cores kept busy by everything else on the machine while splash stepped
             split["other_cores_busy"] = max(0.0, (mb - ma) - split["loop_cpu_seconds"]) / (tb - ta)
-    return {"text": "\n".join(s for *_, s in lines), "rc": p.returncode,
-            "timed_out": killed.is_set(), "wall": wall,
-            "cpu": ru.ru_utime + ru.ru_stime, "peak_rss_mb": ru.ru_maxrss / 1024.0, **split}
+    return {
+        "text": "\n".join(s for *_, s in lines),
+        "rc": p.returncode,
+        "timed_out": killed.is_set(),
+        "wall": wall,
+        "cpu": ru.ru_utime + ru.ru_stime,
+        "peak_rss_mb": ru.ru_maxrss / 1024.0,
+        **split,
+    }
 
 
 def _tail(text: str, n: int = 3) -> str:
@@ -395,8 +427,9 @@ def _tail(text: str, n: int = 3) -> str:
     return " | ".join(lines[-n:]) if lines else "(no output)"
 
 
-def run_scene(scene: dict, threads: int, sim_time: float, workdir: Path, tag: str,
-              timeout: float = 900.0) -> tuple[dict, dict, str]:
+def run_scene(
+    scene: dict, threads: int, sim_time: float, workdir: Path, tag: str, timeout: float = 900.0
+) -> tuple[dict, dict, str]:
     """Write ``scene`` to workdir/<tag>.json and run splash on it to ``sim_time``.
     Returns (process facts, parsed log, command string). Raises RuntimeError on failure."""
     problem = setup_problem()
@@ -409,10 +442,19 @@ def run_scene(scene: dict, threads: int, sim_time: float, workdir: Path, tag: st
     scene_path = workdir / f"{tag}.json"
     scene_path.write_text(json.dumps(scene, indent=1))
     out_dir = workdir / f"out_{tag}_t{threads}"
-    cmd = [str(splash), "--no-gui", "--no-initial-pause", "--stopAt", repr(float(sim_time)),
-           "--output-dir", str(out_dir), str(scene_path)]
-    command = (f"LD_PRELOAD={preload} OMP_NUM_THREADS={int(threads)} "
-               + " ".join(shlex.quote(c) for c in cmd))
+    cmd = [
+        str(splash),
+        "--no-gui",
+        "--no-initial-pause",
+        "--stopAt",
+        repr(float(sim_time)),
+        "--output-dir",
+        str(out_dir),
+        str(scene_path),
+    ]
+    command = f"LD_PRELOAD={preload} OMP_NUM_THREADS={int(threads)} " + " ".join(
+        shlex.quote(c) for c in cmd
+    )
     res = _launch(cmd, splash_env(threads, preload), workdir, timeout)
     if res["timed_out"]:
         raise RuntimeError(f"splash ran past {timeout:.0f} s and was killed: {command}")
@@ -444,8 +486,9 @@ def _steps(log: dict) -> tuple[int, int | None]:
     return steps, cnt
 
 
-def run_splash(particles: int, threads: int, sim_time: float, workdir: Path,
-               timeout: float = 900.0) -> dict:
+def run_splash(
+    particles: int, threads: int, sim_time: float, workdir: Path, timeout: float = 900.0
+) -> dict:
     """Run SPlisHSPlasH's DFSPH dam break (3D) with ~``particles`` fluid particles on
     ``threads`` OpenMP threads for ``sim_time`` simulated seconds, in ``workdir`` (the edited
     scene, the boundary volume-map cache and splash's log go there; reuse one workdir so the
@@ -475,7 +518,8 @@ def run_splash(particles: int, threads: int, sim_time: float, workdir: Path,
         "fluid_particles": n,
         "boundary_particles": log.get("boundary_particles", 0),
         "boundary_handling": "volume maps (Bender et al. 2019): no boundary particles"
-        if "boundary_particles" not in log else "boundary particles (Akinci et al. 2012)",
+        if "boundary_particles" not in log
+        else "boundary particles (Akinci et al. 2012)",
         "particle_radius": info["particle_radius"],
         "block": info["block"],
         "threads": int(threads),
@@ -521,9 +565,14 @@ def read_vtk_points(path: Path):
     return np.frombuffer(data, dtype=dtype, count=3 * n, offset=j + 1).reshape(n, 3).astype(float)
 
 
-def dam_break_scene(columns: int, splash: Path, a: float = MARTIN_MOYCE_A,
-                    viscosity: float = 1.0e-6, fps: float = 200.0,
-                    boundary_viscosity: float = 0.0) -> tuple[dict, dict]:
+def dam_break_scene(
+    columns: int,
+    splash: Path,
+    a: float = MARTIN_MOYCE_A,
+    viscosity: float = 1.0e-6,
+    fps: float = 200.0,
+    boundary_viscosity: float = 0.0,
+) -> tuple[dict, dict]:
     """A 2D Martin & Moyce column for splash: width a, height 2a, ``columns`` particles across
     (2 columns up), particles in [0, a] x [0, 2a], in a 6a x 3a tank whose walls are 2r beyond
     (x = -2r, y = -2r), water
@@ -539,40 +588,83 @@ def dam_break_scene(columns: int, splash: Path, a: float = MARTIN_MOYCE_A,
     # 5 ms is too long for the first steps (the column at rest, CFL not yet limiting): DFSPH
     # then hits maxIterations and the column blows up
     dt_max = float(cfg.get("cflMaxTimeStepSize", 0.005)) * math.sqrt(r / 0.025)
-    cfg.update({"particleRadius": r, "sim2D": True, "pause": False, "gravitation": [0, -9.81, 0],
-                "timeStepSize": 0.2 * dt_max, "cflMaxTimeStepSize": dt_max,
-                "particleAttributes": "velocity"})
+    cfg.update(
+        {
+            "particleRadius": r,
+            "sim2D": True,
+            "pause": False,
+            "gravitation": [0, -9.81, 0],
+            "timeStepSize": 0.2 * dt_max,
+            "cflMaxTimeStepSize": dt_max,
+            "particleAttributes": "velocity",
+        }
+    )
     _no_export(cfg)
     cfg.update({"enableVTKExport": True, "dataExportFPS": fps})
     L, H = 6.0 * a, 3.0 * a
     scene = {
         "Configuration": cfg,
-        "Materials": [{"id": "Fluid", "density0": 1000, "viscosityMethod": 1,
-                       "Standard viscosity": {"viscosity": viscosity,
-                                              "viscosityBoundary": boundary_viscosity}}],
-        "RigidBodies": [{
-            "geometryFile": str(data_dir(splash) / "models" / "UnitBox.obj"),
-            "translation": [0.5 * L - 2 * r, 0.5 * H - 2 * r, 0.0], "rotationAxis": [1, 0, 0],
-            "rotationAngle": 0, "scale": [L, H, L], "color": [0.1, 0.4, 0.6, 1.0],
-            "isDynamic": False, "isWall": True, "mapInvert": True, "mapThickness": 0.0,
-            "mapResolution": [60, 30, 4]}],
+        "Materials": [
+            {
+                "id": "Fluid",
+                "density0": 1000,
+                "viscosityMethod": 1,
+                "Standard viscosity": {
+                    "viscosity": viscosity,
+                    "viscosityBoundary": boundary_viscosity,
+                },
+            }
+        ],
+        "RigidBodies": [
+            {
+                "geometryFile": str(data_dir(splash) / "models" / "UnitBox.obj"),
+                "translation": [0.5 * L - 2 * r, 0.5 * H - 2 * r, 0.0],
+                "rotationAxis": [1, 0, 0],
+                "rotationAngle": 0,
+                "scale": [L, H, L],
+                "color": [0.1, 0.4, 0.6, 1.0],
+                "isDynamic": False,
+                "isWall": True,
+                "mapInvert": True,
+                "mapThickness": 0.0,
+                "mapResolution": [60, 30, 4],
+            }
+        ],
         # splash seeds a block's particles from min + 2r in steps of 2r, round(len / 2r) - 1 of
         # them: with the block one radius larger on each side the particles fill [0, a] x [0, 2a]
         # (its z extent only has to hold one particle: 2D uses one layer at z = 0). The tank's
         # mesh is 2r further out (the first particle centres 3r from it), as in splash's own
         # scenes: a lattice seeded r from a volume-map wall blows up (see the docs)
-        "FluidBlocks": [{"denseMode": 0, "start": [-r, -r, -0.5 * a],
-                         "end": [a + r, 2 * a + r, 0.5 * a],
-                         "translation": [0, 0, 0], "scale": [1, 1, 1]}],
+        "FluidBlocks": [
+            {
+                "denseMode": 0,
+                "start": [-r, -r, -0.5 * a],
+                "end": [a + r, 2 * a + r, 0.5 * a],
+                "translation": [0, 0, 0],
+                "scale": [1, 1, 1],
+            }
+        ],
     }
-    return scene, {"particle_radius": r, "block": [columns, 2 * columns],
-                   "expected_particles": 2 * columns * columns, "a": a, "fps": fps}
+    return scene, {
+        "particle_radius": r,
+        "block": [columns, 2 * columns],
+        "expected_particles": 2 * columns * columns,
+        "a": a,
+        "fps": fps,
+    }
 
 
-def dam_break_front(columns: int = 23, threads: int = 1, workdir: Path | None = None,
-                    a: float = MARTIN_MOYCE_A, viscosity: float = 1.0e-6,
-                    t_star_end: float = 3.5, fps: float | None = None,
-                    boundary_viscosity: float = 0.0, timeout: float = 900.0) -> dict:
+def dam_break_front(
+    columns: int = 23,
+    threads: int = 1,
+    workdir: Path | None = None,
+    a: float = MARTIN_MOYCE_A,
+    viscosity: float = 1.0e-6,
+    t_star_end: float = 3.5,
+    fps: float | None = None,
+    boundary_viscosity: float = 0.0,
+    timeout: float = 900.0,
+) -> dict:
     """SPlisHSPlasH's DFSPH on the Martin & Moyce dam break in 2D (see :func:`dam_break_scene`)
     to T = t sqrt(2 g / a) = ``t_star_end``; the surge front Z = x / a at each exported frame
     (:func:`mfsim.validation.measure.front_position`: the 3rd-largest x of the particles within
@@ -603,8 +695,10 @@ def dam_break_front(columns: int = 23, threads: int = 1, workdir: Path | None = 
     seconds = log["sum_ms"]["SimStep"] / 1000.0
     sim_seconds = log["count_total"].get("Time step size")
     r = info["particle_radius"]
-    frames = sorted((out_dir / "vtk").glob("ParticleData_Fluid_*.vtk"),
-                    key=lambda p: int(p.stem.rsplit("_", 1)[1]))
+    frames = sorted(
+        (out_dir / "vtk").glob("ParticleData_Fluid_*.vtk"),
+        key=lambda p: int(p.stem.rsplit("_", 1)[1]),
+    )
     if not frames:
         raise RuntimeError(f"splash wrote no VTK frames in {out_dir / 'vtk'}")
     T, Z = [], []
@@ -622,21 +716,31 @@ def dam_break_front(columns: int = 23, threads: int = 1, workdir: Path | None = 
     return {
         "code": f"SPlisHSPlasH {log.get('version', '?')} DFSPH",
         "case": "Martin & Moyce dam break, 2D, n^2 = 2",
-        "a_m": a, "columns": columns, "particles": n, "particle_radius": r,
-        "viscosity_m2_s": viscosity, "boundary_viscosity": boundary_viscosity,
-        "threads": int(threads), "steps": steps,
-        "seconds": seconds, "sim_seconds": sim_seconds,
+        "a_m": a,
+        "columns": columns,
+        "particles": n,
+        "particle_radius": r,
+        "viscosity_m2_s": viscosity,
+        "boundary_viscosity": boundary_viscosity,
+        "threads": int(threads),
+        "steps": steps,
+        "seconds": seconds,
+        "sim_seconds": sim_seconds,
         "wall_per_sim_second": seconds / sim_seconds if sim_seconds else float("nan"),
         "mean_dt": log["count_avg"].get("Time step size"),
         "pressure_iterations_per_step": log["count_avg"].get("DFSPH - iterations"),
         "cpu_over_wall": (res["loop_cpu_seconds"] / res["loop_seconds"])
-        if res.get("loop_seconds") and res.get("loop_cpu_seconds") is not None else None,
+        if res.get("loop_seconds") and res.get("loop_cpu_seconds") is not None
+        else None,
         "other_cores_busy": res.get("other_cores_busy"),
         "particle_in_boundary_warnings": log.get("particle_in_boundary_warnings"),
-        "front_rms": float(np.sqrt(np.mean(err ** 2))),
+        "front_rms": float(np.sqrt(np.mean(err**2))),
         "front_mean_error": float(np.mean(err)),
-        "front_last": float(zi[-1]), "front_last_error": float(err[-1]),
-        "T": T.tolist(), "Z": Z.tolist(), "Z_at_reference": zi.tolist(),
+        "front_last": float(zi[-1]),
+        "front_last_error": float(err[-1]),
+        "T": T.tolist(),
+        "Z": Z.tolist(),
+        "Z_at_reference": zi.tolist(),
         "command": command,
     }
 
@@ -670,8 +774,9 @@ def mfsim_dam_break(size: float = 1.0, threads: int = 1, a: float = MARTIN_MOYCE
 
     t0, m0 = time.perf_counter(), _machine_busy()
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                         cwd=ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT
+    )
     wall, m1 = time.perf_counter() - t0, _machine_busy()
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     child_cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
@@ -681,12 +786,22 @@ def mfsim_dam_break(size: float = 1.0, threads: int = 1, a: float = MARTIN_MOYCE
     tau = math.sqrt(d["g_scene"] * (a / d["a_scene"]) / 9.81)
     sim_seconds = d["t_end_scene"] * tau
     return {
-        "code": "mfsim DDR", "case": "Martin & Moyce dam break, 2D, n^2 = 2", "a_m": a,
-        "size": size, "particles": d["n"], "threads": int(threads), "steps": d["steps"],
-        "seconds": d["seconds"], "sim_seconds": sim_seconds,
+        "code": "mfsim DDR",
+        "case": "Martin & Moyce dam break, 2D, n^2 = 2",
+        "a_m": a,
+        "size": size,
+        "particles": d["n"],
+        "threads": int(threads),
+        "steps": d["steps"],
+        "seconds": d["seconds"],
+        "sim_seconds": sim_seconds,
         "wall_per_sim_second": d["seconds"] / sim_seconds,
-        "front_rms": d["rms"], "front_mean_error": d["mean_error"], "front_last": d["last"],
-        "front_last_error": d["last"] - 4.11, "T": d["T"], "Z": d["Z"],
+        "front_rms": d["rms"],
+        "front_mean_error": d["mean_error"],
+        "front_last": d["last"],
+        "front_last_error": d["last"] - 4.11,
+        "T": d["T"],
+        "Z": d["Z"],
         "process_seconds": wall,
         # whole process (imports, warm-up run, the case): a busy-machine flag, not a measure
         "process_cpu_over_wall": child_cpu / wall,
@@ -696,37 +811,86 @@ def mfsim_dam_break(size: float = 1.0, threads: int = 1, a: float = MARTIN_MOYCE
 
 
 def front_table(rows: list[dict]) -> str:
-    head = ["code", "particles", "threads", "others", "steps", "sim s", "wall s", "wall s / sim s",
-            "RMS Z - Z_exp (a)", "mean error (a)", "Z at T = 3.33 (4.11)"]
+    head = [
+        "code",
+        "particles",
+        "threads",
+        "others",
+        "steps",
+        "sim s",
+        "wall s",
+        "wall s / sim s",
+        "RMS Z - Z_exp (a)",
+        "mean error (a)",
+        "Z at T = 3.33 (4.11)",
+    ]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        out.append("| " + " | ".join([
-            r["code"], f"{r['particles']}", f"{r['threads']}",
-            f"{r['other_cores_busy']:.2f}" if r.get("other_cores_busy") is not None else "?",
-            f"{r['steps']}",
-            f"{r['sim_seconds']:.3g}", f"{r['seconds']:.3g}", f"{r['wall_per_sim_second']:.3g}",
-            f"{r['front_rms']:.3f}", f"{r['front_mean_error']:+.3f}",
-            f"{r['front_last']:.2f}"]) + " |")
+        out.append(
+            "| "
+            + " | ".join(
+                [
+                    r["code"],
+                    f"{r['particles']}",
+                    f"{r['threads']}",
+                    f"{r['other_cores_busy']:.2f}"
+                    if r.get("other_cores_busy") is not None
+                    else "?",
+                    f"{r['steps']}",
+                    f"{r['sim_seconds']:.3g}",
+                    f"{r['seconds']:.3g}",
+                    f"{r['wall_per_sim_second']:.3g}",
+                    f"{r['front_rms']:.3f}",
+                    f"{r['front_mean_error']:+.3f}",
+                    f"{r['front_last']:.2f}",
+                ]
+            )
+            + " |"
+        )
     return "\n".join(out)
 
 
 # ----------------------------------------------------------------------------- CLI
 def table(rows: list[dict]) -> str:
-    head = ["code", "particles", "threads", "cpu/wall", "others", "steps", "sim s",
-            "particle-steps/s",
-            "s/step", "pressure it.", "startup s", "peak MB"]
+    head = [
+        "code",
+        "particles",
+        "threads",
+        "cpu/wall",
+        "others",
+        "steps",
+        "sim s",
+        "particle-steps/s",
+        "s/step",
+        "pressure it.",
+        "startup s",
+        "peak MB",
+    ]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cpu = r.get("cpu_over_wall")
-        out.append("| " + " | ".join([
-            r["code"] + " DFSPH", f"{r['particles']}", f"{r['threads']}",
-            f"{cpu:.2f}" if cpu is not None else "?",
-            f"{r['other_cores_busy']:.2f}" if r.get("other_cores_busy") is not None else "?",
-            f"{r['steps']}",
-            f"{r['sim_seconds']:.3g}", f"{r['particle_steps_per_second']:.3g}",
-            f"{r['seconds_per_step']:.3g}", f"{r['pressure_iterations_per_step']:.3g}",
-            f"{r['startup_seconds']:.1f}" if r.get("startup_seconds") is not None else "?",
-            f"{r['peak_rss_mb']:.0f}"]) + " |")
+        out.append(
+            "| "
+            + " | ".join(
+                [
+                    r["code"] + " DFSPH",
+                    f"{r['particles']}",
+                    f"{r['threads']}",
+                    f"{cpu:.2f}" if cpu is not None else "?",
+                    f"{r['other_cores_busy']:.2f}"
+                    if r.get("other_cores_busy") is not None
+                    else "?",
+                    f"{r['steps']}",
+                    f"{r['sim_seconds']:.3g}",
+                    f"{r['particle_steps_per_second']:.3g}",
+                    f"{r['seconds_per_step']:.3g}",
+                    f"{r['pressure_iterations_per_step']:.3g}",
+                    f"{r['startup_seconds']:.1f}" if r.get("startup_seconds") is not None else "?",
+                    f"{r['peak_rss_mb']:.0f}",
+                ]
+            )
+            + " |"
+        )
     return "\n".join(out)
 
 
@@ -735,30 +899,58 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--particles", type=int, nargs="+", default=[10_000, 100_000])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--time", type=float, default=0.1, help="simulated seconds (--stopAt)")
-    ap.add_argument("--workdir", type=Path, default=None,
-                    help="scenes, volume-map cache and logs (default: a new folder in /tmp)")
+    ap.add_argument(
+        "--workdir",
+        type=Path,
+        default=None,
+        help="scenes, volume-map cache and logs (default: a new folder in /tmp)",
+    )
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
-    ap.add_argument("--retry-busy", type=int, default=0, metavar="N",
-                    help="rerun a row up to N times while other processes kept more than "
-                         "0.25 cores busy during it (the table keeps the quietest try)")
+    ap.add_argument(
+        "--retry-busy",
+        type=int,
+        default=0,
+        metavar="N",
+        help="rerun a row up to N times while other processes kept more than "
+        "0.25 cores busy during it (the table keeps the quietest try)",
+    )
     ap.add_argument("--check", action="store_true", help="only say whether the peer can run")
-    ap.add_argument("--dam-break", action="store_true",
-                    help="Martin & Moyce front (2D) instead of the speed table")
-    ap.add_argument("--columns", type=int, nargs="+", default=[23, 46],
-                    help="--dam-break: particles across the column width a (mfsim's "
-                         "dam_break(size=columns / 23): 23 across at size 1)")
+    ap.add_argument(
+        "--dam-break",
+        action="store_true",
+        help="Martin & Moyce front (2D) instead of the speed table",
+    )
+    ap.add_argument(
+        "--columns",
+        type=int,
+        nargs="+",
+        default=[23, 46],
+        help="--dam-break: particles across the column width a (mfsim's "
+        "dam_break(size=columns / 23): 23 across at size 1)",
+    )
     ap.add_argument("--no-mfsim", action="store_true", help="--dam-break: the peer only")
-    ap.add_argument("--boundary-viscosity", type=float, default=0.0,
-                    help="--dam-break: splash's viscosityBoundary (wall friction; 0: free-slip)")
-    ap.add_argument("--a", type=float, default=MARTIN_MOYCE_A,
-                    help="--dam-break: column width in metres (default Martin & Moyce's 2.25 in)")
+    ap.add_argument(
+        "--boundary-viscosity",
+        type=float,
+        default=0.0,
+        help="--dam-break: splash's viscosityBoundary (wall friction; 0: free-slip)",
+    )
+    ap.add_argument(
+        "--a",
+        type=float,
+        default=MARTIN_MOYCE_A,
+        help="--dam-break: column width in metres (default Martin & Moyce's 2.25 in)",
+    )
     args = ap.parse_args(argv)
 
     problem = setup_problem()
     if args.check:
         sp = find_splash()
-        print(problem or f"ok: {sp} with LD_PRELOAD={find_ld_preload()} "
-              f"(resources/ next to its real interpreter: {resources_ok(sp)})")
+        print(
+            problem
+            or f"ok: {sp} with LD_PRELOAD={find_ld_preload()} "
+            f"(resources/ next to its real interpreter: {resources_ok(sp)})"
+        )
         return 1 if problem else 0
     if problem:
         print(f"peer unavailable: {problem}", file=sys.stderr)
@@ -768,28 +960,37 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for c in args.columns:
             for t in args.threads:
-                rows.append(dam_break_front(c, t, workdir, a=args.a,
-                                            boundary_viscosity=args.boundary_viscosity))
+                rows.append(
+                    dam_break_front(
+                        c, t, workdir, a=args.a, boundary_viscosity=args.boundary_viscosity
+                    )
+                )
                 if not args.no_mfsim:
                     rows.append(mfsim_dam_break(c / 23.0, t, a=args.a))
         print(front_table(rows))
-        print(f"\n(2D, column a = {args.a} m, to T = t sqrt(2 g / a) = 3.5; wall s: "
-              f"stepping only; Z(T) interpolated at Martin & Moyce's 15 points)")
+        print(
+            f"\n(2D, column a = {args.a} m, to T = t sqrt(2 g / a) = 3.5; wall s: "
+            f"stepping only; Z(T) interpolated at Martin & Moyce's 15 points)"
+        )
     else:
         rows = []
         for n in args.particles:
             for t in args.threads:
                 tries = [run_splash(n, t, args.time, workdir)]
-                while (len(tries) <= args.retry_busy
-                       and (tries[-1].get("other_cores_busy") or 0.0) > 0.25):
+                while (
+                    len(tries) <= args.retry_busy
+                    and (tries[-1].get("other_cores_busy") or 0.0) > 0.25
+                ):
                     time.sleep(5)
                     tries.append(run_splash(n, t, args.time, workdir))
                 best = min(tries, key=lambda r: r.get("other_cores_busy") or 0.0)
                 best["tries"] = len(tries)
                 rows.append(best)
         print(table(rows))
-        print(f"\n(steps and seconds from splash's SimStep timer; start-up excluded; "
-              f"{platform.machine()}, workdir {workdir})")
+        print(
+            f"\n(steps and seconds from splash's SimStep timer; start-up excluded; "
+            f"{platform.machine()}, workdir {workdir})"
+        )
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "command": " ".join(sys.argv)}, indent=2))
     return 0

@@ -62,16 +62,22 @@ def case_calls(size: float, only: list[str] | None) -> list[tuple[str, object, t
     if "rayleigh_taylor" in want:
         calls.append(("result", C.rayleigh_taylor, (), {"size": size}))
     if "bubble" in want:
-        calls.append(("bubble", C.bubble_convergence, (),
-                      {"sizes": tuple(size * s for s in (2 / 3, 1.0, 4 / 3)),
-                       "dt_size": size * 2 / 3}))
+        calls.append(
+            (
+                "bubble",
+                C.bubble_convergence,
+                (),
+                {"sizes": tuple(size * s for s in (2 / 3, 1.0, 4 / 3)), "dt_size": size * 2 / 3},
+            )
+        )
     if "free_fall" in want:  # a fixed scene: no pressure gradient at any size
         calls.append(("result", C.free_fall, (), {}))
     return calls
 
 
-def run_cases(size: float, only: list[str] | None, workers: int | None = None,
-              scheduler: str | None = None) -> tuple[list, list]:
+def run_cases(
+    size: float, only: list[str] | None, workers: int | None = None, scheduler: str | None = None
+) -> tuple[list, list]:
     """Run the cases in this process, or, given workers or a scheduler, each run as one task
     on a Dask cluster (mfsim.sweep.DaskPool, the pool `mfsim sweep` uses)."""
     calls = case_calls(size, only)
@@ -80,10 +86,15 @@ def run_cases(size: float, only: list[str] | None, workers: int | None = None,
     else:
         from mfsim.sweep import DaskPool
 
-        with DaskPool(scheduler=scheduler, workers=workers, tasks=len(calls),
-                      log=lambda m: print(m, file=sys.stderr)) as pool:
-            outs = pool.run_calls([(fn, a, kw) for _, fn, a, kw in calls], progress=True,
-                                  desc="validation runs")
+        with DaskPool(
+            scheduler=scheduler,
+            workers=workers,
+            tasks=len(calls),
+            log=lambda m: print(m, file=sys.stderr),
+        ) as pool:
+            outs = pool.run_calls(
+                [(fn, a, kw) for _, fn, a, kw in calls], progress=True, desc="validation runs"
+            )
     results, conv = [], []
     for (role, _, _, _), r in zip(calls, outs):
         if role == "result":
@@ -100,42 +111,63 @@ def run_cases(size: float, only: list[str] | None, workers: int | None = None,
                 runs = r.extra[series]
                 ref = runs[-1]["Fr"]
                 for b in runs:
-                    conv.append({"case": "5 bubble rise", "varied": label, "value": b[key],
-                                 "particles": b["n"], "dt": b["dt"], "measured": b["Fr"],
-                                 "quantity": "Fr = U / sqrt(g R)",
-                                 "error": abs(b["Fr"] - ref) / abs(ref) if ref else float("nan"),
-                                 "error_vs": "finest run (relative)"})
+                    conv.append(
+                        {
+                            "case": "5 bubble rise",
+                            "varied": label,
+                            "value": b[key],
+                            "particles": b["n"],
+                            "dt": b["dt"],
+                            "measured": b["Fr"],
+                            "quantity": "Fr = U / sqrt(g R)",
+                            "error": abs(b["Fr"] - ref) / abs(ref) if ref else float("nan"),
+                            "error_vs": "finest run (relative)",
+                        }
+                    )
     return results, conv
 
 
 def _conv_row(r, label, value) -> dict:
     rms = next((row.measured for row in r.rows if row.quantity.startswith("RMS")), float("nan"))
-    return {"case": "3 dam break", "varied": label, "value": value, "particles": r.n_particles,
-            "dt": r.extra.get("dt", float("nan")), "measured": rms,
-            "quantity": "RMS Z - Z_exp (a)", "error": rms, "error_vs": "Martin & Moyce"}
+    return {
+        "case": "3 dam break",
+        "varied": label,
+        "value": value,
+        "particles": r.n_particles,
+        "dt": r.extra.get("dt", float("nan")),
+        "measured": rms,
+        "quantity": "RMS Z - Z_exp (a)",
+        "error": rms,
+        "error_vs": "Martin & Moyce",
+    }
 
 
 def write_markdown(args, results, conv, seconds) -> None:
     tl, cl = table_lines(results), conv_lines(conv)
-    cmd = "python scripts/validate.py" + (" --large" if args.large else "") + \
-          (f" --size {args.size:g}" if not args.large and args.size != 1.0 else "")
-    block = "\n".join([
-        BEGIN,
-        f"Made by `{cmd} --markdown docs/validation.md --json docs/validation.json` "
-        f"({run_info(results, seconds, args)}).",
-        "",
-        "### Results",
-        "",
-        *tl,
-        "",
-        "### Convergence",
-        "",
-        *cl,
-        END,
-    ])
+    cmd = (
+        "python scripts/validate.py"
+        + (" --large" if args.large else "")
+        + (f" --size {args.size:g}" if not args.large and args.size != 1.0 else "")
+    )
+    block = "\n".join(
+        [
+            BEGIN,
+            f"Made by `{cmd} --markdown docs/validation.md --json docs/validation.json` "
+            f"({run_info(results, seconds, args)}).",
+            "",
+            "### Results",
+            "",
+            *tl,
+            "",
+            "### Convergence",
+            "",
+            *cl,
+            END,
+        ]
+    )
     old = args.markdown.read_text() if args.markdown.exists() else ""
     if BEGIN in old and END in old:  # keep the hand-written notes around the tables
-        text = old[: old.index(BEGIN)] + block + old[old.index(END) + len(END):]
+        text = old[: old.index(BEGIN)] + block + old[old.index(END) + len(END) :]
     else:
         text = "# Validation results\n\n" + block + "\n"
     args.markdown.write_text(text)
@@ -150,35 +182,51 @@ def fmt(x, spec=".4g") -> str:
 
 
 def table_lines(results) -> list[str]:
-    lines = ["| case | quantity | measured | reference | error | tolerance | result | notes |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | quantity | measured | reference | error | tolerance | result | notes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for res in results:
         for r in res.rows:
-            err = "-" if r.error is None else (f"{r.error:+.1%}" if r.error_kind == "rel"
-                                               else f"{r.error:+.3g}")
-            tol = "-" if r.tolerance is None else (f"{r.tolerance:.0%}" if r.error_kind == "rel"
-                                                  else f"{r.tolerance:g}")
+            err = (
+                "-"
+                if r.error is None
+                else (f"{r.error:+.1%}" if r.error_kind == "rel" else f"{r.error:+.3g}")
+            )
+            tol = (
+                "-"
+                if r.tolerance is None
+                else (f"{r.tolerance:.0%}" if r.error_kind == "rel" else f"{r.tolerance:g}")
+            )
             ok = "reported" if r.passed is None else ("pass" if r.passed else "FAIL")
             unit = f" {r.unit}" if r.unit else ""
-            lines.append(f"| {r.case} | {r.quantity} | {fmt(r.measured)}{unit} | "
-                         f"{fmt(r.reference)} | {err} | {tol} | {ok} | {r.note} |")
+            lines.append(
+                f"| {r.case} | {r.quantity} | {fmt(r.measured)}{unit} | "
+                f"{fmt(r.reference)} | {err} | {tol} | {ok} | {r.note} |"
+            )
     return lines
 
 
 def conv_lines(conv) -> list[str]:
-    lines = ["| case | varied | value | particles | dt | quantity | measured | error | error against |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | varied | value | particles | dt | quantity | measured | error | error against |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for c in conv:
-        lines.append(f"| {c['case']} | {c['varied']} | {fmt(c['value'], '.3g')} | {c['particles']} | "
-                     f"{fmt(c['dt'], '.3g')} | {c['quantity']} | {fmt(c['measured'])} | "
-                     f"{fmt(c['error'], '.3g')} | {c['error_vs']} |")
+        lines.append(
+            f"| {c['case']} | {c['varied']} | {fmt(c['value'], '.3g')} | {c['particles']} | "
+            f"{fmt(c['dt'], '.3g')} | {c['quantity']} | {fmt(c['measured'])} | "
+            f"{fmt(c['error'], '.3g')} | {c['error_vs']} |"
+        )
     return lines
 
 
 def run_info(results, seconds: float, args) -> str:
-    return (f"size {args.size:g}{' (--large)' if args.large else ''}; {len(results)} runs "
-            f"(+ convergence runs), {seconds:.0f} s wall on {cpu_name()}, python "
-            f"{platform.python_version()}; DDR in its default parallel order")
+    return (
+        f"size {args.size:g}{' (--large)' if args.large else ''}; {len(results)} runs "
+        f"(+ convergence runs), {seconds:.0f} s wall on {cpu_name()}, python "
+        f"{platform.python_version()}; DDR in its default parallel order"
+    )
 
 
 def cpu_name() -> str:
@@ -205,13 +253,26 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="*", choices=CASES, help="run only these cases")
     ap.add_argument("--markdown", type=Path, help="write the tables as markdown here")
     ap.add_argument("--json", type=Path, help="write every number as JSON here")
-    ap.add_argument("--render", type=Path, metavar="JSON",
-                    help="run nothing: rewrite --markdown's tables from a JSON this script wrote")
-    ap.add_argument("--workers", type=int, default=None, metavar="N",
-                    help="run the cases as tasks on a local Dask cluster of N worker processes "
-                    "(needs mfsim[dask]; see docs/sweeps.md)")
-    ap.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="run the cases as tasks on a running Dask scheduler's workers")
+    ap.add_argument(
+        "--render",
+        type=Path,
+        metavar="JSON",
+        help="run nothing: rewrite --markdown's tables from a JSON this script wrote",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the cases as tasks on a local Dask cluster of N worker processes "
+        "(needs mfsim[dask]; see docs/sweeps.md)",
+    )
+    ap.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the cases as tasks on a running Dask scheduler's workers",
+    )
     args = ap.parse_args(argv)
     if args.render:
         return render(args)
@@ -234,10 +295,19 @@ def main(argv=None) -> int:
     if args.json:
         payload = {
             "command": " ".join(["python", "scripts/validate.py", *(argv or sys.argv[1:])]),
-            "size": args.size, "seconds": seconds,
-            "cases": [{"name": r.name, "n_particles": r.n_particles, "steps": r.steps,
-                       "seconds": r.seconds, "rows": [row.as_dict() for row in r.rows],
-                       "extra": r.extra} for r in results],
+            "size": args.size,
+            "seconds": seconds,
+            "cases": [
+                {
+                    "name": r.name,
+                    "n_particles": r.n_particles,
+                    "steps": r.steps,
+                    "seconds": r.seconds,
+                    "rows": [row.as_dict() for row in r.rows],
+                    "extra": r.extra,
+                }
+                for r in results
+            ],
             "convergence": conv,
         }
         args.json.write_text(json.dumps(payload, indent=1, default=_json_default) + "\n")
@@ -250,9 +320,12 @@ def render(args) -> int:
     from types import SimpleNamespace
 
     data = json.loads(args.render.read_text())
-    results = [SimpleNamespace(n_particles=c["n_particles"],
-                               rows=[SimpleNamespace(**r) for r in c["rows"]])
-               for c in data["cases"]]
+    results = [
+        SimpleNamespace(
+            n_particles=c["n_particles"], rows=[SimpleNamespace(**r) for r in c["rows"]]
+        )
+        for c in data["cases"]
+    ]
     for res in results:
         for r in res.rows:
             for k in ("measured", "reference", "error"):

@@ -25,8 +25,13 @@ import pytest  # noqa: E402
 from mfsim.config import scene_from_dict  # noqa: E402
 
 BASE_2D = {
-    "simulation": {"dimensions": 2, "dt": 0.2, "steps": 10, "kernel_radius": 1.0,
-                   "gravity": [0.0, -0.05]},
+    "simulation": {
+        "dimensions": 2,
+        "dt": 0.2,
+        "steps": 10,
+        "kernel_radius": 1.0,
+        "gravity": [0.0, -0.05],
+    },
     "ddr": {"stiffness": 1.0, "near_stiffness": 2.5},
     "domain": {"min": [0.0, 0.0], "max": [10.0, 10.0]},
     "fluids": [{"name": "water", "rest_density": 3.0}],
@@ -51,19 +56,39 @@ def _two_fluid_dict(d: int, order: str = "parallel") -> dict:
     """Two fluids (a block of a, a sphere of b inside it) with viscosity, tension and an
     interface, moving: every DDR pass has work."""
     return {
-        "simulation": {"dimensions": d, "dt": 0.2, "gravity": [0.0, -0.05] + [0.0] * (d - 2),
-                       "order": order, "seed": 2,
-                       # the slab test moves particles up to 0.09 h off the positions the
-                       # lists were built on: within half of this skin
-                       "neighbour_skin": 0.25},
+        "simulation": {
+            "dimensions": d,
+            "dt": 0.2,
+            "gravity": [0.0, -0.05] + [0.0] * (d - 2),
+            "order": order,
+            "seed": 2,
+            # the slab test moves particles up to 0.09 h off the positions the
+            # lists were built on: within half of this skin
+            "neighbour_skin": 0.25,
+        },
         "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.3},
         "domain": {"min": [0.0] * d, "max": [8.0, 6.0, 3.0][:d]},
-        "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.1},
-                   {"name": "b", "rest_density": 2.0, "viscosity": 0.2, "tension": 0.8}],
-        "blocks": [{"fluid": "a", "min": [0.0] * d, "max": [8.0, 3.0, 3.0][:d],
-                    "spacing": [0.37, 0.5][d - 2], "jitter": 0.2, "velocity": [0.1] * d},
-                   {"fluid": "b", "shape": "sphere", "center": [4.0, 1.5, 1.5][:d], "radius": 1.0,
-                    "spacing": [0.45, 0.55][d - 2]}],
+        "fluids": [
+            {"name": "a", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.1},
+            {"name": "b", "rest_density": 2.0, "viscosity": 0.2, "tension": 0.8},
+        ],
+        "blocks": [
+            {
+                "fluid": "a",
+                "min": [0.0] * d,
+                "max": [8.0, 3.0, 3.0][:d],
+                "spacing": [0.37, 0.5][d - 2],
+                "jitter": 0.2,
+                "velocity": [0.1] * d,
+            },
+            {
+                "fluid": "b",
+                "shape": "sphere",
+                "center": [4.0, 1.5, 1.5][:d],
+                "radius": 1.0,
+                "spacing": [0.45, 0.55][d - 2],
+            },
+        ],
     }
 
 
@@ -140,8 +165,15 @@ def relax_oracle():
 
 
 # An XDMF reader written from the XDMF specification, independent of mfsim.io.xdmf.
-_NUMPY = {("Float", "4"): "f4", ("Float", "8"): "f8", ("UChar", "1"): "u1",
-          ("Char", "1"): "i1", ("Int", "4"): "i4", ("Int", "8"): "i8", ("UInt", "4"): "u4"}
+_NUMPY = {
+    ("Float", "4"): "f4",
+    ("Float", "8"): "f8",
+    ("UChar", "1"): "u1",
+    ("Char", "1"): "i1",
+    ("Int", "4"): "i4",
+    ("Int", "8"): "i8",
+    ("UInt", "4"): "u4",
+}
 
 
 def _data_item(item: ET.Element, folder: Path, files: dict) -> np.ndarray:

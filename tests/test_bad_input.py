@@ -33,7 +33,7 @@ CORPUS = sorted((Path(__file__).parent / "bad_scenes").glob("*.toml"))
 def expected(path: Path) -> str:
     first = path.read_bytes().split(b"\n", 1)[0].decode().removeprefix("\ufeff")
     assert first.startswith("# expect: "), path
-    return first[len("# expect: "):].strip()
+    return first[len("# expect: ") :].strip()
 
 
 @pytest.fixture(autouse=True)
@@ -47,8 +47,17 @@ def _one_thread():
 def test_corpus_is_large_and_varied():
     assert len(CORPUS) >= 40
     kinds = {p.name.split("_")[0] for p in CORPUS}
-    assert {"syntax", "type", "unknown", "zero", "negative", "block", "not", "too",
-            "output"} <= kinds
+    assert {
+        "syntax",
+        "type",
+        "unknown",
+        "zero",
+        "negative",
+        "block",
+        "not",
+        "too",
+        "output",
+    } <= kinds
 
 
 @pytest.mark.parametrize("path", CORPUS, ids=lambda p: p.stem)
@@ -66,15 +75,27 @@ def test_bad_scene_one_line_exit_2_nothing_written(path, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []  # no output file, no temporary file
 
 
-SAMPLE = [p for p in CORPUS if p.stem in {
-    "syntax_unclosed_table", "not_toml_binary", "too_many_particles_for_memory",
-    "output_directory_unwritable"}]
+SAMPLE = [
+    p
+    for p in CORPUS
+    if p.stem
+    in {
+        "syntax_unclosed_table",
+        "not_toml_binary",
+        "too_many_particles_for_memory",
+        "output_directory_unwritable",
+    }
+]
 
 
 @pytest.mark.parametrize("path", SAMPLE, ids=lambda p: p.stem)
 def test_bad_scene_real_process(path, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "mfsim", "run", str(path)], capture_output=True,
-                       text=True, cwd=tmp_path)
+    p = subprocess.run(
+        [sys.executable, "-m", "mfsim", "run", str(path)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert p.returncode == 2
     assert p.stdout == "" and "Traceback" not in p.stderr
     assert p.stderr.count("\n") == 1 and expected(path) in p.stderr
@@ -100,8 +121,7 @@ def test_memory_estimate_refuses_before_allocating(base2d, monkeypatch, tmp_path
 
     monkeypatch.setattr(drv, "available_memory", lambda: 1 << 10)  # 1 KiB
     with pytest.raises(InputError, match=r"^s\.toml: blocks: about 49 particles need about"):
-        run_scene(scene_from_dict(base2d), tmp_path / "m.h5", progress=False,
-                  scene_path="s.toml")
+        run_scene(scene_from_dict(base2d), tmp_path / "m.h5", progress=False, scene_path="s.toml")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -120,40 +140,65 @@ def scenes(draw):
     nf = draw(st.integers(1, 3))
     names = [f"f{k}" for k in range(nf)]
     sc = {
-        "simulation": {"dimensions": d, "dt": draw(st.floats(0.01, 0.5)),
-                       "steps": draw(st.integers(0, 3)), "kernel_radius": h,
-                       "gravity": [draw(st.floats(-0.1, 0.1)) for _ in range(d)],
-                       "seed": draw(st.integers(0, 5)), "order": "sequential"},
-        "ddr": {"stiffness": draw(st.floats(0.0, 2.0)),
-                "near_stiffness": draw(st.floats(0.0, 3.0)),
-                "interface_strength": draw(st.sampled_from([0.0, 0.3, 1.0]))},
-        "domain": {"min": [0.0] * d, "max": size,
-                   "open": draw(st.lists(st.sampled_from(SIDES[:2 * d]), unique=True,
-                                         max_size=2 * d))},
-        "fluids": [{"name": n, "rest_density": draw(st.floats(0.5, 5.0)),
-                    "viscosity": draw(st.sampled_from([0.0, 0.1, 1.0])),
-                    "tension": draw(st.floats(0.0, 2.0))} for n in names],
+        "simulation": {
+            "dimensions": d,
+            "dt": draw(st.floats(0.01, 0.5)),
+            "steps": draw(st.integers(0, 3)),
+            "kernel_radius": h,
+            "gravity": [draw(st.floats(-0.1, 0.1)) for _ in range(d)],
+            "seed": draw(st.integers(0, 5)),
+            "order": "sequential",
+        },
+        "ddr": {
+            "stiffness": draw(st.floats(0.0, 2.0)),
+            "near_stiffness": draw(st.floats(0.0, 3.0)),
+            "interface_strength": draw(st.sampled_from([0.0, 0.3, 1.0])),
+        },
+        "domain": {
+            "min": [0.0] * d,
+            "max": size,
+            "open": draw(st.lists(st.sampled_from(SIDES[: 2 * d]), unique=True, max_size=2 * d)),
+        },
+        "fluids": [
+            {
+                "name": n,
+                "rest_density": draw(st.floats(0.5, 5.0)),
+                "viscosity": draw(st.sampled_from([0.0, 0.1, 1.0])),
+                "tension": draw(st.floats(0.0, 2.0)),
+            }
+            for n in names
+        ],
         "blocks": [],
-        "output": {"every": draw(st.integers(1, 2)), "checkpoint_every": draw(st.integers(0, 2)),
-                   "precision": draw(st.sampled_from(["float32", "float64"]))},
+        "output": {
+            "every": draw(st.integers(1, 2)),
+            "checkpoint_every": draw(st.integers(0, 2)),
+            "precision": draw(st.sampled_from(["float32", "float64"])),
+        },
     }
     for _ in range(draw(st.integers(1, 3))):
         lo = [draw(st.floats(0.0, 0.9)) * s for s in size]
         hi = [a + draw(st.floats(0.05, 1.0)) * (s - a) for a, s in zip(lo, size)]
-        blk = {"fluid": draw(st.sampled_from(names)), "min": lo, "max": hi,
-               "spacing": draw(st.floats(0.4, 1.0)) * h, "jitter": draw(st.floats(0.0, 0.5))}
+        blk = {
+            "fluid": draw(st.sampled_from(names)),
+            "min": lo,
+            "max": hi,
+            "spacing": draw(st.floats(0.4, 1.0)) * h,
+            "jitter": draw(st.floats(0.0, 0.5)),
+        }
         if draw(st.booleans()):
             blk["velocity"] = [draw(st.floats(-1.0, 1.0)) for _ in range(d)]
         sc["blocks"].append(blk)
-    kind = draw(st.sampled_from(["none"] * 6 + ["value", "unknown", "outside", "fluid",
-                                                 "length", "side"]))
+    kind = draw(
+        st.sampled_from(["none"] * 6 + ["value", "unknown", "outside", "fluid", "length", "side"])
+    )
     if kind == "value":
         table = draw(st.sampled_from(["simulation", "ddr", "output"]))
         key = draw(st.sampled_from(sorted(sc[table])))
         # 10**9 steps is valid, and a scene of a few particles fits it on disk: a real run of
         # a billion steps, not bad input (it hung a CI run)
-        sc[table][key] = draw(st.sampled_from(
-            [b for b in _BAD_VALUES if not (key == "steps" and b == 10**9)]))
+        sc[table][key] = draw(
+            st.sampled_from([b for b in _BAD_VALUES if not (key == "steps" and b == 10**9)])
+        )
     elif kind == "unknown":
         sc[draw(st.sampled_from(["simulation", "ddr", "output"]))]["typo"] = 1
     elif kind == "outside":
@@ -168,8 +213,13 @@ def scenes(draw):
 
 
 # derandomize: the same 60 examples on every machine, so a CI failure can be replayed here
-@settings(max_examples=60, deadline=None, database=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=60,
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(data=scenes())
 def test_random_scenes_run_or_are_rejected_cleanly(tmp_path, data):
     from mfsim.driver import run_scene

@@ -85,12 +85,16 @@ def corpus(tmp_path_factory):
     (d / "scene.toml").write_text(SCENE)
     (d / "changed.toml").write_text(SCENE.replace("dt = 0.2", "dt = 0.1"))
     (d / "clobber.xdmf").write_text(SCENE)  # a scene whose name is a run file's index name
-    run_scene(load_scene(d / "scene.toml"), d / "run.h5", progress=False,
-              scene_path=str(d / "scene.toml"))
+    run_scene(
+        load_scene(d / "scene.toml"),
+        d / "run.h5",
+        progress=False,
+        scene_path=str(d / "scene.toml"),
+    )
     data = (d / "run.h5").read_bytes()
     (d / "text.h5").write_text("not a run file\n")
     (d / "empty.h5").write_bytes(b"")
-    (d / "trunc.h5").write_bytes(data[:len(data) // 2])
+    (d / "trunc.h5").write_bytes(data[: len(data) // 2])
     (d / "trunc_head.h5").write_bytes(data[:600])
     (d / "zeros.h5").write_bytes(data[:96] + bytes(len(data) - 96))
     with h5py.File(d / "foreign.h5", "w") as f:
@@ -106,8 +110,13 @@ def corpus(tmp_path_factory):
         f["frames/labels"][2] = np.full(f["frames/labels"].shape[1], 9, np.uint8)
 
     _copy_run(d, "bad_labels.h5", labels)
-    _copy_run(d, "nan_frame.h5", lambda f: f["frames/positions"].__setitem__(
-        1, np.full(f["frames/positions"].shape[1:], np.nan, np.float32)))
+    _copy_run(
+        d,
+        "nan_frame.h5",
+        lambda f: f["frames/positions"].__setitem__(
+            1, np.full(f["frames/positions"].shape[1:], np.nan, np.float32)
+        ),
+    )
     (d / "adir").mkdir()
     (d / "notdir").write_text("a file\n")
     (d / "fake.xdmf").write_text("not xml\n")
@@ -145,15 +154,15 @@ def invoke(corpus, monkeypatch):
         before = snapshot(corpus)
         res = CliRunner().invoke(main, argv)
         after = snapshot(corpus)
-        assert res.exception is None or isinstance(res.exception, SystemExit), \
-            repr(res.exception)
+        assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
         lines = [ln for ln in res.output.splitlines() if ln.strip()]
         assert res.exit_code == code, res.output
         assert len(lines) == 1, res.output
         assert lines[0].startswith("error: "), lines
         assert not REPR.search(lines[0]), lines[0]
         assert after == before, "files changed: " + ", ".join(
-            sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k)))
+            sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
+        )
         return res, lines[0]
 
     return call
@@ -179,8 +188,11 @@ OUTPUT_CASES = [
     ("folder", ["-o", "adir"], "-o: adir is a directory"),
     ("text_file", ["-o", "text.h5", "--overwrite"], "text.h5: exists and is not an HDF5 file"),
     ("empty_file", ["-o", "empty.h5", "--overwrite"], "empty.h5: exists and is not an HDF5"),
-    ("foreign_hdf5", ["-o", "foreign.h5", "--overwrite"], "foreign.h5: is an HDF5 file not "
-                                                          "written by mfsim run"),
+    (
+        "foreign_hdf5",
+        ["-o", "foreign.h5", "--overwrite"],
+        "foreign.h5: is an HDF5 file not written by mfsim run",
+    ),
     ("index_taken", ["-o", "clash.h5"], "clash.h5's XDMF index clash.xdmf exists and is not"),
     ("missing_folder", ["-o", "missing/x.h5"], "output directory missing does not exist"),
     ("unwritable", ["-o", "/sys/x.h5"], "output directory /sys is not writable"),
@@ -188,13 +200,19 @@ OUTPUT_CASES = [
     ("no_suffix", ["-o", "out"], "-o: out does not end in .h5"),
     ("under_a_file", ["-o", "notdir/x.h5"], "output directory notdir does not exist"),
     ("resume_and_overwrite", ["--resume", "--overwrite"], "give --resume or --overwrite"),
-    ("resume_changed", ["--resume", "-o", "run.h5", "--scene-is", "changed.toml"],
-     "run.h5: cannot resume with a changed scene: simulation.dt: 0.2 in the file, 0.1 now"),
+    (
+        "resume_changed",
+        ["--resume", "-o", "run.h5", "--scene-is", "changed.toml"],
+        "run.h5: cannot resume with a changed scene: simulation.dt: 0.2 in the file, 0.1 now",
+    ),
     ("resume_foreign", ["--resume", "-o", "foreign.h5"], "foreign.h5: not an mfsim frame file"),
     ("resume_text", ["--resume", "-o", "text.h5"], "text.h5: not an HDF5 file"),
     ("resume_truncated", ["--resume", "-o", "trunc.h5"], "trunc.h5: truncated HDF5 file"),
-    ("index_is_scene", ["-o", "clobber.h5", "--scene-is", "clobber.xdmf"],
-     "clobber.h5's XDMF index clobber.xdmf would replace the scene file"),
+    (
+        "index_is_scene",
+        ["-o", "clobber.h5", "--scene-is", "clobber.xdmf"],
+        "clobber.h5's XDMF index clobber.xdmf would replace the scene file",
+    ),
 ]
 
 
@@ -206,19 +224,23 @@ def test_output_refusals(invoke, cmd, case, args, words):
     if "--scene-is" in args:
         i = args.index("--scene-is")
         scene = args[i + 1]
-        del args[i:i + 2]
+        del args[i : i + 2]
     _, line = invoke([cmd, scene, *args] + (["-q"] if cmd == "run" else []))
     assert words in line
 
 
-@pytest.mark.parametrize("args,words", [
-    (["nope.toml"], "nope.toml: scene file not found"),
-    (["adir"], "adir: is a directory"),
-    (["run.h5"], "run.h5: not a text file"),
-    (["scene.toml", "--threads", "100000"], "--threads: 100000 is more than"),
-    (["scene.toml", "--threads", "0"], 'mfsim run: Invalid value for "--threads"'),
-    (["scene.toml", "--bogus"], "mfsim run: No such option \"--bogus\""),
-], ids=["missing", "folder", "hdf5_as_scene", "threads", "threads_zero", "unknown_option"])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["nope.toml"], "nope.toml: scene file not found"),
+        (["adir"], "adir: is a directory"),
+        (["run.h5"], "run.h5: not a text file"),
+        (["scene.toml", "--threads", "100000"], "--threads: 100000 is more than"),
+        (["scene.toml", "--threads", "0"], 'mfsim run: Invalid value for "--threads"'),
+        (["scene.toml", "--bogus"], 'mfsim run: No such option "--bogus"'),
+    ],
+    ids=["missing", "folder", "hdf5_as_scene", "threads", "threads_zero", "unknown_option"],
+)
 def test_run_arguments(invoke, args, words):
     _, line = invoke(["run", *args, "-q"])
     assert words in line
@@ -234,8 +256,10 @@ DAMAGED = [
     ("trunc_head.h5", "trunc_head.h5: truncated HDF5 file (600 of its"),
     ("zeros.h5", "zeros.h5: "),
     ("foreign.h5", "foreign.h5: not an mfsim frame file"),
-    ("no_dims.h5", "no_dims.h5: damaged mfsim frame file: the root attribute dimensions is "
-                   "missing"),
+    (
+        "no_dims.h5",
+        "no_dims.h5: damaged mfsim frame file: the root attribute dimensions is missing",
+    ),
     ("no_step.h5", "no_step.h5: damaged mfsim frame file: /frames/step is missing"),
 ]
 READERS = DAMAGED + [
@@ -267,13 +291,20 @@ def test_truncated_file_names_the_recoverable_frames(invoke):
     assert "no frame can be recovered" in line
 
 
-@pytest.mark.parametrize("cmd,argv", [
-    ("info", []), ("preview", ["-o", "p.png"]), ("extract", ["-o", "m"]),
-], ids=["info", "preview", "extract"])
+@pytest.mark.parametrize(
+    "cmd,argv",
+    [
+        ("info", []),
+        ("preview", ["-o", "p.png"]),
+        ("extract", ["-o", "m"]),
+    ],
+    ids=["info", "preview", "extract"],
+)
 def test_labels_past_the_fluids_table(invoke, cmd, argv):
     _, line = invoke([cmd, "bad_labels.h5", *argv])
-    assert "bad_labels.h5: frame 2 has fluid labels up to 9, but the /fluids table has 2 rows" \
-        in line
+    assert (
+        "bad_labels.h5: frame 2 has fluid labels up to 9, but the /fluids table has 2 rows" in line
+    )
 
 
 def test_resume_with_a_stored_scene_that_is_not_json(invoke):
@@ -324,13 +355,20 @@ def test_extract_options(invoke, args, words):
     assert words in line
 
 
-@pytest.mark.parametrize("args,words", [
-    (["-o", "notdir"], "-o notdir: exists and is not a folder"),
-    (["-o", "notdir/sub"], "-o notdir/sub: notdir is not a folder"),
-    (["-o", "/sys/meshes"], "-o /sys/meshes: cannot write in /sys"),
-    (["-o", "stale", "--frames", "0"], "-o stale: holds 1 mesh files of 1 other frame (2) "
-                                       "that the new interfaces.pvd would not list"),
-], ids=["file", "under_a_file", "unwritable", "stale_files"])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["-o", "notdir"], "-o notdir: exists and is not a folder"),
+        (["-o", "notdir/sub"], "-o notdir/sub: notdir is not a folder"),
+        (["-o", "/sys/meshes"], "-o /sys/meshes: cannot write in /sys"),
+        (
+            ["-o", "stale", "--frames", "0"],
+            "-o stale: holds 1 mesh files of 1 other frame (2) "
+            "that the new interfaces.pvd would not list",
+        ),
+    ],
+    ids=["file", "under_a_file", "unwritable", "stale_files"],
+)
 def test_extract_output_folders(invoke, args, words):
     _, line = invoke(["extract", "run.h5", *args])
     assert words in line
@@ -349,49 +387,74 @@ def test_extract_default_folder_not_writable(invoke, monkeypatch):
 
 
 # ----------------------------------------------------------------- preview, schema, xdmf
-@pytest.mark.parametrize("args,words", [
-    (["--frame", "9"], "--frame: 9 is outside the file's 3 frames"),
-    (["--frame", "-9"], "--frame: -9 is outside"),
-    (["--frame", "x"], 'mfsim preview: Invalid value for "--frame"'),
-    (["--axes", "xq"], '--axes: "xq" is not two different letters'),
-    (["--axes", "xx"], '--axes: "xx" is not two different letters'),
-    (["--axes", "xz"], '--axes: "xz" needs 3D frames'),
-    (["-o", "p.jpg"], "-o p.jpg: preview writes PNG images"),
-    (["-o", "run.h5"], "-o run.h5: preview writes PNG images"),
-    (["-o", "scene.toml"], "-o scene.toml: preview writes PNG images"),
-    (["-o", "adir"], "-o adir: is a folder"),
-    (["-o", "fake.png"], "-o fake.png: exists and is not a PNG image"),
-    (["-o", "missing/p.png"], "-o missing/p.png: the folder missing does not exist"),
-    (["-o", "/sys/p.png"], "-o /sys/p.png: cannot write it"),
-], ids=["frame", "frame_negative", "frame_text", "axes", "axes_same", "axes_3d", "jpg",
-        "run_file", "scene_file", "folder", "not_png", "missing_folder", "unwritable"])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--frame", "9"], "--frame: 9 is outside the file's 3 frames"),
+        (["--frame", "-9"], "--frame: -9 is outside"),
+        (["--frame", "x"], 'mfsim preview: Invalid value for "--frame"'),
+        (["--axes", "xq"], '--axes: "xq" is not two different letters'),
+        (["--axes", "xx"], '--axes: "xx" is not two different letters'),
+        (["--axes", "xz"], '--axes: "xz" needs 3D frames'),
+        (["-o", "p.jpg"], "-o p.jpg: preview writes PNG images"),
+        (["-o", "run.h5"], "-o run.h5: preview writes PNG images"),
+        (["-o", "scene.toml"], "-o scene.toml: preview writes PNG images"),
+        (["-o", "adir"], "-o adir: is a folder"),
+        (["-o", "fake.png"], "-o fake.png: exists and is not a PNG image"),
+        (["-o", "missing/p.png"], "-o missing/p.png: the folder missing does not exist"),
+        (["-o", "/sys/p.png"], "-o /sys/p.png: cannot write it"),
+    ],
+    ids=[
+        "frame",
+        "frame_negative",
+        "frame_text",
+        "axes",
+        "axes_same",
+        "axes_3d",
+        "jpg",
+        "run_file",
+        "scene_file",
+        "folder",
+        "not_png",
+        "missing_folder",
+        "unwritable",
+    ],
+)
 def test_preview(invoke, args, words):
     pytest.importorskip("matplotlib")
     _, line = invoke(["preview", "run.h5", *args])
     assert words in line
 
 
-@pytest.mark.parametrize("args,words", [
-    (["-o", "/sys/s.json"], "-o /sys/s.json: cannot write it"),
-    (["-o", "adir"], "-o adir: is a folder"),
-    (["-o", "s.txt"], "-o s.txt: the schema is JSON"),
-    (["-o", "scene.toml"], "-o scene.toml: the schema is JSON"),
-    (["-o", "notjson.json"], "-o notjson.json: exists and is not a JSON file"),
-    (["-o", "missing/s.json"], "-o missing/s.json: the folder missing does not exist"),
-], ids=["unwritable", "folder", "txt", "scene_file", "not_json", "missing_folder"])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["-o", "/sys/s.json"], "-o /sys/s.json: cannot write it"),
+        (["-o", "adir"], "-o adir: is a folder"),
+        (["-o", "s.txt"], "-o s.txt: the schema is JSON"),
+        (["-o", "scene.toml"], "-o scene.toml: the schema is JSON"),
+        (["-o", "notjson.json"], "-o notjson.json: exists and is not a JSON file"),
+        (["-o", "missing/s.json"], "-o missing/s.json: the folder missing does not exist"),
+    ],
+    ids=["unwritable", "folder", "txt", "scene_file", "not_json", "missing_folder"],
+)
 def test_schema(invoke, args, words):
     _, line = invoke(["schema", *args])
     assert words in line
 
 
-@pytest.mark.parametrize("args,words", [
-    (["-o", "x.txt"], "x.txt: an XDMF index is named .xdmf"),
-    (["-o", "scene.toml"], "scene.toml: an XDMF index is named .xdmf"),
-    (["-o", "fake.xdmf"], "fake.xdmf: exists and is not an XDMF file"),
-    (["-o", "/sys/x.xdmf"], "/sys/x.xdmf: cannot write the XDMF file"),
-    (["-o", "missing/x.xdmf"], "missing/x.xdmf: cannot write the XDMF file"),
-    (["-o", "run.h5"], "run.h5: that is the HDF5 file itself"),
-], ids=["txt", "scene_file", "not_xdmf", "unwritable", "missing_folder", "itself"])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["-o", "x.txt"], "x.txt: an XDMF index is named .xdmf"),
+        (["-o", "scene.toml"], "scene.toml: an XDMF index is named .xdmf"),
+        (["-o", "fake.xdmf"], "fake.xdmf: exists and is not an XDMF file"),
+        (["-o", "/sys/x.xdmf"], "/sys/x.xdmf: cannot write the XDMF file"),
+        (["-o", "missing/x.xdmf"], "missing/x.xdmf: cannot write the XDMF file"),
+        (["-o", "run.h5"], "run.h5: that is the HDF5 file itself"),
+    ],
+    ids=["txt", "scene_file", "not_xdmf", "unwritable", "missing_folder", "itself"],
+)
 def test_xdmf(invoke, args, words):
     _, line = invoke(["xdmf", "run.h5", *args])
     assert words in line
@@ -408,32 +471,53 @@ def _outside(corpus, tmp_path, argv):
 
 def test_nan_frame_is_extracted_with_a_warning(corpus, tmp_path):
     out = tmp_path / "m"
-    res = _outside(corpus, tmp_path, ["extract", str(corpus / "nan_frame.h5"), "-o", str(out),
-                                      "-q", "--spacing", "0.25"])
+    res = _outside(
+        corpus,
+        tmp_path,
+        ["extract", str(corpus / "nan_frame.h5"), "-o", str(out), "-q", "--spacing", "0.25"],
+    )
     assert res.exit_code == 0, res.output
-    assert "warning: frame 1: 74 of 74 particles have non-finite positions (NaN or inf); " \
-           "they are left out of its meshes" in res.output
+    assert (
+        "warning: frame 1: 74 of 74 particles have non-finite positions (NaN or inf); "
+        "they are left out of its meshes" in res.output
+    )
     assert "warning: 1 frame(s) with particles gave no interface" not in res.output
     assert any(p.name.startswith("0000_") for p in out.iterdir())
 
 
 def test_threshold_above_the_density_warns(corpus, tmp_path):
-    res = _outside(corpus, tmp_path, ["extract", str(corpus / "run.h5"), "-o",
-                                      str(tmp_path / "m"), "-q", "--threshold", "1e30"])
+    res = _outside(
+        corpus,
+        tmp_path,
+        [
+            "extract",
+            str(corpus / "run.h5"),
+            "-o",
+            str(tmp_path / "m"),
+            "-q",
+            "--threshold",
+            "1e30",
+        ],
+    )
     assert res.exit_code == 0, res.output
-    assert "warning: 3 frame(s) with particles gave no interface (0, 1, 2): --threshold " \
-           "1e+30 may be above" in res.output
+    assert (
+        "warning: 3 frame(s) with particles gave no interface (0, 1, 2): --threshold "
+        "1e+30 may be above" in res.output
+    )
 
 
 def test_validate_aggregates_block_warnings(tmp_path):
-    blocks = "".join(f"""
+    blocks = "".join(
+        f"""
 [[blocks]]
 fluid = "water"
 min = [{1 + 0.5 * (i % 10)}, {1 + 0.5 * (i // 10)}]
 max = [{1.5 + 0.5 * (i % 10)}, {1.5 + 0.5 * (i // 10)}]
 spacing = 0.25
-""" for i in range(50))
-    text = SCENE.split("[[blocks]]")[0] + blocks + "\n[output]\npath = \"run.h5\"\n"
+"""
+        for i in range(50)
+    )
+    text = SCENE.split("[[blocks]]")[0] + blocks + '\n[output]\npath = "run.h5"\n'
     p = tmp_path / "many.toml"
     p.write_text(text.replace("rest_density = 3.0", "rest_density = 1.0"))
     res = CliRunner().invoke(main, ["validate", str(p), "-o", str(tmp_path / "r.h5")])
@@ -453,8 +537,13 @@ def test_byte_order_mark_is_accepted(corpus, tmp_path):
 
 def test_dt_hint_numbers_are_short(tmp_path):
     p = tmp_path / "fast.toml"
-    p.write_text(SCENE.replace('spacing = 0.4\n\n[[blocks]]',
-                               'spacing = 0.4\nvelocity = [1e150, 0.0]\n\n[[blocks]]', 1))
+    p.write_text(
+        SCENE.replace(
+            "spacing = 0.4\n\n[[blocks]]",
+            "spacing = 0.4\nvelocity = [1e150, 0.0]\n\n[[blocks]]",
+            1,
+        )
+    )
     res = CliRunner().invoke(main, ["validate", str(p), "-o", str(tmp_path / "r.h5")])
     assert res.exit_code == 0, res.output
     hint = next(ln for ln in res.output.splitlines() if "dt hint" in ln)

@@ -37,8 +37,9 @@ def meshes(runs):
     out = {}
     for dims in (2, 3):
         o = runs / f"m{dims}"
-        _extract(runs / f"r{dims}.h5", "-o", o, "--spacing", "0.25", "--format", "obj,vtk,vtu",
-                 "-q")
+        _extract(
+            runs / f"r{dims}.h5", "-o", o, "--spacing", "0.25", "--format", "obj,vtk,vtu", "-q"
+        )
         out[dims] = o
     return out
 
@@ -66,8 +67,10 @@ def test_vtk_readers_open_the_meshes_with_their_labels(meshes, dims):
     for f in files:
         ref = meshio.read(f)
         cell = "triangle" if dims == 3 else "line"
-        for reader, path in ((vtk.vtkUnstructuredGridReader(), f),
-                             (vtk.vtkXMLUnstructuredGridReader(), f.with_suffix(".vtu"))):
+        for reader, path in (
+            (vtk.vtkUnstructuredGridReader(), f),
+            (vtk.vtkXMLUnstructuredGridReader(), f.with_suffix(".vtu")),
+        ):
             reader.SetFileName(str(path))
             reader.Update()
             g = reader.GetOutput()
@@ -107,8 +110,11 @@ def test_meshio_reads_2d_vtk_curves(meshes):
     assert np.array_equal(segs[1:, 0][same], segs[:-1, 1][same])
     pts, lines = read_vtk_polylines(f)
     assert sum(len(line) - 1 for line in lines) == len(segs) and len(lines) == len(set(curve))
-    obj = [ln.split()[1:] for ln in f.with_suffix(".obj").read_text().splitlines()
-           if ln.startswith("l ")]
+    obj = [
+        ln.split()[1:]
+        for ln in f.with_suffix(".obj").read_text().splitlines()
+        if ln.startswith("l ")
+    ]
     assert {tuple(int(i) - 1 for i in ln) for ln in obj} == {tuple(sg) for sg in segs.tolist()}
     vtu = meshio.read(f.with_suffix(".vtu"))
     assert np.array_equal(np.sort(vtu.cells_dict["line"], axis=None), np.sort(segs, axis=None))
@@ -128,10 +134,10 @@ def test_hdf5_datasets_carry_units_and_meaning(tmp_path, base2d):
 
 # ----------------------------------------------------------------- extraction, however called
 def test_one_frame_alone_equals_the_same_frame_in_a_range(runs, tmp_path):
-    _extract(runs / "r3.h5", "-o", tmp_path / "alone", "--frames", "2", "--spacing", "0.25",
-             "-q")
-    _extract(runs / "r3.h5", "-o", tmp_path / "range", "--frames", "0:3:2", "--spacing",
-             "0.25", "-q")
+    _extract(runs / "r3.h5", "-o", tmp_path / "alone", "--frames", "2", "--spacing", "0.25", "-q")
+    _extract(
+        runs / "r3.h5", "-o", tmp_path / "range", "--frames", "0:3:2", "--spacing", "0.25", "-q"
+    )
     alone = sorted((tmp_path / "alone").glob("0002_*"))
     assert len(alone) >= 6
     for f in alone:
@@ -140,8 +146,18 @@ def test_one_frame_alone_equals_the_same_frame_in_a_range(runs, tmp_path):
     assert rec[0]["threshold"] == rec[1]["threshold"] > 0
     assert rec[0]["threshold_from"].startswith("auto")
     # the recorded value given explicitly reproduces the meshes
-    _extract(runs / "r3.h5", "-o", tmp_path / "given", "--frames", "2", "--spacing", "0.25",
-             "-q", "--threshold", repr(rec[0]["threshold"]))
+    _extract(
+        runs / "r3.h5",
+        "-o",
+        tmp_path / "given",
+        "--frames",
+        "2",
+        "--spacing",
+        "0.25",
+        "-q",
+        "--threshold",
+        repr(rec[0]["threshold"]),
+    )
     for f in alone:
         assert f.read_bytes() == (tmp_path / "given" / f.name).read_bytes(), f.name
 
@@ -151,15 +167,17 @@ def test_reextracting_replaces_a_frame_and_clean_removes_others(runs, tmp_path):
     _extract(runs / "r3.h5", "-o", out, "--spacing", "0.25", "-q")
     first = {p.name for p in out.iterdir()}
     assert any(n.startswith("0000_") for n in first) and any(n.startswith("0002_") for n in first)
-    r = CliRunner().invoke(main, ["extract", str(runs / "r3.h5"), "-o", str(out), "--frames",
-                                  "1", "-q"])
+    r = CliRunner().invoke(
+        main, ["extract", str(runs / "r3.h5"), "-o", str(out), "--frames", "1", "-q"]
+    )
     assert r.exit_code == 2 and "--clean" in r.output
     assert {p.name for p in out.iterdir()} == first
     # vtk only this time: frame 1's obj and vtu files of before go, frames 0 and 2 go (--clean)
     _extract(runs / "r3.h5", "-o", out, "--frames", "1", "--clean", "-q", "--format", "vtk")
     names = {p.name for p in out.iterdir()}
-    assert names and all(n.startswith("0001_") and n.endswith(".vtk")
-                         for n in names if n[0].isdigit())
+    assert names and all(
+        n.startswith("0001_") and n.endswith(".vtk") for n in names if n[0].isdigit()
+    )
     assert "interfaces.pvd" not in names
     _extract(runs / "r3.h5", "-o", out, "--frames", "1", "-q")
     pvd = ET.parse(out / "interfaces.pvd").getroot()
@@ -239,8 +257,11 @@ def _seed_pairwise(scene):
     xs, ls = [], []
     for b, blk in enumerate(scene.blocks):
         s = blk.spacing if blk.spacing is not None else 0.5 * h
-        x = sd._lattice_box(blk.min, blk.max, s) if blk.shape == "box" else \
-            sd._lattice_sphere(blk.center, blk.radius, s)
+        x = (
+            sd._lattice_box(blk.min, blk.max, s)
+            if blk.shape == "box"
+            else sd._lattice_sphere(blk.center, blk.radius, s)
+        )
         if blk.jitter > 0:
             x = x + rng.uniform(-blk.jitter * s, blk.jitter * s, size=x.shape)
         for k in range(len(xs)):
@@ -264,24 +285,45 @@ def test_binned_seeding_equals_the_pairwise_definition():
         for _ in range(int(rnd.integers(2, 14))):
             if rnd.random() < 0.3:
                 r = float(rnd.uniform(0.5, 2.0))
-                blocks.append({"fluid": "a", "shape": "sphere", "radius": r,
-                               "center": [float(rnd.uniform(r, 10 - r)) for _ in range(d)],
-                               "spacing": float(rnd.uniform(0.3, 0.7)),
-                               "jitter": float(rnd.choice([0.0, 0.3]))})
+                blocks.append(
+                    {
+                        "fluid": "a",
+                        "shape": "sphere",
+                        "radius": r,
+                        "center": [float(rnd.uniform(r, 10 - r)) for _ in range(d)],
+                        "spacing": float(rnd.uniform(0.3, 0.7)),
+                        "jitter": float(rnd.choice([0.0, 0.3])),
+                    }
+                )
             else:
                 lo = [float(rnd.uniform(0, 7)) for _ in range(d)]
-                blocks.append({"fluid": "a", "min": lo,
-                               "max": [a + float(rnd.uniform(0.5, 10 - a)) for a in lo],
-                               "spacing": float(rnd.uniform(0.3, 0.7)),
-                               "jitter": float(rnd.choice([0.0, 0.3]))})
-        scene = scene_from_dict({"simulation": {"dimensions": d, "seed": seed},
-                                 "domain": {"min": [0.0] * d, "max": [10.0] * d},
-                                 "fluids": [{"name": "a"}], "blocks": blocks})
+                blocks.append(
+                    {
+                        "fluid": "a",
+                        "min": lo,
+                        "max": [a + float(rnd.uniform(0.5, 10 - a)) for a in lo],
+                        "spacing": float(rnd.uniform(0.3, 0.7)),
+                        "jitter": float(rnd.choice([0.0, 0.3])),
+                    }
+                )
+        scene = scene_from_dict(
+            {
+                "simulation": {"dimensions": d, "seed": seed},
+                "domain": {"min": [0.0] * d, "max": [10.0] * d},
+                "fluids": [{"name": "a"}],
+                "blocks": blocks,
+            }
+        )
         pos, _, _ = seed_blocks(scene)
         ref, _ = _seed_pairwise(scene)
         assert np.array_equal(pos, ref), seed
-        seeded = sum(len(sd._lattice_box(b.min, b.max, b.spacing) if b.shape == "box" else
-                         sd._lattice_sphere(b.center, b.radius, b.spacing))
-                     for b in scene.blocks)
+        seeded = sum(
+            len(
+                sd._lattice_box(b.min, b.max, b.spacing)
+                if b.shape == "box"
+                else sd._lattice_sphere(b.center, b.radius, b.spacing)
+            )
+            for b in scene.blocks
+        )
         overlapped += len(ref) < seeded
     assert overlapped >= 6  # most of the random scenes exercise the removal

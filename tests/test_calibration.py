@@ -19,12 +19,19 @@ S = float(spacing_at_rest(3.0, 1.0, 2, 1.0, 2.5))
 #: a tiny 2D column of water, 4 h wide and 9 layers (about 3.8 h) deep: the calibration's own
 #: column is this block (about 4 h wide, as deep as the block)
 TINY = {
-    "simulation": {"solver": "ddr", "dimensions": 2, "dt": 0.2, "steps": 50,
-                   "kernel_radius": 1.0, "gravity": [0.0, -0.05]},
+    "simulation": {
+        "solver": "ddr",
+        "dimensions": 2,
+        "dt": 0.2,
+        "steps": 50,
+        "kernel_radius": 1.0,
+        "gravity": [0.0, -0.05],
+    },
     "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "gravity_scaling": "uniform"},
     "domain": {"min": [0.0, 0.0], "max": [8.0, 8.0]},
-    "fluids": [{"name": "water", "rest_density": 3.0, "viscosity": 0.5,
-                "quadratic_viscosity": 0.1}],
+    "fluids": [
+        {"name": "water", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.1}
+    ],
     "blocks": [{"fluid": "water", "min": [0.0, 0.0], "max": [8.0, 9 * S], "spacing": S}],
 }
 
@@ -49,8 +56,8 @@ def test_column_is_heaviest_fluid_as_deep_as_deepest_block():
     # gas on a coarser lattice: fewer particles per volume, so lighter under uniform gravity
     d["blocks"].append({"fluid": "gas", "min": [0.0, 9 * S], "max": [8.0, 6.0], "spacing": 0.6})
     w = C.weight_per_volume(d)
-    assert w["water"] == pytest.approx(0.05 / S ** 2)
-    assert w["gas"] == pytest.approx(0.05 / 0.6 ** 2)
+    assert w["water"] == pytest.approx(0.05 / S**2)
+    assert w["gas"] == pytest.approx(0.05 / 0.6**2)
     col = C.column_scene(d)
     (blk,) = col["blocks"]
     assert blk["fluid"] == "water" and blk["spacing"] == S
@@ -119,8 +126,9 @@ def test_calibration_reaches_its_target(make):
     assert abs(history[-1].compression - target) <= 0.1 * target
     again = C.measure_compression(data, tol=0.02 * target)
     assert abs(again.compression - target) <= 0.15 * target
-    stiffer = C.measure_compression(C.with_stiffness(data, 2.0 * C.get_stiffness(data)),
-                                    tol=0.02 * target)
+    stiffer = C.measure_compression(
+        C.with_stiffness(data, 2.0 * C.get_stiffness(data)), tol=0.02 * target
+    )
     assert stiffer.compression < 0.75 * again.compression
     assert again.layer_particles > 0
 
@@ -147,7 +155,9 @@ def test_bisection_brackets_a_known_limit_to_5_percent(limit, dt0):
     assert all(ok == (dt <= limit) for dt, ok, _ in out.trials)
     assert len(calls) == len(out.trials) == len(set(calls))
     # factors of 2 to bracket (at most log2 of the distance), then halvings of log(hi/lo)
-    assert len(calls) <= abs(math.log2(limit / dt0)) + 2 + math.log2(math.log(2) / math.log(1.05)) + 1
+    assert (
+        len(calls) <= abs(math.log2(limit / dt0)) + 2 + math.log2(math.log(2) / math.log(1.05)) + 1
+    )
 
 
 def test_bisection_reads_a_payload_and_reports_no_bracket():
@@ -200,14 +210,17 @@ def _write(tmp_path, data) -> str:
     return str(p)
 
 
-@pytest.mark.parametrize("extra, key", [
-    ([], "--compression"),
-    (["--compression", "abc"], "--compression"),
-    (["--compression", "0"], "--compression"),
-    (["--compression", "0.7"], "--compression"),
-    (["--compression", "nan"], "--compression"),
-    (["--compression", "0.03", "--time", "-1"], "--time"),
-])
+@pytest.mark.parametrize(
+    "extra, key",
+    [
+        ([], "--compression"),
+        (["--compression", "abc"], "--compression"),
+        (["--compression", "0"], "--compression"),
+        (["--compression", "0.7"], "--compression"),
+        (["--compression", "nan"], "--compression"),
+        (["--compression", "0.03", "--time", "-1"], "--time"),
+    ],
+)
 def test_command_bad_values(tmp_path, extra, key):
     scene = _write(tmp_path, TINY)
     out = tmp_path / "cal.json"
@@ -226,8 +239,18 @@ def test_command_bad_scene(tmp_path):
 
 
 def test_command_prints_stiffness(tmp_path):
-    code, lines = _run(["calibrate", _write(tmp_path, TINY), "--compression", "0.1", "--no-dt",
-                        "-q", "--json", str(tmp_path / "cal.json")])
+    code, lines = _run(
+        [
+            "calibrate",
+            _write(tmp_path, TINY),
+            "--compression",
+            "0.1",
+            "--no-dt",
+            "-q",
+            "--json",
+            str(tmp_path / "cal.json"),
+        ]
+    )
     assert code == 0, lines
     assert len(lines) == 1 and lines[0].startswith("ddr: stiffness ")
     import json

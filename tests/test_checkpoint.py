@@ -78,6 +78,7 @@ def _die_at(step):
     def hook(s):
         if s == step:
             raise _Die
+
     return hook
 
 
@@ -121,11 +122,13 @@ def test_crash_safety_writes_touch_only_preallocated_data(tmp_path, base2d):
     assert len(after) == len(before)  # nothing was allocated after creation
     regions = []
     with h5py.File(out, "r") as f:
+
         def add(name, obj):
             if isinstance(obj, h5py.Dataset) and name != "fluids":
                 off = obj.id.get_offset()
                 assert off is not None, name  # allocated at creation
                 regions.append((off, off + obj.id.get_storage_size()))
+
         f.visititems(add)
     changed = np.nonzero(np.frombuffer(before, np.uint8) != np.frombuffer(after, np.uint8))[0]
     assert changed.size > 1000
@@ -183,10 +186,15 @@ run_scene(scene, sys.argv[2], progress=False, after_step=hook)
 """
 
 
-@pytest.mark.parametrize("mode,when,ck_step,open_sides",
-                         [("step", 19, 14, False), ("ckpt", 5, 7, False), ("step", 19, 14, True)],
-                         ids=["sigkill-after-step-19", "sigkill-inside-checkpoint-of-step-14",
-                              "sigkill-after-step-19-open-sides"])
+@pytest.mark.parametrize(
+    "mode,when,ck_step,open_sides",
+    [("step", 19, 14, False), ("ckpt", 5, 7, False), ("step", 19, 14, True)],
+    ids=[
+        "sigkill-after-step-19",
+        "sigkill-inside-checkpoint-of-step-14",
+        "sigkill-after-step-19-open-sides",
+    ],
+)
 def test_sigkill_subprocess_then_resume(tmp_path, base2d, mode, when, ck_step, open_sides):
     """A real SIGKILL; in the second case between the arrays and the record of the checkpoint
     of step 14 (fsync calls: 1-2 step 0, 3-4 step 7, 5 = step 14's arrays); in the third with
@@ -195,8 +203,11 @@ def test_sigkill_subprocess_then_resume(tmp_path, base2d, mode, when, ck_step, o
     sc = scene_from_dict(d)
     ref, out = tmp_path / "ref.h5", tmp_path / "k.h5"
     run_scene(sc, ref, progress=False)
-    p = subprocess.run([sys.executable, "-c", _KILL_SCRIPT, json.dumps(d), str(out), mode,
-                        str(when)], capture_output=True, text=True)
+    p = subprocess.run(
+        [sys.executable, "-c", _KILL_SCRIPT, json.dumps(d), str(out), mode, str(when)],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == -signal.SIGKILL, p.stderr
     with h5py.File(out, "r") as f:  # plain h5py opens it
         n_ok = int(np.sum(f["frames/step"][()] >= 0))
@@ -235,8 +246,11 @@ def test_sigint_sigterm_checkpoint_and_say_how_to_resume(tmp_path, base2d, sig, 
     scene.write_text(toml_text(d))
     ref, out = tmp_path / "ref.h5", tmp_path / "i.h5"
     run_scene(scene_from_dict(d), ref, progress=False)
-    p = subprocess.run([sys.executable, "-c", _SIGNAL_SCRIPT, str(scene), str(out), sig],
-                       capture_output=True, text=True)
+    p = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_SCRIPT, str(scene), str(out), sig],
+        capture_output=True,
+        text=True,
+    )
     assert p.returncode == code, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in p.stderr
@@ -259,8 +273,7 @@ def test_resume_refuses_a_changed_scene_and_handles_edge_cases(tmp_path, base2d)
     changed["simulation"]["dt"] = 0.1
     changed["fluids"][1]["viscosity"] = 0.25
     with pytest.raises(InputError) as err:
-        run_scene(scene_from_dict(changed), out, resume=True, progress=False,
-                  scene_path="s.toml")
+        run_scene(scene_from_dict(changed), out, resume=True, progress=False, scene_path="s.toml")
     msg = str(err.value)
     assert "changed scene: fluids[1].viscosity: 0.2 in the file, 0.25 now (and 1 more)" in msg
     assert "\n" not in msg
@@ -277,7 +290,9 @@ def test_resume_refuses_a_changed_scene_and_handles_edge_cases(tmp_path, base2d)
     res = run_scene(scene_from_dict(d), fresh, resume=True, progress=False)
     assert res.resumed_from is None and res.frames == 5
     assert scene_differences({"a": [1, 2], "b": {"c": 1}}, {"a": [1, 3], "b": {}}) == [
-        "a: [1, 2] in the file, [1, 3] now", "b.c: missing from the new scene"]
+        "a: [1, 2] in the file, [1, 3] now",
+        "b.c: missing from the new scene",
+    ]
 
 
 def test_blow_up_keeps_frames_and_last_good_checkpoint(tmp_path, base2d):
@@ -305,9 +320,16 @@ def test_blow_up_keeps_frames_and_last_good_checkpoint(tmp_path, base2d):
 def test_version_1_files_are_still_read(tmp_path):
     p = tmp_path / "v1.h5"
     with h5py.File(p, "w") as f:
-        f.attrs.update(format="mfsim-frames", format_version=1, dimensions=2, kernel_radius=1.0,
-                       domain_min=[0.0, 0.0], domain_max=[1.0, 1.0], status="complete",
-                       scene_json="{}")
+        f.attrs.update(
+            format="mfsim-frames",
+            format_version=1,
+            dimensions=2,
+            kernel_radius=1.0,
+            domain_min=[0.0, 0.0],
+            domain_max=[1.0, 1.0],
+            status="complete",
+            scene_json="{}",
+        )
         t = np.zeros(1, dtype=[("name", h5py.string_dtype()), ("color", "f8", (3,))])
         t[0] = ("water", (0.1, 0.2, 0.3))
         f.create_dataset("fluids", data=t)

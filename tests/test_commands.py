@@ -53,7 +53,9 @@ def test_schema_is_the_pydantic_json_schema(tmp_path):
     r = CliRunner().invoke(main, ["schema"])
     assert r.exit_code == 0
     schema = json.loads(r.output)
-    assert {"simulation", "ddr", "domain", "fluids", "blocks", "output"} <= set(schema["properties"])
+    assert {"simulation", "ddr", "domain", "fluids", "blocks", "output"} <= set(
+        schema["properties"]
+    )
     assert schema["required"] == ["domain", "fluids", "blocks"]
     out = tmp_path / "scene.schema.json"
     assert CliRunner().invoke(main, ["schema", "-o", str(out)]).exit_code == 0
@@ -86,6 +88,7 @@ def test_run_verbose_reports_pass_split_and_threads_option(tmp_path, base2d, tom
     assert r.exit_code == 0, r.output
     assert "time per step by pass: " in r.output and "relax" in r.output
     assert "neighbour lists: " in r.output
-    r = CliRunner().invoke(main, ["run", str(scene), "-o", str(out), "--overwrite",
-                                  "--threads", "999"])
+    r = CliRunner().invoke(
+        main, ["run", str(scene), "-o", str(out), "--overwrite", "--threads", "999"]
+    )
     assert r.exit_code == 2 and "--threads: 999" in r.output

@@ -78,15 +78,21 @@ BAD = [
     ("simulation.dt", float("nan"), "simulation.dt:"),
     ("ddr.stiffness", -0.1, "ddr.stiffness:"),
     ("ddr.gravity_scaling", "mass", "ddr.gravity_scaling:"),
-    ("ddr.interface_pairs", [{"fluids": ["water", "tar"], "strength": 0.1}],
-     "ddr.interface_pairs[0].fluids: unknown fluid \"tar\""),
+    (
+        "ddr.interface_pairs",
+        [{"fluids": ["water", "tar"], "strength": 0.1}],
+        'ddr.interface_pairs[0].fluids: unknown fluid "tar"',
+    ),
     ("domain.max", [10.0], "domain.max: expected 2 entries"),
     ("domain.max", [10.0, -1.0], "domain.max[1]: must be greater than domain.min[1]"),
     ("domain", _DELETE, "domain: required key is missing"),
-    ("domain.open", ["x_max", "up"],
-     "domain.open: unknown side \"up\" (allowed: x_min, x_max, y_min, y_max)"),
-    ("domain.open", ["z_min"], "domain.open: \"z_min\" is not a side of a 2D domain (allowed: "),
-    ("domain.open", ["x_min", "x_min"], "domain.open: side \"x_min\" is listed twice (allowed: "),
+    (
+        "domain.open",
+        ["x_max", "up"],
+        'domain.open: unknown side "up" (allowed: x_min, x_max, y_min, y_max)',
+    ),
+    ("domain.open", ["z_min"], 'domain.open: "z_min" is not a side of a 2D domain (allowed: '),
+    ("domain.open", ["x_min", "x_min"], 'domain.open: side "x_min" is listed twice (allowed: '),
     ("domain.open", "x_max", "domain.open: Input should be a valid list"),
     ("domain.open", [1], "domain.open[0]:"),
     ("fluids", [], "fluids:"),
@@ -94,7 +100,7 @@ BAD = [
     ("fluids.0.viscosity", -1.0, "fluids[0].viscosity:"),
     ("fluids.0.name", "", "fluids[0].name:"),
     ("fluids.0.name", "has space", "fluids[0].name:"),
-    ("blocks.0.fluid", "oil", "blocks[0].fluid: unknown fluid \"oil\""),
+    ("blocks.0.fluid", "oil", 'blocks[0].fluid: unknown fluid "oil"'),
     ("blocks.0.spacing", 0.0, "blocks[0].spacing:"),
     ("blocks.0.spacing", -0.5, "blocks[0].spacing:"),
     ("blocks.0.spacing", 1e-4, "blocks[0].spacing: 0.0001 would seed"),
@@ -111,7 +117,9 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("path,value,expected", BAD, ids=[b[0] + ":" + repr(b[1])[:20] for b in BAD])
+@pytest.mark.parametrize(
+    "path,value,expected", BAD, ids=[b[0] + ":" + repr(b[1])[:20] for b in BAD]
+)
 def test_bad_scene_is_one_line_naming_the_key(base2d, path, value, expected):
     d = copy.deepcopy(base2d)
     _set(d, path, value)
@@ -130,8 +138,9 @@ def test_duplicate_fluid_names(base2d):
 
 
 def test_sphere_outside_domain(base2d):
-    base2d["blocks"].append({"fluid": "water", "shape": "sphere", "center": [9.5, 5.0],
-                             "radius": 1.0})
+    base2d["blocks"].append(
+        {"fluid": "water", "shape": "sphere", "center": [9.5, 5.0], "radius": 1.0}
+    )
     with pytest.raises(InputError, match=r"blocks\[1\]\.center: block extends outside"):
         scene_from_dict(base2d)
 
@@ -147,7 +156,7 @@ CLI_BAD = [
     ("[simulation\ndt = 0.1\n", "invalid TOML"),
     ("just words, not toml", "invalid TOML"),
     (MINIMAL + "\n[output]\nevry = 3\n", "output.evry: unknown key"),
-    (MINIMAL.replace('name = "water"', 'name = 3'), "fluids[0].name:"),
+    (MINIMAL.replace('name = "water"', "name = 3"), "fluids[0].name:"),
 ]
 
 
@@ -181,8 +190,12 @@ def test_cli_subprocess_exit_code_and_no_traceback(tmp_path):
     """The real process: exit status 2, one stderr line, no traceback, nothing written."""
     scene = write(tmp_path, MINIMAL.replace("max = [2.0, 2.0, 2.0]", "max = [2.0, 9.0, 2.0]"))
     out = tmp_path / "x.h5"
-    p = subprocess.run([sys.executable, "-m", "mfsim", "run", str(scene), "-o", str(out)],
-                       capture_output=True, text=True, cwd=tmp_path)
+    p = subprocess.run(
+        [sys.executable, "-m", "mfsim", "run", str(scene), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and p.stdout == ""
     assert p.stderr.strip().count("\n") == 0
@@ -204,13 +217,12 @@ def test_cli_runs_a_scene(tmp_path, base2d, toml_text):
     assert r.exit_code == 0 and r.output == ""
 
 
-
 def test_readme_reference_scene_is_valid():
     """The scene reference's commented scene (every key) validates as written."""
     readme = Path(__file__).resolve().parents[1] / "docs" / "scene.md"
     text = readme.read_text()
     start = text.index("```toml\n# reference scene")
-    body = text[start + len("```toml\n"):text.index("```", start + 7)]
+    body = text[start + len("```toml\n") : text.index("```", start + 7)]
     import tomllib
 
     sc = scene_from_dict(tomllib.loads(body), "README reference scene")

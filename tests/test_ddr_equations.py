@@ -92,7 +92,6 @@ def test_three_particles_per_label_sums(relax_oracle):
     assert first[0, 1] == pytest.approx(-d2, abs=1e-14)
 
 
-
 @pytest.mark.parametrize("d", [2, 3])
 def test_multi_fluid_relaxation_matches_oracle(d, relax_oracle):
     rng = np.random.default_rng(10 + d)
@@ -115,8 +114,20 @@ def test_one_label_multi_kernel_equals_clavet_kernel():
     x = rng.uniform(0, 2.0, size=(60, 3))
     off, idx, _ = lists(x)
     a, b = x.copy(), x.copy()
-    K.relax_multi(a, np.zeros(60, np.int32), np.array([4.0]), np.array([1.0]), 0.3, 0.6, 1.0,
-                  0.2, off, idx, 0, len(x))
+    K.relax_multi(
+        a,
+        np.zeros(60, np.int32),
+        np.array([4.0]),
+        np.array([1.0]),
+        0.3,
+        0.6,
+        1.0,
+        0.2,
+        off,
+        idx,
+        0,
+        len(x),
+    )
     K.relax_single(b, 4.0, 0.3, 0.6, 1.0, 0.2, off, idx, 0, len(x))
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-13)
 
@@ -154,8 +165,9 @@ def test_interface_per_pair_table_and_cohesion_kernel():
     v1 = np.zeros((3, 2))
     K.cohesion_impulses(x, v1, 0.5, 1.0, 1.0, off, idx, up, 0, len(x))
     v2 = np.zeros((3, 2))
-    K.interface_impulses(x, v2, np.zeros(3, np.int32), np.full((1, 1), 0.5), 1.0, 1.0, off, idx,
-                         up, 0, 3)
+    K.interface_impulses(
+        x, v2, np.zeros(3, np.int32), np.full((1, 1), 0.5), 1.0, 1.0, off, idx, up, 0, 3
+    )
     np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-16)
 
 
@@ -191,8 +203,20 @@ def test_viscosity_three_particles_sequential():
     K.viscosity_impulses_single(x, v, 1.0, 0.0, 1.0, 1.0, off, idx, up, 0, len(x))
     np.testing.assert_allclose(v[:, 0], [0.075, -0.00625, -0.06875], atol=1e-16)
     w = np.array([[0.1, 0.0], [0.0, 0.0], [-0.1, 0.0]])
-    K.viscosity_impulses(x, w, np.zeros(3, np.int32), np.array([1.0]), np.array([0.0]), 1.0,
-                         1.0, off, idx, up, 0, len(x))
+    K.viscosity_impulses(
+        x,
+        w,
+        np.zeros(3, np.int32),
+        np.array([1.0]),
+        np.array([0.0]),
+        1.0,
+        1.0,
+        off,
+        idx,
+        up,
+        0,
+        len(x),
+    )
     np.testing.assert_array_equal(v, w)
 
 

@@ -24,8 +24,11 @@ def readme_commands() -> list[str]:
     text = README.read_text(encoding="utf-8")
     m = re.search(r"^```[a-z]*\n(.*?)^```", text, re.S | re.M)
     assert m, "README.md has no code block"
-    return [line.strip() for line in m.group(1).splitlines()
-            if line.strip() and not line.strip().startswith("#")]
+    return [
+        line.strip()
+        for line in m.group(1).splitlines()
+        if line.strip() and not line.strip().startswith("#")
+    ]
 
 
 def test_readme_is_short():
@@ -43,7 +46,8 @@ def test_readme_install_names_extras_that_exist():
     m = re.fullmatch(r'python -m pip install -e "\.\[([a-z,-]+)\]"', install)
     assert m, install
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
-        "optional-dependencies"]
+        "optional-dependencies"
+    ]
     for extra in m.group(1).split(","):
         assert extra in extras
 
@@ -72,8 +76,13 @@ def test_readme_run_command_runs(tmp_path):
     short = re.sub(r"(?m)^every\s*=.*$", "every = 2", short)
     (tmp_path / scene).parent.mkdir(parents=True)
     (tmp_path / scene).write_text(short, encoding="utf-8")
-    res = subprocess.run([sys.executable, "-m", "mfsim", *argv[1:]], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=1800)
+    res = subprocess.run(
+        [sys.executable, "-m", "mfsim", *argv[1:]],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     assert res.returncode == 0, res.stderr
     out = tmp_path / argv[argv.index("-o") + 1]
     with open_run(out) as r:
@@ -86,7 +95,8 @@ def test_scene_reference_is_current():
     """docs/scene.md is what the schema generates (run the command below after a change)."""
     current = (ROOT / "docs" / "scene.md").read_text(encoding="utf-8")
     assert current == reference.render(), (
-        "docs/scene.md is stale: python -m mfsim.config.reference -o docs/scene.md")
+        "docs/scene.md is stale: python -m mfsim.config.reference -o docs/scene.md"
+    )
 
 
 def test_scene_reference_check_option(tmp_path):
@@ -124,9 +134,18 @@ def test_scene_reference_lists_every_field():
 
 # What the docs must not speak of: work sessions and rounds, the machines things ran on, issue
 # numbers, paths on a build machine, files outside the repository.
-FORBIDDEN = [r"\bsessions?\s+\d", r"\bsession's\b", r"\bissues?\s+#?\d", r"(?-i:METHOD)\.md",
-             r"\.\./shared", r"(?<![\w.~])/tmp/", r"(?<![\w.~])/work/", r"\bthe host\b",
-             r"\bnew host\b", r"\bthis box\b"]
+FORBIDDEN = [
+    r"\bsessions?\s+\d",
+    r"\bsession's\b",
+    r"\bissues?\s+#?\d",
+    r"(?-i:METHOD)\.md",
+    r"\.\./shared",
+    r"(?<![\w.~])/tmp/",
+    r"(?<![\w.~])/work/",
+    r"\bthe host\b",
+    r"\bnew host\b",
+    r"\bthis box\b",
+]
 
 
 def doc_files() -> list[Path]:
@@ -139,4 +158,6 @@ def test_docs_speak_only_of_mfsim(path):
     text = path.read_text(encoding="utf-8")
     for pattern in FORBIDDEN:
         m = re.search(pattern, text, re.I)
-        assert m is None, f"{path.name}: {m.group(0)!r} near {text[max(0, m.start() - 60):m.end() + 60]!r}"
+        assert m is None, (
+            f"{path.name}: {m.group(0)!r} near {text[max(0, m.start() - 60) : m.end() + 60]!r}"
+        )

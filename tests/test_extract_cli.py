@@ -33,14 +33,25 @@ def write_run(path, dims, frames):
     """A run file through the project's writer: 'water' ball holding an 'oil' ball and an 'air'
     (a fluid named air, so empty space must get another name) bubble touching the surface."""
     names = ["water", "oil", "air"]
-    fluids = dict(names=names, rest_density=[3.0, 2.0, 1.0], tension=[1.0] * 3,
-                  viscosity=[0.1] * 3, quadratic_viscosity=[0.0] * 3,
-                  colors=[[0, 0, 1], [1, 1, 0], [1, 1, 1]])
-    meta = dict(dimensions=dims, kernel_radius=1.0, domain_min=np.zeros(dims),
-                domain_max=np.full(dims, 10.0), scene_json="{}")
+    fluids = dict(
+        names=names,
+        rest_density=[3.0, 2.0, 1.0],
+        tension=[1.0] * 3,
+        viscosity=[0.1] * 3,
+        quadratic_viscosity=[0.0] * 3,
+        colors=[[0, 0, 1], [1, 1, 0], [1, 1, 1]],
+    )
+    meta = dict(
+        dimensions=dims,
+        kernel_radius=1.0,
+        domain_min=np.zeros(dims),
+        domain_max=np.full(dims, 10.0),
+        scene_json="{}",
+    )
     n = len(lattice_blob(np.full(dims, 5.0), 3.0, 0.5, dims))
-    with FrameWriter.create(path, meta, fluids, n_particles=n, dimensions=dims,
-                            frames=frames) as w:
+    with FrameWriter.create(
+        path, meta, fluids, n_particles=n, dimensions=dims, frames=frames
+    ) as w:
         for k in range(frames):
             c = np.full(dims, 5.0)
             x = lattice_blob(c, 3.0, 0.5, dims)
@@ -94,8 +105,22 @@ def test_extract_writes_named_meshes_and_pvd(run3, tmp_path):
 
 def test_junction_vertices_identical_across_files(run3, tmp_path):
     out = tmp_path / "m"
-    assert invoke(run3, "-o", out, "--frames", "1", "--spacing", "0.25", "--smooth", "2",
-                  "--format", "obj,vtk").exit_code == 0
+    assert (
+        invoke(
+            run3,
+            "-o",
+            out,
+            "--frames",
+            "1",
+            "--spacing",
+            "0.25",
+            "--smooth",
+            "2",
+            "--format",
+            "obj,vtk",
+        ).exit_code
+        == 0
+    )
     meshes = {p.stem.split("_", 1)[1]: meshio.read(p) for p in out.glob("0001_*.vtk")}
     objs = {p.stem.split("_", 1)[1]: meshio.read(p) for p in out.glob("0001_*.obj")}
     ww = meshes["water-air"]
@@ -124,12 +149,13 @@ def test_two_d_run_gives_closed_polylines(tmp_path):
     ends = []
     for f in out.glob("0000_*.vtk"):
         pts, lines = read_vtk_polylines(f)
-        ends += [tuple(pts[i]) for line in lines if line[0] != line[-1]
-                 for i in (line[0], line[-1])]
+        ends += [
+            tuple(pts[i]) for line in lines if line[0] != line[-1] for i in (line[0], line[-1])
+        ]
     assert len(ends) >= 6
     assert set(np.unique(np.array(ends), axis=0, return_counts=True)[1]) == {3}
     pts, lines = read_vtk_polylines(out / "0000_air-empty.vtk")
-    assert len(lines) == 1 and len(lines[0]) > 10                 # the bubble's cap
+    assert len(lines) == 1 and len(lines[0]) > 10  # the bubble's cap
     assert (out / "0000_water-oil.obj").read_text().count("\nl ") > 10
 
 
@@ -160,8 +186,9 @@ def test_real_frames_are_consistent(tmp_path, config):
         assert moved > 0.05 * run.kernel_radius
         for k in range(run.n_frames):
             fr = run.frame(k)
-            res = extract_frame(fr.positions, fr.labels, nf, run.kernel_radius, grid,
-                                relax=2, smooth_iterations=2)
+            res = extract_frame(
+                fr.positions, fr.labels, nf, run.kernel_radius, grid, relax=2, smooth_iterations=2
+            )
             m = res.interfaces
             assert m.n_cells > 1000
             assert check_interfaces(m) == []
@@ -179,14 +206,17 @@ def test_missing_and_foreign_files_fail_with_exit_2(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("args,words", [
-    (["--frames", "0:5"], "outside"),
-    (["--frames", "7"], "outside"),
-    (["--resolution", "4000,4000,4000"], "GiB"),
-    (["--resolution", "10,10"], "3 cell counts"),
-    (["--format", "stl"], "choose from"),
-    (["--threshold", "-1"], "positive"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--frames", "0:5"], "outside"),
+        (["--frames", "7"], "outside"),
+        (["--resolution", "4000,4000,4000"], "GiB"),
+        (["--resolution", "10,10"], "3 cell counts"),
+        (["--format", "stl"], "choose from"),
+        (["--threshold", "-1"], "positive"),
+    ],
+)
 def test_bad_options_fail_before_writing(run3, tmp_path, args, words):
     out = tmp_path / "never"
     r = CliRunner().invoke(main, ["extract", str(run3), "-o", str(out), *args])

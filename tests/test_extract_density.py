@@ -27,14 +27,16 @@ def test_density_matches_bruteforce(dims):
 def test_single_particle_profile():
     grid = Grid(np.zeros(3), np.full(3, 0.25), (9, 9, 9))
     d = sample_density(np.array([[1.0, 1.0, 1.0]]), np.array([0]), 1, 1.0, grid)[..., 0]
-    assert d[4, 4, 4] == pytest.approx(1.0)             # (1 - 0)^2, square root
-    assert d[5, 4, 4] == pytest.approx(0.75)            # r = h/4: sqrt((3/4)^2)
-    assert d[8, 4, 4] == 0.0 and d[0, 0, 0] == 0.0      # r >= h
+    assert d[4, 4, 4] == pytest.approx(1.0)  # (1 - 0)^2, square root
+    assert d[5, 4, 4] == pytest.approx(0.75)  # r = h/4: sqrt((3/4)^2)
+    assert d[8, 4, 4] == 0.0 and d[0, 0, 0] == 0.0  # r >= h
 
 
 def test_make_grid_pads_an_empty_layer():
     g = make_grid([0, 0, 0], [2, 1, 1], 0.3, spacing=0.1)
     top = g.origin + g.spacing * (np.array(g.shape) - 1)
-    assert np.all(g.origin <= -0.3 - 0.1 + 1e-9) and np.all(top >= np.array([2, 1, 1]) + 0.4 - 1e-9)
+    assert np.all(g.origin <= -0.3 - 0.1 + 1e-9) and np.all(
+        top >= np.array([2, 1, 1]) + 0.4 - 1e-9
+    )
     g = make_grid([0, 0], [2, 1], 0.3, resolution=[40, 20])
     assert g.cells == (40, 20)

@@ -156,7 +156,11 @@ def test_three_fluid_junction_line():
     assert np.max(np.hypot(p[:, 0], p[:, 1])) < dx  # the junction is the z axis
     assert np.ptp(p[:, 2]) > 1.0
     # each fluid-fluid interface is a half-plane at the mid angle between two sectors
-    for (a, b), mid in (((1, 2), 0.3 + np.pi / 3), ((2, 3), 0.3 + np.pi), ((1, 3), 0.3 - np.pi / 3)):
+    for (a, b), mid in (
+        ((1, 2), 0.3 + np.pi / 3),
+        ((2, 3), 0.3 + np.pi),
+        ((1, 3), 0.3 - np.pi / 3),
+    ):
         pts, tris, _ = m.pair_mesh((a, b))
         rr = np.hypot(pts[:, 0], pts[:, 1])
         far = (rr > 3 * dx) & (rr < 0.55) & (np.abs(pts[:, 2]) < 0.45)  # where w = 1
@@ -180,8 +184,7 @@ def test_four_fluids_meeting_at_a_point():
     dirs = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) / np.sqrt(3)
     r = np.sqrt(x * x + y * y + z * z)
     w = np.clip(0.5 + (0.75 - r) / 0.2, 0, 1)
-    fields = [w * (1 + (d[0] * (x - c[0]) + d[1] * (y - c[1]) + d[2] * (z - c[2])))
-              for d in dirs]
+    fields = [w * (1 + (d[0] * (x - c[0]) + d[1] * (y - c[1]) + d[2] * (z - c[2]))) for d in dirs]
     m = mesh_of(fields, grid, 2.0)
     assert len(m.pairs()) == 10
     assert check_interfaces(m) == []

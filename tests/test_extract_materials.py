@@ -15,7 +15,7 @@ from mfsim.cli import main
 from mfsim.extract.writers import read_mtl
 from mfsim.io.hdf5 import FrameWriter
 
-NAMES = ["water", "olive oil", "syrup"]          # "olive oil": the material is "olive_oil"
+NAMES = ["water", "olive oil", "syrup"]  # "olive oil": the material is "olive_oil"
 COLORS = [[0.1, 0.3, 0.9], [0.8, 0.7, 0.05], [0.55, 0.2, 0.1]]
 MATERIAL = {1: "water", 2: "olive_oil", 3: "syrup", 0: "air"}  # extraction label -> material
 
@@ -38,20 +38,35 @@ def _blob(dims: int):
 
 def _write_run(path: Path, dims: int) -> Path:
     x, lab = _blob(dims)
-    fluids = dict(names=NAMES, rest_density=[3.0, 2.0, 1.0], tension=[1.0] * 3,
-                  viscosity=[0.1] * 3, quadratic_viscosity=[0.0] * 3, colors=COLORS)
-    meta = dict(dimensions=dims, kernel_radius=1.0, domain_min=np.zeros(dims),
-                domain_max=np.full(dims, 10.0), scene_json="{}")
-    with FrameWriter.create(path, meta, fluids, n_particles=len(x), dimensions=dims,
-                            frames=1) as w:
+    fluids = dict(
+        names=NAMES,
+        rest_density=[3.0, 2.0, 1.0],
+        tension=[1.0] * 3,
+        viscosity=[0.1] * 3,
+        quadratic_viscosity=[0.0] * 3,
+        colors=COLORS,
+    )
+    meta = dict(
+        dimensions=dims,
+        kernel_radius=1.0,
+        domain_min=np.zeros(dims),
+        domain_max=np.full(dims, 10.0),
+        scene_json="{}",
+    )
+    with FrameWriter.create(
+        path, meta, fluids, n_particles=len(x), dimensions=dims, frames=1
+    ) as w:
         w.write_frame(0, 0.0, x, None, lab)
         w.publish()
     return path
 
 
 def _extract(run: Path, out: Path, fmt: str, spacing: str):
-    r = CliRunner().invoke(main, ["extract", str(run), "-o", str(out), "--spacing", spacing,
-                                  "--format", fmt, "-q"], catch_exceptions=False)
+    r = CliRunner().invoke(
+        main,
+        ["extract", str(run), "-o", str(out), "--spacing", spacing, "--format", fmt, "-q"],
+        catch_exceptions=False,
+    )
     assert r.exit_code == 0, r.output
 
 

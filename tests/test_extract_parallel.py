@@ -39,8 +39,14 @@ def active_bruteforce(lab):
     c = lab[:-1, :-1, :-1]
     diff = np.zeros(c.shape, bool)
     for b in range(1, 8):
-        diff |= lab[b & 1:nx - 1 + (b & 1), b >> 1 & 1:ny - 1 + (b >> 1 & 1),
-                    b >> 2 & 1:nz - 1 + (b >> 2 & 1)] != c
+        diff |= (
+            lab[
+                b & 1 : nx - 1 + (b & 1),
+                b >> 1 & 1 : ny - 1 + (b >> 1 & 1),
+                b >> 2 & 1 : nz - 1 + (b >> 2 & 1),
+            ]
+            != c
+        )
     i, j, k = np.nonzero(diff)
     return (i * ny + j) * nz + k
 
@@ -116,8 +122,9 @@ def test_cell_rows_keep_entry_order(k):
         rs, rv = rows_reference(n, ring_a, ring_b)
         assert np.array_equal(start, rs) and np.array_equal(val, rv)
         start, val = mesh_mod._cell_rows(n, cells, 2, nch, proto)
-        assert np.array_equal(start, rs) and np.array_equal(val, rows_reference(
-            n, ring_a, np.arange(ring_a.size))[1])
+        assert np.array_equal(start, rs) and np.array_equal(
+            val, rows_reference(n, ring_a, np.arange(ring_a.size))[1]
+        )
         start, val = mesh_mod._cell_rows(n, cells, 0, nch, proto)
         rs, rv = rows_reference(n, cells.ravel(), np.repeat(np.arange(cells.shape[0]), k))
         assert np.array_equal(start, rs) and np.array_equal(val, rv)
@@ -126,8 +133,9 @@ def test_cell_rows_keep_entry_order(k):
         nbr, tri_of = np.empty_like(entry), np.empty_like(entry)
         mesh_mod._split_ring_rows(cells, start, entry, nbr, tri_of)
         assert np.array_equal(nbr, rows_reference(n, ring_a, ring_b)[1])
-        assert np.array_equal(tri_of, rows_reference(
-            n, cells.ravel(), np.repeat(np.arange(cells.shape[0]), k))[1])
+        assert np.array_equal(
+            tri_of, rows_reference(n, cells.ravel(), np.repeat(np.arange(cells.shape[0]), k))[1]
+        )
 
 
 def relax_reference(pts, kind, tris, junctions, lam):
@@ -191,10 +199,14 @@ def test_smoothing_does_not_depend_on_threads():
 
 
 def parse_obj(text: str):
-    v = np.array([[float(x) for x in ln.split()[1:]] for ln in text.splitlines()
-                  if ln.startswith("v ")], np.float32)
-    f = np.array([[int(x) - 1 for x in ln.split()[1:]] for ln in text.splitlines()
-                  if ln.startswith("f ")], np.int64)
+    v = np.array(
+        [[float(x) for x in ln.split()[1:]] for ln in text.splitlines() if ln.startswith("v ")],
+        np.float32,
+    )
+    f = np.array(
+        [[int(x) - 1 for x in ln.split()[1:]] for ln in text.splitlines() if ln.startswith("f ")],
+        np.int64,
+    )
     return v, f
 
 
@@ -203,8 +215,25 @@ def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
     bits = rng.integers(0, 2**32, 3000, dtype=np.uint64).astype(np.uint32)
     vals = bits.view(np.float32)
     vals = vals[np.isfinite(vals)]
-    special = np.array([0.0, -0.0, 1.0, -1.0, 0.1, 1e-5, 9.99999e-6, 123456789.0, 1e9,
-                        3.4028235e38, 1.1754944e-38, 1e-45, 0.5, 2.5e-3], np.float32)
+    special = np.array(
+        [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.1,
+            1e-5,
+            9.99999e-6,
+            123456789.0,
+            1e9,
+            3.4028235e38,
+            1.1754944e-38,
+            1e-45,
+            0.5,
+            2.5e-3,
+        ],
+        np.float32,
+    )
     pts = np.concatenate([vals, special])[: 3 * 1000].reshape(-1, 3)
     cells = rng.integers(0, pts.shape[0], (777, 3))
     texts = []

@@ -88,7 +88,7 @@ def oracle_3d(labels: np.ndarray, grid: Grid):
                             (a1, a2), (b1, b2) = A, B
                             polys.append(([E(a1, b1), E(a1, b2), E(a2, b2), E(a2, b1)], a1, b1))
                     elif len(G) == 3:
-                        (a1, a2), = [g for g in G if len(g) == 2]
+                        ((a1, a2),) = [g for g in G if len(g) == 2]
                         (b,), (c,) = [g for g in G if len(g) == 1]
                         polys.append(([E(b, c), F(a2), F(a1)], b, c))
                         polys.append(([E(a1, b), E(a2, b), F(a1), F(a2)], a1, b))
@@ -153,8 +153,12 @@ def test_table_covers_the_fifteen_patterns():
         by_groups.setdefault(g, set()).add((int(n_poly[m]), int(n_tri[m]), int(n_junc[m])))
     # all-equal; 3-1 (1 triangle) and 2-2 (1 quad); 2-1-1 (tri + 2 quads, one junction
     # segment); 1-1-1-1 (6 quads, 4 junction segments to the cell point)
-    assert by_groups == {1: {(0, 0, 0)}, 2: {(1, 1, 0), (1, 2, 0)}, 3: {(3, 5, 1)},
-                         4: {(6, 12, 4)}}
+    assert by_groups == {
+        1: {(0, 0, 0)},
+        2: {(1, 1, 0), (1, 2, 0)},
+        3: {(3, 5, 1)},
+        4: {(6, 12, 4)},
+    }
 
 
 def test_kuhn_tetrahedra_tile_the_cube_with_alternating_orientation():
@@ -226,24 +230,30 @@ def test_checks_catch_a_flipped_a_missing_and_an_unwelded_triangle():
 
 def test_two_d_table_and_orientation():
     n_seg, seg, seg_vw = tetra.TRI_TABLE
-    assert [int(n_seg[m]) for m in range(8) if tetra._partition(m, 3, tetra.TRI_EDGES)] == \
-        [3, 1, 1, 1, 0]
+    assert [int(n_seg[m]) for m in range(8) if tetra._partition(m, 3, tetra.TRI_EDGES)] == [
+        3,
+        1,
+        1,
+        1,
+        0,
+    ]
     # a square of fluid 1 in empty space: one counter-clockwise loop (fluid on the left)
     lab = np.zeros((6, 6), np.uint8)
     lab[2:4, 2:4] = 1
     grid = Grid(np.zeros(2), np.ones(2), (6, 6))
     m = extract_interfaces(np.zeros((6, 6, 1), np.float32), lab, grid, 1.0, midpoint=True)
     p = m.points
-    area = 0.5 * np.sum(p[m.cells[:, 0], 0] * p[m.cells[:, 1], 1]
-                        - p[m.cells[:, 1], 0] * p[m.cells[:, 0], 1])
+    area = 0.5 * np.sum(
+        p[m.cells[:, 0], 0] * p[m.cells[:, 1], 1] - p[m.cells[:, 1], 0] * p[m.cells[:, 0], 1]
+    )
     assert area > 0 and check_interfaces(m) == []
 
 
 def test_label_vertices_eq10_eq11_and_empty_border():
     dens = np.zeros((4, 4, 4, 3), np.float32)
-    dens[1, 1, 1] = [0.2, 0.9, 0.3]   # argmax fluid 1 -> label 2
-    dens[1, 2, 1] = [0.3, 0.1, 0.1]   # sum 0.5 < 0.6 -> empty
-    dens[2, 2, 2] = [0.5, 0.5, 0.0]   # tie -> lower fluid -> label 1
-    dens[0, 1, 1] = [5.0, 0.0, 0.0]   # border -> forced empty
+    dens[1, 1, 1] = [0.2, 0.9, 0.3]  # argmax fluid 1 -> label 2
+    dens[1, 2, 1] = [0.3, 0.1, 0.1]  # sum 0.5 < 0.6 -> empty
+    dens[2, 2, 2] = [0.5, 0.5, 0.0]  # tie -> lower fluid -> label 1
+    dens[0, 1, 1] = [5.0, 0.0, 0.0]  # border -> forced empty
     lab = label_vertices(dens, 0.6)
     assert lab[1, 1, 1] == 2 and lab[1, 2, 1] == 0 and lab[2, 2, 2] == 1 and lab[0, 1, 1] == 0

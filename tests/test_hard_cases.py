@@ -43,6 +43,12 @@ def test_energy_check_can_fail():
     case = copy.deepcopy(hc.dt_scaled(4, True, scale_stiffness=False))
     run = hc.run_case(case)
     assert run.failed.startswith("step 1: kinetic energy")
-    assert hc.pressure_energy(np.array([[0.0, 0.0], [0.5, 0.0]]), np.zeros(2, int),
-                              np.array([3.0]), np.array([1.0]), 1.0, 2.5, 1.0) == pytest.approx(
-        2 * (0.25 * (0.25 - 3.0) ** 2 + 2.5 / 6 * 0.125 ** 2))
+    assert hc.pressure_energy(
+        np.array([[0.0, 0.0], [0.5, 0.0]]),
+        np.zeros(2, int),
+        np.array([3.0]),
+        np.array([1.0]),
+        1.0,
+        2.5,
+        1.0,
+    ) == pytest.approx(2 * (0.25 * (0.25 - 3.0) ** 2 + 2.5 / 6 * 0.125**2))

@@ -30,9 +30,13 @@ def scene(seed, n=700, sorted_lists=False, extent=(4.0, 4.0, 4.0)):
     return x, v, labels, nb
 
 
-FLUIDS = dict(rho0=np.array([4.0, 2.5, 1.0]), kt=np.array([1.0, 0.7, 1.3]),
-              kint=np.array([[0.3, 0.2, 0.1], [0.2, 0.5, 0.4], [0.1, 0.4, 0.2]]),
-              alpha=np.array([0.2, 0.4, 0.1]), beta=np.array([0.1, 0.3, 0.0]))
+FLUIDS = dict(
+    rho0=np.array([4.0, 2.5, 1.0]),
+    kt=np.array([1.0, 0.7, 1.3]),
+    kint=np.array([[0.3, 0.2, 0.1], [0.2, 0.5, 0.4], [0.1, 0.4, 0.2]]),
+    alpha=np.array([0.2, 0.4, 0.1]),
+    beta=np.array([0.1, 0.3, 0.0]),
+)
 
 
 def impulse_calls(x, labels, nb, f=FLUIDS, h=1.0):
@@ -98,22 +102,31 @@ def test_two_slab_viscosity_equals_one_slab_after_the_other():
     is the longer; and the slab drivers, which pair a task's slabs, equal the generic ones
     with one task (two pairs a parity), two (a pair) and three (a pair or a slab alone)."""
     from mfsim.solvers.neighbours import slab_schedule
+
     x, v, labels, nb = scene(4, n=2400, sorted_lists=True, extent=(24.0, 3.0, 3.0))
     s = nb.slabs
     assert len(s) - 1 == 8
     f = FLUIDS
-    calls = [("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
-             ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05))]
+    calls = [
+        ("viscosity_impulses", (labels, f["alpha"], f["beta"], 1.0, 0.05)),
+        ("viscosity_impulses_single", (0.3, 0.2, 1.0, 0.05)),
+    ]
     lists = (nb.offsets, nb.indices, nb.upper)
     zero = [i for i in range(s[2], s[3]) if nb.upper[i] == nb.offsets[i + 1]]  # rows, no pair
     assert zero
     # whole slabs (either one longer), an empty range, a one-row range, a range that starts
     # on a row without pairs, and a short range against a whole slab (a long tail)
-    ranges = [((s[0], s[1]), (s[2], s[3])), ((s[2], s[3]), (s[0], s[1])),
-              ((s[1], s[2]), (s[3], s[4])), ((s[4], s[5]), (s[2], s[3])),
-              ((s[0], s[0]), (s[2], s[3])), ((s[0], s[1]), (s[2], s[2])),
-              ((s[0], s[0] + 1), (s[2], s[3])), ((zero[0], s[3]), (s[4], s[4] + 5)),
-              ((s[4], s[4] + 40), (s[0], s[1]))]
+    ranges = [
+        ((s[0], s[1]), (s[2], s[3])),
+        ((s[2], s[3]), (s[0], s[1])),
+        ((s[1], s[2]), (s[3], s[4])),
+        ((s[4], s[5]), (s[2], s[3])),
+        ((s[0], s[0]), (s[2], s[3])),
+        ((s[0], s[1]), (s[2], s[2])),
+        ((s[0], s[0] + 1), (s[2], s[3])),
+        ((zero[0], s[3]), (s[4], s[4] + 5)),
+        ((s[4], s[4] + 40), (s[0], s[1])),
+    ]
     for name, args in calls:
         for (a0, a1), (b0, b1) in ranges:
             a, b = v.copy(), v.copy()
@@ -123,7 +136,7 @@ def test_two_slab_viscosity_equals_one_slab_after_the_other():
             np.testing.assert_array_equal(a, b, err_msg=f"{name} {a0}:{a1} {b0}:{b1}")
             for r0, r1 in ((a0, a1), (b0, b1)):  # each range did something (if it has pairs)
                 if r1 - r0 > 1:
-                    near = nb.indices[nb.upper[r0]:nb.offsets[r1]]
+                    near = nb.indices[nb.upper[r0] : nb.offsets[r1]]
                     moved = np.abs(b[r0:r1] - v[r0:r1]).max() + np.abs(b[near] - v[near]).max()
                     assert moved > 1e-6, f"{name} {r0}:{r1}"
         work = np.diff(nb.offsets[s])

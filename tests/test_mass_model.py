@@ -53,8 +53,9 @@ def test_interface_impulse_split_by_mass(P):
     labels = np.array([0, 1], dtype=np.int32)
     mass = np.array([1.0, 3.0])
     kint = np.array([[0.0, 0.4], [0.4, 0.0]])
-    P.interface_impulses_mass(x, v, labels, mass, kint, 1.0, 0.2, nb.offsets, nb.indices,
-                              nb.upper, 0, 2)
+    P.interface_impulses_mass(
+        x, v, labels, mass, kint, 1.0, 0.2, nb.offsets, nb.indices, nb.upper, 0, 2
+    )
     # unlike fluids repel: I = k s (1 - q) dt n_ij = 0.4 (-1) 0.5 0.2 (+x) = -0.04 x
     imp = -0.04
     assert v[0, 0] == pytest.approx(imp * 3.0 / 4.0, rel=1e-14)  # the lighter i moves more
@@ -72,8 +73,9 @@ def test_viscosity_impulse_split_by_mass(P):
     labels = np.array([0, 1], dtype=np.int32)
     mass = np.array([2.0, 0.5])
     alpha, beta = np.array([0.5, 0.3]), np.array([0.2, 0.0])
-    P.viscosity_impulses_mass(x, v, labels, mass, alpha, beta, 1.0, 0.2, nb.offsets,
-                              nb.indices, nb.upper, 0, 2)
+    P.viscosity_impulses_mass(
+        x, v, labels, mass, alpha, beta, 1.0, 0.2, nb.offsets, nb.indices, nb.upper, 0, 2
+    )
     u, sa, sb = 0.3, 0.4, 0.1
     imp = (sa * u + sb * u * u) * 0.5 * 0.2  # (1 - q) = 0.5, dt = 0.2
     assert v[0, 0] == pytest.approx(0.2 - imp * 0.5 / 2.5, rel=1e-14)
@@ -97,7 +99,7 @@ def test_relaxation_displacement_split_by_mass(P):
         pos = [xi, xj]
         r = abs(pos[b] - pos[a])
         w = 1.0 - r
-        rho, near = w * w, w ** 3
+        rho, near = w * w, w**3
         p = kt[li] * k * (rho - w * w * rho0[labels[b]] / rho)
         pn = kt[li] * kn * near
         dd = dt * dt * (p * w + pn * w * w) * np.sign(pos[b] - pos[a])
@@ -127,18 +129,26 @@ def _cloud(seed, d, n=500, sort=False, extent=4.0):
     return x, v, labels, nb
 
 
-F = dict(rho0=np.array([4.0, 2.5, 1.0]), kt=np.array([1.0, 0.7, 1.3]),
-         kint=np.array([[0.3, 0.2, 0.1], [0.2, 0.5, 0.4], [0.1, 0.4, 0.2]]),
-         alpha=np.array([0.2, 0.4, 0.1]), beta=np.array([0.1, 0.3, 0.0]))
+F = dict(
+    rho0=np.array([4.0, 2.5, 1.0]),
+    kt=np.array([1.0, 0.7, 1.3]),
+    kint=np.array([[0.3, 0.2, 0.1], [0.2, 0.5, 0.4], [0.1, 0.4, 0.2]]),
+    alpha=np.array([0.2, 0.4, 0.1]),
+    beta=np.array([0.1, 0.3, 0.0]),
+)
 
 
 def _impulses(P, labels, mass, h):
     """(unit kernel, its args), (mass kernel, its args) before the lists."""
     return [
-        ((P.interface_impulses, (labels, F["kint"], h, 0.05)),
-         (P.interface_impulses_mass, (labels, mass, F["kint"], h, 0.05))),
-        ((P.viscosity_impulses, (labels, F["alpha"], F["beta"], h, 0.05)),
-         (P.viscosity_impulses_mass, (labels, mass, F["alpha"], F["beta"], h, 0.05))),
+        (
+            (P.interface_impulses, (labels, F["kint"], h, 0.05)),
+            (P.interface_impulses_mass, (labels, mass, F["kint"], h, 0.05)),
+        ),
+        (
+            (P.viscosity_impulses, (labels, F["alpha"], F["beta"], h, 0.05)),
+            (P.viscosity_impulses_mass, (labels, mass, F["alpha"], F["beta"], h, 0.05)),
+        ),
     ]
 
 
@@ -155,10 +165,12 @@ def test_equal_masses_give_the_unit_kernels_bit_for_bit(d, P, h):
         assert np.abs(a - v).max() > 1e-3, fm.__name__  # the pass did something
         np.testing.assert_array_equal(a, b, err_msg=fm.__name__)
     a, b = x.copy(), x.copy()
-    P.relax_multi(a, labels, F["rho0"], F["kt"], 0.3, 0.6, h, 0.2, nb.offsets, nb.indices, 0,
-                  len(x))
-    P.relax_multi_mass(b, labels, mass, F["rho0"], F["kt"], 0.3, 0.6, h, 0.2, nb.offsets,
-                       nb.indices, 0, len(x))
+    P.relax_multi(
+        a, labels, F["rho0"], F["kt"], 0.3, 0.6, h, 0.2, nb.offsets, nb.indices, 0, len(x)
+    )
+    P.relax_multi_mass(
+        b, labels, mass, F["rho0"], F["kt"], 0.3, 0.6, h, 0.2, nb.offsets, nb.indices, 0, len(x)
+    )
     assert np.abs(a - x).max() > 1e-3
     np.testing.assert_array_equal(a, b)
 
@@ -177,10 +189,35 @@ def test_equal_masses_through_the_slab_drivers(d, P):
         assert np.abs(a - v).max() > 1e-3
         np.testing.assert_array_equal(a, b, err_msg=fm.__name__)
     a, b = x.copy(), x.copy()
-    P.relax_multi_slabs(a, labels, F["rho0"], F["kt"], 0.3, 0.6, 1.0, 0.2, nb.offsets,
-                        nb.indices, nb.slabs, nb.tasks)
-    P.relax_multi_mass_slabs(b, labels, mass, F["rho0"], F["kt"], 0.3, 0.6, 1.0, 0.2,
-                             nb.offsets, nb.indices, nb.slabs, nb.tasks)
+    P.relax_multi_slabs(
+        a,
+        labels,
+        F["rho0"],
+        F["kt"],
+        0.3,
+        0.6,
+        1.0,
+        0.2,
+        nb.offsets,
+        nb.indices,
+        nb.slabs,
+        nb.tasks,
+    )
+    P.relax_multi_mass_slabs(
+        b,
+        labels,
+        mass,
+        F["rho0"],
+        F["kt"],
+        0.3,
+        0.6,
+        1.0,
+        0.2,
+        nb.offsets,
+        nb.indices,
+        nb.slabs,
+        nb.tasks,
+    )
     np.testing.assert_array_equal(a, b)
 
 
@@ -196,8 +233,20 @@ def test_3d_mass_kernels_equal_the_generic_ones(seed):
         assert np.abs(a - v).max() > 1e-3
         np.testing.assert_array_equal(a, b, err_msg=fm.__name__)
     a, b = x.copy(), x.copy()
-    args = (labels, mass, F["rho0"], F["kt"], 0.3, 0.6, 1.0, 0.2, nb.offsets, nb.indices, 0,
-            len(x))
+    args = (
+        labels,
+        mass,
+        F["rho0"],
+        F["kt"],
+        0.3,
+        0.6,
+        1.0,
+        0.2,
+        nb.offsets,
+        nb.indices,
+        0,
+        len(x),
+    )
     K.relax_multi_mass(a, *args)
     K3.relax_multi_mass(b, *args)
     assert np.abs(a - x).max() > 1e-3
@@ -210,22 +259,56 @@ def _drop(d, order, density=(5.0, 1.0), steps=30, gravity=0.0):
     lo, hi = [-30.0] * d, [30.0] * d
     c = [0.0] * d
     return {
-        "simulation": {"dimensions": d, "dt": 0.2, "steps": steps, "order": order, "seed": 3,
-                       "gravity": [0.0] * (d - 1) + [-gravity] if d == 2 else
-                       [0.0, -gravity, 0.0]},
-        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.3,
-                "particle_mass": "density"},
+        "simulation": {
+            "dimensions": d,
+            "dt": 0.2,
+            "steps": steps,
+            "order": order,
+            "seed": 3,
+            "gravity": [0.0] * (d - 1) + [-gravity] if d == 2 else [0.0, -gravity, 0.0],
+        },
+        "ddr": {
+            "stiffness": 1.0,
+            "near_stiffness": 2.5,
+            "interface_strength": 0.3,
+            "particle_mass": "density",
+        },
         "domain": {"min": lo, "max": hi},
-        "fluids": [{"name": "a", "rest_density": 3.0, "density": density[0], "viscosity": 0.3,
-                    "quadratic_viscosity": 0.1},
-                   {"name": "b", "rest_density": 2.0, "density": density[1], "viscosity": 0.1,
-                    "quadratic_viscosity": 0.1}],
-        "blocks": [{"fluid": "a", "shape": "sphere", "center": c, "radius": 3.0 if d == 2 else 1.9,
-                    "spacing": 0.4259 if d == 2 else 0.5, "jitter": 0.15,
-                    "velocity": [0.05] + [0.0] * (d - 1)},
-                   {"fluid": "b", "shape": "sphere", "center": [0.6] + [0.0] * (d - 1),
-                    "radius": 1.2 if d == 2 else 0.9, "spacing": 0.52 if d == 2 else 0.6,
-                    "velocity": [-0.2] + [0.1] * (d - 1)}],
+        "fluids": [
+            {
+                "name": "a",
+                "rest_density": 3.0,
+                "density": density[0],
+                "viscosity": 0.3,
+                "quadratic_viscosity": 0.1,
+            },
+            {
+                "name": "b",
+                "rest_density": 2.0,
+                "density": density[1],
+                "viscosity": 0.1,
+                "quadratic_viscosity": 0.1,
+            },
+        ],
+        "blocks": [
+            {
+                "fluid": "a",
+                "shape": "sphere",
+                "center": c,
+                "radius": 3.0 if d == 2 else 1.9,
+                "spacing": 0.4259 if d == 2 else 0.5,
+                "jitter": 0.15,
+                "velocity": [0.05] + [0.0] * (d - 1),
+            },
+            {
+                "fluid": "b",
+                "shape": "sphere",
+                "center": [0.6] + [0.0] * (d - 1),
+                "radius": 1.2 if d == 2 else 0.9,
+                "spacing": 0.52 if d == 2 else 0.6,
+                "velocity": [-0.2] + [0.1] * (d - 1),
+            },
+        ],
         "output": {"every": 5, "precision": "float64"},
     }
 
@@ -328,8 +411,10 @@ def test_bubble_stays_at_the_centre_of_a_falling_drop():
     res = C.free_fall(reference=False)
     paper, mass = res.rows
     assert "paper" in paper.quantity and "mass model" in mass.quantity
-    print(f"\npaper model: bubble offset {paper.measured:.2f} h after 300 steps ({paper.note}); "
-          f"mass model: {mass.measured:.3f} h ({mass.note})")
+    print(
+        f"\npaper model: bubble offset {paper.measured:.2f} h after 300 steps ({paper.note}); "
+        f"mass model: {mass.measured:.3f} h ({mass.note})"
+    )
     assert mass.passed and mass.measured < 0.2
     # the paper's gravity rule pulls the light bubble less than the drop: it drifts upwards
     assert paper.measured > 1.0 and paper.measured > 10.0 * mass.measured
@@ -340,8 +425,7 @@ def test_files_record_the_mass_densities(tmp_path, base2d):
     base2d["ddr"]["particle_mass"] = "density"
     base2d["fluids"][0]["density"] = 2.5
     base2d["fluids"].append({"name": "oil", "rest_density": 3.0})
-    base2d["blocks"].append({"fluid": "oil", "min": [5.0, 1.0], "max": [7.0, 3.0],
-                             "spacing": 0.4})
+    base2d["blocks"].append({"fluid": "oil", "min": [5.0, 1.0], "max": [7.0, 3.0], "spacing": 0.4})
     run_scene(scene_from_dict(base2d), tmp_path / "ddr.h5", progress=False)
     with h5py.File(tmp_path / "ddr.h5", "r") as f:
         np.testing.assert_array_equal(f["fluids"]["density"], [2.5, 3.0])  # default: rho0
@@ -362,7 +446,7 @@ def test_sph_reads_the_same_density_key(make_scene, base2d):
     base2d["fluids"].append({"name": "oil", "rest_density": 3.0, "density": 1.5})
     a = build_arrays(make_scene(base2d))
     np.testing.assert_array_equal(a.sph.rest_density, [3.0, 1.5])
-    np.testing.assert_allclose(a.sph.mass, a.sph.rest_density * a.sph.spacing ** 2)
+    np.testing.assert_allclose(a.sph.mass, a.sph.rest_density * a.sph.spacing**2)
     base2d["sph"] = {"rest_density": {"oil": 1.2}}  # the deprecated key still overrides
     sc = make_scene(base2d)
     np.testing.assert_array_equal(build_arrays(sc).sph.rest_density, [3.0, 1.2])
@@ -381,9 +465,10 @@ def test_mass_model_defaults_and_warnings(make_scene, base2d):
     assert sc.ddr.gravity_scaling == "uniform" and mass_hints(sc) == []
     a = build_arrays(sc)
     np.testing.assert_array_equal(a.gravity, [[0.0, -0.05]])
-    np.testing.assert_allclose(a.mass, 1000.0 * 0.4 ** 2)
-    base2d["blocks"].append({"fluid": "water", "min": [6.0, 1.0], "max": [8.0, 3.0],
-                             "spacing": 0.5})
+    np.testing.assert_allclose(a.mass, 1000.0 * 0.4**2)
+    base2d["blocks"].append(
+        {"fluid": "water", "min": [6.0, 1.0], "max": [8.0, 3.0], "spacing": 0.5}
+    )
     base2d["ddr"]["reference_density"] = 2.0
     hints = mass_hints(make_scene(base2d))
     assert len(hints) == 2 and "ddr.reference_density: ignored" in hints[0]

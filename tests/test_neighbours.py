@@ -16,10 +16,10 @@ def test_lists_match_brute_force(d, n):
     offsets, indices, upper = build_verlet_lists(x, cutoff, lo, cell, dims)
     oracle = brute_force_pairs(x, cutoff)
     for i in range(n):
-        row = list(indices[offsets[i]:offsets[i + 1]])
+        row = list(indices[offsets[i] : offsets[i + 1]])
         assert row == oracle[i], f"row {i}"
-        assert all(j > i for j in indices[upper[i]:offsets[i + 1]])
-        assert all(j < i for j in indices[offsets[i]:upper[i]])
+        assert all(j > i for j in indices[upper[i] : offsets[i + 1]])
+        assert all(j < i for j in indices[offsets[i] : upper[i]])
 
 
 def test_coarse_grid_for_scattered_points_is_still_exact():
@@ -30,7 +30,7 @@ def test_coarse_grid_for_scattered_points_is_still_exact():
     assert np.prod(dims) <= 4096 and cell >= 0.3
     offsets, indices, _ = build_verlet_lists(x, 0.3, lo, cell, dims)
     oracle = brute_force_pairs(x, 0.3)
-    assert [list(indices[offsets[i]:offsets[i + 1]]) for i in range(100)] == oracle
+    assert [list(indices[offsets[i] : offsets[i + 1]]) for i in range(100)] == oracle
 
 
 def test_skin_rebuilds_only_past_half_the_skin():
@@ -45,7 +45,7 @@ def test_skin_rebuilds_only_past_half_the_skin():
     # every pair within h is in the (rebuilt) candidate lists
     oracle = brute_force_pairs(x, 1.0)
     for i in range(100):
-        assert set(oracle[i]) <= set(nb.indices[nb.offsets[i]:nb.offsets[i + 1]])
+        assert set(oracle[i]) <= set(nb.indices[nb.offsets[i] : nb.offsets[i + 1]])
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -60,10 +60,10 @@ def test_sorted_lists_match_brute_force_and_slabs_are_race_free(d):
     np.testing.assert_array_equal(x, x0[perm])  # particles were re-sorted in place
     oracle = brute_force_pairs(x, 1.0)
     for i in range(len(x)):
-        row = list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]])
+        row = list(nb.indices[nb.offsets[i] : nb.offsets[i + 1]])
         assert row == oracle[i], f"row {i}"
-        assert all(j > i for j in nb.indices[nb.upper[i]:nb.offsets[i + 1]])
-        assert all(j < i for j in nb.indices[nb.offsets[i]:nb.upper[i]])
+        assert all(j > i for j in nb.indices[nb.upper[i] : nb.offsets[i + 1]])
+        assert all(j < i for j in nb.indices[nb.offsets[i] : nb.upper[i]])
     # slabs cover all particles in order, and particles of two same-parity slabs never share
     # a neighbour (nor are neighbours): the condition for running them at once
     slabs = nb.slabs
@@ -73,7 +73,7 @@ def test_sorted_lists_match_brute_force_and_slabs_are_race_free(d):
     for s in range(len(slabs) - 1):
         t = set(range(slabs[s], slabs[s + 1]))
         for i in range(slabs[s], slabs[s + 1]):
-            t.update(nb.indices[nb.offsets[i]:nb.offsets[i + 1]].tolist())
+            t.update(nb.indices[nb.offsets[i] : nb.offsets[i + 1]].tolist())
         touched.append(t)
     for s in range(len(touched)):
         for r in range(s + 2, len(touched), 2):
@@ -96,14 +96,15 @@ def test_sorted_build_redoes_a_sweep_that_ran_out_of_room(d):
     nb.refresh(x)
     assert nb.overflows == 1
     oracle = brute_force_pairs(x, 0.6)
-    assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle
-    assert all(nb.indices[nb.upper[i]] > i
-               for i in range(len(x)) if nb.upper[i] < nb.offsets[i + 1])
+    assert [list(nb.indices[nb.offsets[i] : nb.offsets[i + 1]]) for i in range(len(x))] == oracle
+    assert all(
+        nb.indices[nb.upper[i]] > i for i in range(len(x)) if nb.upper[i] < nb.offsets[i + 1]
+    )
     x += rng.normal(0.0, 0.2, x.shape)  # move past the skin: the next build fits at once
     nb.refresh(x)
     assert nb.overflows == 1 and nb.builds == 2
     oracle = brute_force_pairs(x, 0.6)
-    assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == oracle
+    assert [list(nb.indices[nb.offsets[i] : nb.offsets[i + 1]]) for i in range(len(x))] == oracle
 
 
 @pytest.mark.parametrize("r", [1, 2, 3])
@@ -128,7 +129,7 @@ def test_trimmed_stencil_keeps_pairs_on_cell_boundaries(d, r):
     must = brute_force_pairs(x, cutoff - 1e-9)
     may = brute_force_pairs(x, cutoff + 1e-9)
     for i in range(len(x)):
-        row = list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]])
+        row = list(nb.indices[nb.offsets[i] : nb.offsets[i + 1]])
         assert row == sorted(row) and set(must[i]) <= set(row) <= set(may[i]), f"row {i}"
     assert sum(len(m) for m in may) > sum(len(m) for m in must)  # the ambiguous pairs exist
 
@@ -145,22 +146,34 @@ def test_sorted_lists_on_a_coarsened_grid_are_exact(d):
     nb = SortedNeighbourList(h=0.25, skin=0.05)
     nb.refresh(x)
     assert nb.cell > nb.cutoff / nb.cells_per(d)  # coarsened
-    assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(x))] == \
-        brute_force_pairs(x, 0.3)
+    assert [
+        list(nb.indices[nb.offsets[i] : nb.offsets[i + 1]]) for i in range(len(x))
+    ] == brute_force_pairs(x, 0.3)
     for y in (np.zeros((1, d)), np.full((5, d), 0.5) + 1e-3 * np.arange(5)[:, None]):
         nb = SortedNeighbourList(h=0.25, skin=0.05)
         nb.refresh(y)
-        assert [list(nb.indices[nb.offsets[i]:nb.offsets[i + 1]]) for i in range(len(y))] == \
-            brute_force_pairs(y, 0.3)
+        assert [
+            list(nb.indices[nb.offsets[i] : nb.offsets[i + 1]]) for i in range(len(y))
+        ] == brute_force_pairs(y, 0.3)
 
 
 def _pairs_within(x, h, nb, with_extra):
     """The (i, j > i) pairs a patched impulse pass visits with r < h: listed ones, then extras."""
-    listed = [(i, int(nb.indices[p])) for i in range(len(x))
-              for p in range(nb.upper[i], nb.offsets[i + 1])
-              if np.sum((x[nb.indices[p]] - x[i]) ** 2) < h * h]
-    extra = [(i, int(nb.extra_indices[p])) for i in range(len(x))
-             for p in range(nb.extra_offsets[i], nb.extra_offsets[i + 1])] if with_extra else []
+    listed = [
+        (i, int(nb.indices[p]))
+        for i in range(len(x))
+        for p in range(nb.upper[i], nb.offsets[i + 1])
+        if np.sum((x[nb.indices[p]] - x[i]) ** 2) < h * h
+    ]
+    extra = (
+        [
+            (i, int(nb.extra_indices[p]))
+            for i in range(len(x))
+            for p in range(nb.extra_offsets[i], nb.extra_offsets[i + 1])
+        ]
+        if with_extra
+        else []
+    )
     return listed, extra
 
 
@@ -224,8 +237,10 @@ def test_patch_gives_way_to_a_build():
     assert nb.refresh(y, patch=True) is None and nb.builds == 3 and nb.patches == 1
     listed, extra = _pairs_within(y, 1.0, nb, True)
     want = brute_force_pairs(y, 1.0)
-    assert sorted(listed + extra) == sorted((i, j) for i in range(len(y)) for j in want[i]
-                                            if j > i) and len(extra) > 10
+    assert (
+        sorted(listed + extra) == sorted((i, j) for i in range(len(y)) for j in want[i] if j > i)
+        and len(extra) > 10
+    )
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -247,8 +262,10 @@ def test_patch_scans_as_far_as_the_movers_reach(d):
     nb.refresh(x)
     assert nb.cell == pytest.approx(0.6)
     y = nb._x_ref.copy()
-    a, b = (int(np.nonzero((np.abs(y[:, 0] - c) < 1e-12) & (y[:, -1] < 1.0))[0][0])
-            for c in (0.59, 2.44))
+    a, b = (
+        int(np.nonzero((np.abs(y[:, 0] - c) < 1e-12) & (y[:, -1] < 1.0))[0][0])
+        for c in (0.59, 2.44)
+    )
     y[a, 0] += 0.3
     y[b, 0] -= 0.6
     assert nb.refresh(y, patch=True) is None and nb.patches == 1
@@ -341,7 +358,7 @@ def test_rows_cut_to_h_are_the_listed_pairs_within_h_in_order(d, sorted_lists):
     want = brute_force_pairs(y, 1.0)
     kept = 0
     for i in range(n):
-        row = list(nb.near_indices[nb.upper[i]:nb.near_ends[i + 1]])
+        row = list(nb.near_indices[nb.upper[i] : nb.near_ends[i + 1]])
         assert row == [j for j in want[i] if j > i], f"row {i}"
         kept += len(row)
     listed = int(sum(nb.offsets[i + 1] - nb.upper[i] for i in range(n)))
@@ -352,8 +369,10 @@ def test_rows_cut_to_h_are_the_listed_pairs_within_h_in_order(d, sorted_lists):
     alpha, beta = np.array([0.5, 0.2]), np.array([0.1, 0.3])
     kint = np.array([[0.3, 0.2], [0.2, 0.4]])
     kern = K3 if d == 3 else K
-    for name, args in (("viscosity_impulses", (labels, alpha, beta)),
-                       ("interface_impulses", (labels, kint))):
+    for name, args in (
+        ("viscosity_impulses", (labels, alpha, beta)),
+        ("interface_impulses", (labels, kint)),
+    ):
         f = getattr(kern, name)
         full, cut = v.copy(), v.copy()
         f(y, full, *args, 1.0, 0.2, nb.offsets, nb.indices, nb.upper, 0, n)
@@ -372,15 +391,35 @@ def test_permute_state_permutes_every_array_like_fancy_indexing():
     labels, ids = rng.integers(0, 3, n).astype(np.int32), np.arange(n, dtype=np.int64)
     want = [a[perm].copy() for a in (v, xp, labels, ids)]
     v0 = v.copy()
-    permute_state(perm, v, xp, labels, ids, np.empty_like(v), np.empty_like(xp),
-                  np.empty_like(labels), np.empty_like(ids), True)
+    permute_state(
+        perm,
+        v,
+        xp,
+        labels,
+        ids,
+        np.empty_like(v),
+        np.empty_like(xp),
+        np.empty_like(labels),
+        np.empty_like(ids),
+        True,
+    )
     for got, w in zip((v, xp, labels, ids), want):
         np.testing.assert_array_equal(got, w)
     # with_v False: v (dead before relaxation) stays as it is, the rest is permuted again
     want = [a[perm].copy() for a in (xp, labels, ids)]
     v1 = v0.copy()
-    permute_state(perm, v0, xp, labels, ids, np.empty_like(v), np.empty_like(xp),
-                  np.empty_like(labels), np.empty_like(ids), False)
+    permute_state(
+        perm,
+        v0,
+        xp,
+        labels,
+        ids,
+        np.empty_like(v),
+        np.empty_like(xp),
+        np.empty_like(labels),
+        np.empty_like(ids),
+        False,
+    )
     np.testing.assert_array_equal(v0, v1)
     for got, w in zip((xp, labels, ids), want):
         np.testing.assert_array_equal(got, w)
@@ -446,12 +485,22 @@ def test_sweep_regions_never_write_past_their_sink():
     r = nb.cells_per(3)
     reach = N.run_reach(3, r, nb.cell, nb.cutoff)
     key = np.empty(n, dtype=np.int64)
-    N.cell_sort(x, lo, nb.cell, sdims[np.argsort(axes)], axes, np.empty(n, np.int64), key,
-                np.empty_like(start), np.empty(n, np.int64))
+    N.cell_sort(
+        x,
+        lo,
+        nb.cell,
+        sdims[np.argsort(axes)],
+        axes,
+        np.empty(n, np.int64),
+        key,
+        np.empty_like(start),
+        np.empty(n, np.int64),
+    )
     size = nch * (chunk * cap + N._SINK)
     buf = np.full(size + 64, -5, dtype=np.int32)
     counts, rstart, need = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(nch, np.int64)
-    bad = N.sorted_upper_3d(x, nb.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts,
-                            rstart, need)
+    bad = N.sorted_upper_3d(
+        x, nb.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts, rstart, need
+    )
     assert bad == nch and np.all(need > chunk * cap)
     assert np.all(buf[size:] == -5)

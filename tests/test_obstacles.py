@@ -16,14 +16,33 @@ def arrays_for(obstacles, base2d):
 
 
 def collide(a, x, x_prev, dt=0.5):
-    K.obstacle_collisions(x, x_prev, dt, a.obstacle_kind, a.obstacle_a, a.obstacle_b,
-                          a.obstacle_radius, a.obstacle_friction, a.obstacle_restitution)
+    K.obstacle_collisions(
+        x,
+        x_prev,
+        dt,
+        a.obstacle_kind,
+        a.obstacle_a,
+        a.obstacle_b,
+        a.obstacle_radius,
+        a.obstacle_friction,
+        a.obstacle_restitution,
+    )
     return x, (x - x_prev) / dt
 
 
 def test_plane_restitution_and_friction(base2d):
-    a = arrays_for([{"shape": "plane", "point": [0.0, 2.0], "normal": [0.0, 2.0],
-                     "restitution": 0.5, "friction": 0.25}], base2d)
+    a = arrays_for(
+        [
+            {
+                "shape": "plane",
+                "point": [0.0, 2.0],
+                "normal": [0.0, 2.0],
+                "restitution": 0.5,
+                "friction": 0.25,
+            }
+        ],
+        base2d,
+    )
     # moved from (1, 2.2) to (1.4, 1.8) in dt = 0.5: u = (0.8, -0.8), 0.2 below the plane
     x, u = collide(a, np.array([[1.4, 1.8]]), np.array([[1.0, 2.2]]))
     np.testing.assert_allclose(x, [[1.4, 2.0]], atol=1e-15)
@@ -34,9 +53,13 @@ def test_plane_restitution_and_friction(base2d):
 
 
 def test_sphere_and_box_push_to_the_nearest_surface(base2d):
-    a = arrays_for([{"shape": "sphere", "center": [5.0, 5.0], "radius": 1.0},
-                    {"shape": "box", "min": [1.0, 1.0], "max": [2.0, 3.0], "friction": 1.0}],
-                   base2d)
+    a = arrays_for(
+        [
+            {"shape": "sphere", "center": [5.0, 5.0], "radius": 1.0},
+            {"shape": "box", "min": [1.0, 1.0], "max": [2.0, 3.0], "friction": 1.0},
+        ],
+        base2d,
+    )
     x, u = collide(a, np.array([[5.0, 5.6], [1.9, 2.0]]), np.array([[5.0, 5.9], [1.5, 2.2]]))
     np.testing.assert_allclose(x[0], [5.0, 6.0], atol=1e-14)  # radially out, normal speed 0
     np.testing.assert_allclose(u[0], [0.0, 0.0], atol=1e-12)
@@ -57,15 +80,26 @@ def test_obstacle_pass_in_plan_and_no_particle_ends_inside(base2d):
     assert s.x[:, 1].min() < 2.5  # the fluid flowed around the sphere to the floor
 
 
-@pytest.mark.parametrize("obs,msg", [
-    ({"shape": "sphere", "center": [1.0, 1.0]}, "obstacles[0].radius: a sphere obstacle needs"),
-    ({"shape": "box", "min": [1.0, 1.0], "max": [0.0, 2.0]}, "obstacles[0].max[0]"),
-    ({"shape": "plane", "point": [0.0, 0.0], "normal": [0.0, 0.0]}, "obstacles[0].normal"),
-    ({"shape": "plane", "point": [0.0], "normal": [0.0, 1.0]}, "obstacles[0].point: expected 2"),
-    ({"shape": "sphere", "center": [1.0, 1.0], "radius": 1.0, "min": [0.0, 0.0]},
-     "obstacles[0].min: not used"),
-    ({"shape": "cone"}, "obstacles[0].shape"),
-])
+@pytest.mark.parametrize(
+    "obs,msg",
+    [
+        (
+            {"shape": "sphere", "center": [1.0, 1.0]},
+            "obstacles[0].radius: a sphere obstacle needs",
+        ),
+        ({"shape": "box", "min": [1.0, 1.0], "max": [0.0, 2.0]}, "obstacles[0].max[0]"),
+        ({"shape": "plane", "point": [0.0, 0.0], "normal": [0.0, 0.0]}, "obstacles[0].normal"),
+        (
+            {"shape": "plane", "point": [0.0], "normal": [0.0, 1.0]},
+            "obstacles[0].point: expected 2",
+        ),
+        (
+            {"shape": "sphere", "center": [1.0, 1.0], "radius": 1.0, "min": [0.0, 0.0]},
+            "obstacles[0].min: not used",
+        ),
+        ({"shape": "cone"}, "obstacles[0].shape"),
+    ],
+)
 def test_bad_obstacles(base2d, obs, msg):
     base2d["obstacles"] = [obs]
     with pytest.raises(InputError, match=msg.replace("[", r"\[").replace("]", r"\]")):

@@ -37,17 +37,33 @@ ROOT = Path(__file__).resolve().parents[1]
 # three lone particles (spacing = h: one per block, far apart, no gravity): 0 heads for the open
 # side x_max, 1 for the closed side x_min, 2 stays put
 SINGLES = {
-    "simulation": {"dimensions": 2, "dt": 0.2, "steps": 30, "kernel_radius": 1.0,
-                   "gravity": [0.0, 0.0], "order": "sequential"},
+    "simulation": {
+        "dimensions": 2,
+        "dt": 0.2,
+        "steps": 30,
+        "kernel_radius": 1.0,
+        "gravity": [0.0, 0.0],
+        "order": "sequential",
+    },
     "ddr": {"stiffness": 1.0, "near_stiffness": 2.5},
     "sph": {"stiffness": 20.0},
     "domain": {"min": [0.0, 0.0], "max": [10.0, 10.0], "open": ["x_max"]},
     "fluids": [{"name": "water", "rest_density": 3.0}],
     "blocks": [
-        {"fluid": "water", "min": [7.0, 2.0], "max": [8.0, 3.0], "spacing": 1.0,
-         "velocity": [1.0, 0.0]},
-        {"fluid": "water", "min": [2.0, 6.0], "max": [3.0, 7.0], "spacing": 1.0,
-         "velocity": [-1.0, 0.0]},
+        {
+            "fluid": "water",
+            "min": [7.0, 2.0],
+            "max": [8.0, 3.0],
+            "spacing": 1.0,
+            "velocity": [1.0, 0.0],
+        },
+        {
+            "fluid": "water",
+            "min": [2.0, 6.0],
+            "max": [3.0, 7.0],
+            "spacing": 1.0,
+            "velocity": [-1.0, 0.0],
+        },
         {"fluid": "water", "min": [5.0, 8.0], "max": [6.0, 9.0], "spacing": 1.0},
     ],
     "output": {"every": 1, "precision": "float64", "checkpoint_every": 5},
@@ -101,11 +117,13 @@ def test_crossing_an_open_side_removes_at_that_step_and_freezes(solver, order):
             assert lo <= x[0, 0] <= hi
         else:  # frozen where it left (beyond the side), position and velocity
             assert np.array_equal(x[0], got[leave][0][0]) and np.array_equal(
-                v[0], got[leave][1][0]), k
+                v[0], got[leave][1][0]
+            ), k
             assert x[0, 0] > hi
         # the closed side x_min still projects: particle 1 as in the closed box
-        assert np.array_equal(x[1:], closed[k][0][1:]) and np.array_equal(v[1:],
-                                                                          closed[k][1][1:]), k
+        assert np.array_equal(x[1:], closed[k][0][1:]) and np.array_equal(
+            v[1:], closed[k][1][1:]
+        ), k
     assert closed[-1][0][1, 0] == lo and got[-1][0][1, 0] == lo  # stopped at the closed wall
     assert closed[-1][0][0, 0] == hi  # the closed box projects what the open one lets go
     assert closed[-1][3] == 3
@@ -133,8 +151,16 @@ def test_every_particle_may_leave(solver, order, tmp_path):
 def test_warm_up_undoes_a_particle_leaving_in_its_step(solver, order):
     d = singles(solver, order)
     d["fluids"].append({"name": "oil", "rest_density": 2.0})  # other mass, rest density
-    d["blocks"].insert(0, {"fluid": "oil", "min": [9.5, 4.0], "max": [10.0, 4.5],
-                           "spacing": 0.5, "velocity": [2.0, 0.0]})  # leaves in step 1
+    d["blocks"].insert(
+        0,
+        {
+            "fluid": "oil",
+            "min": [9.5, 4.0],
+            "max": [10.0, 4.5],
+            "spacing": 0.5,
+            "velocity": [2.0, 0.0],
+        },
+    )  # leaves in step 1
     warm = make_solver(build_arrays(scene_from_dict(d)), solver)
     plain = make_solver(build_arrays(scene_from_dict(d)), solver)
     warm.warm_up()
@@ -154,8 +180,9 @@ def test_plan_has_outflow_only_with_open_sides():
     closed = make_solver(build_arrays(scene_from_dict(singles(open_sides=()))), "ddr")
     assert "outflow" not in closed.active_terms
     assert "walls (closed box)" in closed.describe()
-    opened = make_solver(build_arrays(scene_from_dict(singles(open_sides=("x_max", "y_min")))),
-                         "ddr")
+    opened = make_solver(
+        build_arrays(scene_from_dict(singles(open_sides=("x_max", "y_min")))), "ddr"
+    )
     assert opened.active_terms[-2:] == ["velocity", "outflow"]
     assert "walls (box open at x_max, y_min)" in opened.describe()
     sph = make_solver(build_arrays(scene_from_dict(singles("sph"))), "sph")
@@ -194,16 +221,37 @@ def test_open_sides_nobody_reaches_change_nothing(order, d, tmp_path):
     """A tank whose fluid never reaches its sides or top: opening them gives the same frames
     bit for bit (and a frames/active of ones, absent from the closed run's file)."""
     sc = {
-        "simulation": {"dimensions": d, "dt": 0.2, "steps": 40, "kernel_radius": 1.0,
-                       "gravity": [0.0, -0.05, 0.0][:d], "order": order, "seed": 3},
+        "simulation": {
+            "dimensions": d,
+            "dt": 0.2,
+            "steps": 40,
+            "kernel_radius": 1.0,
+            "gravity": [0.0, -0.05, 0.0][:d],
+            "order": order,
+            "seed": 3,
+        },
         "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.3},
         "domain": {"min": [-4.0, 0.0, -3.0][:d], "max": [10.0, 12.0, 6.0][:d]},
-        "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.3},
-                   {"name": "b", "rest_density": 2.0, "viscosity": 0.1}],
-        "blocks": [{"fluid": "a", "min": [1.0, 0.0, 0.0][:d], "max": [5.0, 3.0, 3.0][:d],
-                    "spacing": [0.42, 0.52][d - 2], "jitter": 0.2},
-                   {"fluid": "b", "shape": "sphere", "center": [3.0, 2.0, 1.5][:d],
-                    "radius": 0.9, "spacing": [0.45, 0.55][d - 2]}],
+        "fluids": [
+            {"name": "a", "rest_density": 3.0, "viscosity": 0.3},
+            {"name": "b", "rest_density": 2.0, "viscosity": 0.1},
+        ],
+        "blocks": [
+            {
+                "fluid": "a",
+                "min": [1.0, 0.0, 0.0][:d],
+                "max": [5.0, 3.0, 3.0][:d],
+                "spacing": [0.42, 0.52][d - 2],
+                "jitter": 0.2,
+            },
+            {
+                "fluid": "b",
+                "shape": "sphere",
+                "center": [3.0, 2.0, 1.5][:d],
+                "radius": 0.9,
+                "spacing": [0.45, 0.55][d - 2],
+            },
+        ],
         "output": {"every": 4, "precision": "float64", "checkpoint_every": 10},
     }
     sides = ["x_min", "x_max", "y_max"] + (["z_min", "z_max"] if d == 3 else [])
@@ -236,6 +284,7 @@ def _die_at(step):
     def hook(s):
         if s == step:
             raise _Die
+
     return hook
 
 
@@ -282,8 +331,15 @@ def test_sph_outflow_resume_is_bit_identical(tmp_path):
 
 def _sph_outflow_scene() -> dict:
     d = singles("sph")
-    d["blocks"].append({"fluid": "water", "min": [6.0, 4.0], "max": [9.0, 6.0],
-                        "spacing": 0.5, "velocity": [0.5, 0.0]})
+    d["blocks"].append(
+        {
+            "fluid": "water",
+            "min": [6.0, 4.0],
+            "max": [9.0, 6.0],
+            "spacing": 0.5,
+            "velocity": [0.5, 0.0],
+        }
+    )
     d["sph"] = {"stiffness": 5.0, "viscosity": 0.5}
     d["simulation"].update(dt=0.05, steps=60)
     return d
@@ -368,15 +424,27 @@ def _two_blobs(path: Path, dims: int = 2) -> None:
     left, right = blob + 3.0, blob + np.array([9.0] + [3.0] * (dims - 1))
     x = np.concatenate([left, right])
     n = len(x)
-    fluids = dict(names=["water"], rest_density=[3.0], tension=[1.0], viscosity=[0.0],
-                  quadratic_viscosity=[0.0], colors=[[0, 0, 1]])
-    meta = dict(dimensions=dims, kernel_radius=1.0, domain_min=np.zeros(dims),
-                domain_max=np.full(dims, 12.0),
-                scene_json='{"domain": {"open": ["x_max"]}}', n_particles=n)
+    fluids = dict(
+        names=["water"],
+        rest_density=[3.0],
+        tension=[1.0],
+        viscosity=[0.0],
+        quadratic_viscosity=[0.0],
+        colors=[[0, 0, 1]],
+    )
+    meta = dict(
+        dimensions=dims,
+        kernel_radius=1.0,
+        domain_min=np.zeros(dims),
+        domain_max=np.full(dims, 12.0),
+        scene_json='{"domain": {"open": ["x_max"]}}',
+        n_particles=n,
+    )
     active = np.ones(n, bool)
-    active[len(left):] = False
-    with FrameWriter.create(path, meta, fluids, n_particles=n, dimensions=dims, frames=2,
-                            store_active=True) as w:
+    active[len(left) :] = False
+    with FrameWriter.create(
+        path, meta, fluids, n_particles=n, dimensions=dims, frames=2, store_active=True
+    ) as w:
         w.write_frame(0, 0.0, x, np.zeros_like(x), np.zeros(n, np.uint8))
         w.write_frame(10, 1.0, x, np.zeros_like(x), np.zeros(n, np.uint8), active=active)
         w.publish()
@@ -387,8 +455,21 @@ def test_extract_ignores_particles_that_left(tmp_path):
 
     run = tmp_path / "blobs.h5"
     _two_blobs(run)
-    r = CliRunner().invoke(main, ["extract", str(run), "-o", str(tmp_path / "m"), "--format",
-                                  "vtu", "--spacing", "0.25", "-q"], catch_exceptions=False)
+    r = CliRunner().invoke(
+        main,
+        [
+            "extract",
+            str(run),
+            "-o",
+            str(tmp_path / "m"),
+            "--format",
+            "vtu",
+            "--spacing",
+            "0.25",
+            "-q",
+        ],
+        catch_exceptions=False,
+    )
     assert r.exit_code == 0, r.output
     x0 = meshio.read(tmp_path / "m" / "0000_water-air.vtu").points
     x1 = meshio.read(tmp_path / "m" / "0001_water-air.vtu").points
@@ -418,12 +499,12 @@ def test_xdmf_info_preview_and_api_see_active(tmp_path, read_xdmf):
         reader.SetFileName(str(run.with_suffix(".xdmf")))
         reader.UpdateInformation()
         times = reader.GetOutputInformation(0).Get(
-            vtk.vtkStreamingDemandDrivenPipeline.TIME_STEPS())
+            vtk.vtkStreamingDemandDrivenPipeline.TIME_STEPS()
+        )
         for k, t in enumerate(times):
             reader.UpdateTimeStep(t)
             pd = reader.GetOutputDataObject(0).GetPointData()
-            np.testing.assert_array_equal(vtk_to_numpy(pd.GetArray("active")),
-                                          frames[k]["active"])
+            np.testing.assert_array_equal(vtk_to_numpy(pd.GetArray("active")), frames[k]["active"])
 
     d = singles()
     out = tmp_path / "s.h5"
@@ -431,8 +512,10 @@ def test_xdmf_info_preview_and_api_see_active(tmp_path, read_xdmf):
     r = CliRunner().invoke(main, ["info", str(out)])
     assert r.exit_code == 0, r.output
     assert "fluid 0 water: rest_density 3, 2 particles" in r.output
-    assert "outflow: open at x_max; 2 of 3 particles remain in the last frame (step 30), " \
-           "1 left" in r.output
+    assert (
+        "outflow: open at x_max; 2 of 3 particles remain in the last frame (step 30), "
+        "1 left" in r.output
+    )
     pytest.importorskip("matplotlib")
     png = tmp_path / "p.png"
     r = CliRunner().invoke(main, ["preview", str(out), "-o", str(png)])

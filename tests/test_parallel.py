@@ -14,8 +14,9 @@ from mfsim.solvers import ddr_kernels as K
 def slab_order(slabs):
     """Particle visiting order of a slab sweep: every even slab, then every odd one."""
     m = len(slabs) - 1
-    return [i for parity in (0, 1) for s in range(parity, m, 2)
-            for i in range(slabs[s], slabs[s + 1])]
+    return [
+        i for parity in (0, 1) for s in range(parity, m, 2) for i in range(slabs[s], slabs[s + 1])
+    ]
 
 
 def relax_in_order(oracle, x, labels, rho0, kt, k, kn, h, dt, order):
@@ -38,12 +39,15 @@ def viscosity_in_order(x, v, labels, alpha, beta, h, dt, order):
                 u = float(np.dot(v[i] - v[j], n_ij))
                 if u > 0:
                     li, lj = labels[i], labels[j]
-                    imp = dt * (1 - r / h) * ((alpha[li] + alpha[lj]) / 2 * u
-                                              + (beta[li] + beta[lj]) / 2 * u * u) * n_ij
+                    imp = (
+                        dt
+                        * (1 - r / h)
+                        * ((alpha[li] + alpha[lj]) / 2 * u + (beta[li] + beta[lj]) / 2 * u * u)
+                        * n_ij
+                    )
                     v[i] -= imp / 2
                     v[j] += imp / 2
     return v
-
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -56,18 +60,53 @@ def test_slab_passes_equal_a_plain_sweep_in_slab_order(d, two_fluid_scene, relax
     assert sorted(order) == list(range(a.n)) and len(nb.slabs) - 1 >= 3
 
     x0, v0, lab = solver.x.copy(), solver.v.copy(), solver.labels.copy()
-    K.viscosity_impulses_slabs(solver.x, solver.v, lab, a.viscosity, a.quadratic_viscosity, a.h,
-                               a.dt, nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)
-    ref_v = viscosity_in_order(x0, v0.copy(), lab, a.viscosity, a.quadratic_viscosity, a.h, a.dt,
-                               order)
+    K.viscosity_impulses_slabs(
+        solver.x,
+        solver.v,
+        lab,
+        a.viscosity,
+        a.quadratic_viscosity,
+        a.h,
+        a.dt,
+        nb.offsets,
+        nb.indices,
+        nb.upper,
+        nb.slabs,
+        nb.tasks,
+    )
+    ref_v = viscosity_in_order(
+        x0, v0.copy(), lab, a.viscosity, a.quadratic_viscosity, a.h, a.dt, order
+    )
     np.testing.assert_allclose(solver.v, ref_v, rtol=0, atol=1e-14)
 
     x = x0 + 0.05 * np.sin(np.arange(x0.size)).reshape(x0.shape)  # off the lattice
     got = x.copy()
-    K.relax_multi_slabs(got, lab, a.rest_density, a.tension, a.stiffness, a.near_stiffness, a.h,
-                        a.dt, nb.offsets, nb.indices, nb.slabs, nb.tasks)
-    ref = relax_in_order(relax_oracle, x.copy(), lab, a.rest_density, a.tension, a.stiffness,
-                         a.near_stiffness, a.h, a.dt, order)
+    K.relax_multi_slabs(
+        got,
+        lab,
+        a.rest_density,
+        a.tension,
+        a.stiffness,
+        a.near_stiffness,
+        a.h,
+        a.dt,
+        nb.offsets,
+        nb.indices,
+        nb.slabs,
+        nb.tasks,
+    )
+    ref = relax_in_order(
+        relax_oracle,
+        x.copy(),
+        lab,
+        a.rest_density,
+        a.tension,
+        a.stiffness,
+        a.near_stiffness,
+        a.h,
+        a.dt,
+        order,
+    )
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
     assert np.abs(got - x).max() > 1e-4
 
@@ -90,8 +129,11 @@ def test_one_and_two_threads_give_bit_identical_frames(make_scene, patching, two
     for threads in (1, 2):
         numba.set_num_threads(threads)
         try:
-            solver = (patching_solver(make_scene, two_fluid_scene) if patching
-                      else DDRSolver(build_arrays(two_fluid_scene(3))))
+            solver = (
+                patching_solver(make_scene, two_fluid_scene)
+                if patching
+                else DDRSolver(build_arrays(two_fluid_scene(3)))
+            )
             out = []
             for _ in range(30):
                 solver.step()
@@ -154,8 +196,19 @@ def test_patched_impulse_pass_equals_one_over_rebuilt_lists(make_scene, two_flui
     assert nb.builds == 1 and nb.patches == 1  # the lists of the checkpoint, kept
     v_lists = patched.v.copy()
     a = patched.arrays
-    K.interface_impulses_slabs(patched.x, v_lists, patched.labels, a.interface, a.h, a.dt,  # listed
-                               nb.offsets, nb.indices, nb.upper, nb.slabs, nb.tasks)  # pairs only
+    K.interface_impulses_slabs(
+        patched.x,
+        v_lists,
+        patched.labels,
+        a.interface,
+        a.h,
+        a.dt,  # listed
+        nb.offsets,
+        nb.indices,
+        nb.upper,
+        nb.slabs,
+        nb.tasks,
+    )  # pairs only
     interface.run()
     rebuilt = DDRSolver(build_arrays(sc))
     rebuilt.set_state(st)
@@ -193,21 +246,34 @@ def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
     from mfsim.solvers.neighbours import SortedNeighbourList
 
     def signatures():
-        return {(m.__name__, k): len(f.signatures) for m in (K, K3, N)
-                for k, f in vars(m).items() if hasattr(f, "signatures")}
+        return {
+            (m.__name__, k): len(f.signatures)
+            for m in (K, K3, N)
+            for k, f in vars(m).items()
+            if hasattr(f, "signatures")
+        }
 
-    sc = make_scene({
-        "simulation": {"dimensions": 3, "dt": 0.2, "gravity": [0.0, -0.1, 0.0],
-                       "order": "parallel", "neighbour_skin": 0.05},
-        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.1},
-        "domain": {"min": [0.0] * 3, "max": [20.0, 20.0, 20.0]},
-        "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.05},
-                   {"name": "b", "rest_density": 2.0, "viscosity": 0.05}],
-        "blocks": [{"fluid": "a", "min": [0.0, 0.0, 0.0], "max": [20.0, 7.0, 20.0],
-                    "jitter": 0.05},
-                   {"fluid": "b", "min": [0.0, 7.0, 0.0], "max": [20.0, 12.0, 20.0],
-                    "jitter": 0.05}],
-    })
+    sc = make_scene(
+        {
+            "simulation": {
+                "dimensions": 3,
+                "dt": 0.2,
+                "gravity": [0.0, -0.1, 0.0],
+                "order": "parallel",
+                "neighbour_skin": 0.05,
+            },
+            "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.1},
+            "domain": {"min": [0.0] * 3, "max": [20.0, 20.0, 20.0]},
+            "fluids": [
+                {"name": "a", "rest_density": 3.0, "viscosity": 0.05},
+                {"name": "b", "rest_density": 2.0, "viscosity": 0.05},
+            ],
+            "blocks": [
+                {"fluid": "a", "min": [0.0, 0.0, 0.0], "max": [20.0, 7.0, 20.0], "jitter": 0.05},
+                {"fluid": "b", "min": [0.0, 7.0, 0.0], "max": [20.0, 12.0, 20.0], "jitter": 0.05},
+            ],
+        }
+    )
     grew = []
     real = SortedNeighbourList._buffer
 
@@ -254,19 +320,26 @@ def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
 def test_impulse_passes_on_cut_rows_equal_full_rows(make_scene, patching, two_fluid_scene):
     """The solver's own steps (slab drivers, patched pairs) with the impulse passes on rows cut
     to h give the frames they give on the full rows, bit for bit."""
+
     def run(cut):
-        solver = (patching_solver(make_scene, two_fluid_scene) if patching
-                  else DDRSolver(build_arrays(two_fluid_scene(3))))
+        solver = (
+            patching_solver(make_scene, two_fluid_scene)
+            if patching
+            else DDRSolver(build_arrays(two_fluid_scene(3)))
+        )
         nb = solver.neighbours
         if not cut:  # the "cut" rows are the full rows: what the passes took before the cut
+
             def full_rows(x):
                 nb.near_ends, nb.near_indices = nb.offsets, nb.indices
+
             nb.cut_near = full_rows
         out = []
         for _ in range(25):
             solver.step()
             out.append(np.concatenate([a.ravel() for a in solver.frame_arrays()[:2]]))
         return out, solver
+
     (cut, s_cut), (full, _) = run(True), run(False)
     for k, (a, b) in enumerate(zip(cut, full)):
         assert np.array_equal(a, b), f"step {k + 1}"
@@ -313,8 +386,13 @@ def test_one_three_and_four_threads_give_bit_identical_frames(two_fluid_scene):
     d["domain"]["max"] = [24.0, 6.0, 3.0]
     d["blocks"][0]["max"] = [24.0, 3.0, 3.0]
     env = dict(os.environ, NUMBA_NUM_THREADS="4")  # NUMBA_CACHE_DIR: the session's, shared
-    res = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT, json.dumps(d)], env=env,
-                         capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [sys.executable, "-c", _THREADS_SCRIPT, json.dumps(d)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
     assert {k: v[2] for k, v in out.items()} == {"1": 1, "3": 3, "4": 4}  # lanes per parity

@@ -26,8 +26,9 @@ def unlike_fraction(x, labels, h):
 
 def run(solver, steps):
     a = solver.arrays
-    guard = Guard(solver.x, solver.v, solver.labels, a.gravity, a.domain_min, a.domain_max,
-                  a.h, a.dt)
+    guard = Guard(
+        solver.x, solver.v, solver.labels, a.gravity, a.domain_min, a.domain_max, a.h, a.dt
+    )
     for s in range(1, steps + 1):
         solver.step()
         guard.check(solver.x, solver.v, s)
@@ -42,17 +43,27 @@ def test_three_fluids_layer_by_density_and_demix(make_scene):
     nb, w, ht = 15, 18.0 / 15, 15.0 / 15
     for a in range(nb):
         for b in range(nb):
-            blocks.append({"fluid": names[(a + b) % 3], "min": [1 + a * w, 0.5 + b * ht],
-                           "max": [1 + (a + 1) * w, 0.5 + (b + 1) * ht], "spacing": 0.35,
-                           "jitter": 0.1})
-    sc = make_scene({
-        "simulation": {"dimensions": 2, "dt": 0.2, "gravity": [0.0, -0.05]},
-        "ddr": DDR,
-        "domain": {"min": [0.0, 0.0], "max": [20.0, 30.0]},
-        "fluids": [{"name": n, "rest_density": r, "viscosity": 1.0, "quadratic_viscosity": 0.1}
-                   for n, r in zip(names, rho)],
-        "blocks": blocks,
-    })
+            blocks.append(
+                {
+                    "fluid": names[(a + b) % 3],
+                    "min": [1 + a * w, 0.5 + b * ht],
+                    "max": [1 + (a + 1) * w, 0.5 + (b + 1) * ht],
+                    "spacing": 0.35,
+                    "jitter": 0.1,
+                }
+            )
+    sc = make_scene(
+        {
+            "simulation": {"dimensions": 2, "dt": 0.2, "gravity": [0.0, -0.05]},
+            "ddr": DDR,
+            "domain": {"min": [0.0, 0.0], "max": [20.0, 30.0]},
+            "fluids": [
+                {"name": n, "rest_density": r, "viscosity": 1.0, "quadratic_viscosity": 0.1}
+                for n, r in zip(names, rho)
+            ],
+            "blocks": blocks,
+        }
+    )
     solver = DDRSolver(build_arrays(sc))
     mixed0 = unlike_fraction(solver.x, solver.labels, 1.0)
     assert mixed0 > 0.5
@@ -65,21 +76,45 @@ def test_three_fluids_layer_by_density_and_demix(make_scene):
 
 @pytest.mark.slow
 def test_bubbles_rise_above_the_water(make_scene):
-    sc = make_scene({
-        "simulation": {"dimensions": 2, "dt": 0.2, "gravity": [0.0, -0.05]},
-        "ddr": DDR,
-        "domain": {"min": [0.0, 0.0], "max": [12.0, 16.0]},
-        "fluids": [{"name": "water", "rest_density": 3.0, "viscosity": 0.5,
-                    "quadratic_viscosity": 0.1},
-                   {"name": "gas", "rest_density": 1.2, "viscosity": 0.1,
-                    "quadratic_viscosity": 0.1}],
-        "blocks": [{"fluid": "water", "min": [0.0, 0.0], "max": [12.0, 10.0], "spacing": 0.37,
-                    "jitter": 0.05},
-                   {"fluid": "gas", "shape": "sphere", "center": [3.0, 2.5], "radius": 1.5,
-                    "spacing": 0.5},
-                   {"fluid": "gas", "shape": "sphere", "center": [8.0, 3.5], "radius": 1.5,
-                    "spacing": 0.5}],
-    })
+    sc = make_scene(
+        {
+            "simulation": {"dimensions": 2, "dt": 0.2, "gravity": [0.0, -0.05]},
+            "ddr": DDR,
+            "domain": {"min": [0.0, 0.0], "max": [12.0, 16.0]},
+            "fluids": [
+                {
+                    "name": "water",
+                    "rest_density": 3.0,
+                    "viscosity": 0.5,
+                    "quadratic_viscosity": 0.1,
+                },
+                {"name": "gas", "rest_density": 1.2, "viscosity": 0.1, "quadratic_viscosity": 0.1},
+            ],
+            "blocks": [
+                {
+                    "fluid": "water",
+                    "min": [0.0, 0.0],
+                    "max": [12.0, 10.0],
+                    "spacing": 0.37,
+                    "jitter": 0.05,
+                },
+                {
+                    "fluid": "gas",
+                    "shape": "sphere",
+                    "center": [3.0, 2.5],
+                    "radius": 1.5,
+                    "spacing": 0.5,
+                },
+                {
+                    "fluid": "gas",
+                    "shape": "sphere",
+                    "center": [8.0, 3.5],
+                    "radius": 1.5,
+                    "spacing": 0.5,
+                },
+            ],
+        }
+    )
     solver = DDRSolver(build_arrays(sc))
     gas = solver.labels == 1
     y0 = solver.x[gas, 1].mean()

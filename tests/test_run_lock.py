@@ -61,9 +61,13 @@ def test_second_writer_is_refused_and_a_killed_run_leaves_no_stale_lock(tmp_path
     scene = tmp_path / "w.toml"
     scene.write_text(SCENE)
     out = tmp_path / "w.h5"
-    first = subprocess.Popen([sys.executable, "-m", "mfsim", "run", str(scene), "-q"],
-                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True)
+    first = subprocess.Popen(
+        [sys.executable, "-m", "mfsim", "run", str(scene), "-q"],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         pid = _wait_for_writer(out, first)
         assert pid == first.pid
@@ -71,18 +75,24 @@ def test_second_writer_is_refused_and_a_killed_run_leaves_no_stale_lock(tmp_path
         index = (tmp_path / "w.xdmf").read_bytes()
         monkeypatch.chdir(tmp_path)
         held = f"process {first.pid} is writing this run file"
-        for argv, words in ((["run", str(scene), "-q", "--overwrite"], held),
-                            (["run", str(scene), "-q"], "output file exists"),
-                            (["run", str(scene), "-q", "--resume"], held),
-                            (["resume", str(out), "-q"], held)):
+        for argv, words in (
+            (["run", str(scene), "-q", "--overwrite"], held),
+            (["run", str(scene), "-q"], "output file exists"),
+            (["run", str(scene), "-q", "--resume"], held),
+            (["resume", str(out), "-q"], held),
+        ):
             r = CliRunner().invoke(main, argv)
             lines = r.output.strip().splitlines()
             assert r.exit_code == 2, (argv, r.output)
             assert len(lines) == 1 and words in lines[0], (argv, r.output)
         # a real second process too
-        second = subprocess.run([sys.executable, "-m", "mfsim", "run", str(scene), "-q",
-                                 "--overwrite"], cwd=tmp_path, capture_output=True, text=True,
-                                timeout=300)
+        second = subprocess.run(
+            [sys.executable, "-m", "mfsim", "run", str(scene), "-q", "--overwrite"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert second.returncode == 2 and second.stdout == ""
         assert second.stderr.count("\n") == 1 and "is writing this run file" in second.stderr
         # the first run's file and index are the ones it is writing
@@ -108,8 +118,12 @@ def test_lock_is_released_and_removed_after_a_run(tmp_path, base2d):
     base2d["simulation"]["steps"] = 2
     out = tmp_path / "r.h5"
     seen = []
-    run_scene(scene_from_dict(base2d), out, progress=False,
-              after_step=lambda s: seen.append(lock_path(out).exists()))
+    run_scene(
+        scene_from_dict(base2d),
+        out,
+        progress=False,
+        after_step=lambda s: seen.append(lock_path(out).exists()),
+    )
     assert seen and all(seen)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.h5", "r.xdmf"]
 

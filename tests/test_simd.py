@@ -28,10 +28,10 @@ def _wrap(form, arity):
     if arity == 9:
         return numba.njit(lambda a, b, c, d, e, f, g, h, i: form(a, b, c, d, e, f, g, h, i))
     if arity == 10:
-        return numba.njit(lambda a, b, c, d, e, f, g, h, i, j: form(a, b, c, d, e, f, g, h, i,
-                                                                   j))
-    return numba.njit(lambda a, b, c, d, e, f, g, h, i, j, k: form(a, b, c, d, e, f, g, h, i, j,
-                                                                  k))
+        return numba.njit(lambda a, b, c, d, e, f, g, h, i, j: form(a, b, c, d, e, f, g, h, i, j))
+    return numba.njit(
+        lambda a, b, c, d, e, f, g, h, i, j, k: form(a, b, c, d, e, f, g, h, i, j, k)
+    )
 
 
 @pytest.mark.parametrize("path", jit.PATHS)
@@ -58,8 +58,8 @@ def test_hits8_appends_exactly_the_scalar_tests_hits_in_order(path):
             if t0 * t0 + t1 * t1 + t2 * t2 < cutoff * cutoff:
                 want.append(j)
         assert got == len(want), trial
-        np.testing.assert_array_equal(buf[p:p + got], want)
-        assert np.all(buf[:p] == -1) and np.all(buf[p + 8:] == -1)
+        np.testing.assert_array_equal(buf[p : p + got], want)
+        assert np.all(buf[:p] == -1) and np.all(buf[p + 8 :] == -1)
         seen.add(min(got, 1) + (got == lanes > 0))
     assert seen == {0, 1, 2}  # none, some and all of the lanes were hits
 
@@ -80,17 +80,17 @@ def test_near8_keeps_exactly_the_listed_entries_the_pair_kernels_take(path):
             x[rng.integers(0, 40), 2] = np.nan
         indices = rng.integers(0, 40, 24).astype(np.int32)
         p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(0, 9)), int(rng.integers(0, 5))
-        indices[p + lanes:p + 8] = 2**31 - 1  # dead lanes: read row 0 or nothing
+        indices[p + lanes : p + 8] = 2**31 - 1  # dead lanes: read row 0 or nothing
         out = np.full(16, -1, dtype=np.int32)
         got = call(x, indices, p, lanes, xi[0], xi[1], xi[2], 1.0, out, q)
         want = []
-        for j in indices[p:p + lanes]:
+        for j in indices[p : p + lanes]:
             t0, t1, t2 = x[j, 0] - xi[0], x[j, 1] - xi[1], x[j, 2] - xi[2]
             if not (t0 * t0 + t1 * t1 + t2 * t2 >= 1.0):
                 want.append(j)
         assert got == len(want), trial
-        np.testing.assert_array_equal(out[q:q + got], want)
-        assert np.all(out[:q] == -1) and np.all(out[q + lanes:] == -1)
+        np.testing.assert_array_equal(out[q : q + got], want)
+        assert np.all(out[:q] == -1) and np.all(out[q + lanes :] == -1)
 
 
 @pytest.mark.parametrize("path", jit.PATHS)
@@ -113,8 +113,8 @@ def test_dist8_gives_relaxations_scalar_distances_and_weights(path):
         indices = rng.integers(0, 40, 24).astype(np.int32)
         p, lanes, q = int(rng.integers(0, 17)), int(rng.integers(1, 9)), int(rng.integers(0, 5))
         special = rng.permutation([1, 2, 3, 4])[:lanes]
-        indices[p:p + len(special)] = special
-        indices[p + lanes:p + 8] = 2**31 - 1
+        indices[p : p + len(special)] = special
+        indices[p + lanes : p + 8] = 2**31 - 1
         rbuf, wbuf = np.full(16, -7.0), np.full(16, -7.0)
         call(x, indices, p, lanes, xi[0], xi[1], xi[2], 1.0 / h, rbuf, wbuf, q)
         for k in range(lanes):
@@ -123,10 +123,17 @@ def test_dist8_gives_relaxations_scalar_distances_and_weights(path):
             r = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
             w = max(1.0 - r * (1.0 / h), 0.0)
             np.testing.assert_array_equal([rbuf[q + k], wbuf[q + k]], [r, w], err_msg=trial)
-            seen.add("nan" if math.isnan(r) else "zero-r" if r == 0.0 else
-                     "clamped" if 1.0 - r * (1.0 / h) < 0.0 else "live")
-        assert np.all(rbuf[:q] == -7.0) and np.all(rbuf[q + 8:] == -7.0)
-        assert np.all(wbuf[:q] == -7.0) and np.all(wbuf[q + 8:] == -7.0)
+            seen.add(
+                "nan"
+                if math.isnan(r)
+                else "zero-r"
+                if r == 0.0
+                else "clamped"
+                if 1.0 - r * (1.0 / h) < 0.0
+                else "live"
+            )
+        assert np.all(rbuf[:q] == -7.0) and np.all(rbuf[q + 8 :] == -7.0)
+        assert np.all(wbuf[:q] == -7.0) and np.all(wbuf[q + 8 :] == -7.0)
     assert seen == {"nan", "zero-r", "clamped", "live"}
 
 
@@ -223,8 +230,7 @@ def _frames(path: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_every_path_gives_the_same_frames_each_cached_under_its_own_key(tmp_path,
-                                                                       two_fluid_scene):
+def test_every_path_gives_the_same_frames_each_cached_under_its_own_key(tmp_path, two_fluid_scene):
     """2D and 3D, both orders, 30 steps: runs with MFSIM_SIMD unset (the CPU's path) and 0
     write the same frames bit for bit, and so do the other vector paths in 3D. They share one
     numba cache folder: a run on another path compiles its kernels (nothing loaded from the
@@ -242,8 +248,9 @@ def test_every_path_gives_the_same_frames_each_cached_under_its_own_key(tmp_path
     auto = jit.auto_path(jit.target_features())
     # the vector path the CPU does not choose runs the 3D scenes only (2D calls no helper)
     runs = [("auto", None)] + [(p, p) for p in ("0", "8", "4") if p != auto] + [("again", "0")]
-    (tmp_path / "scenes3d.json").write_text(json.dumps(
-        {name: data for name, data in scenes.items() if name.startswith("3d")}))
+    (tmp_path / "scenes3d.json").write_text(
+        json.dumps({name: data for name, data in scenes.items() if name.startswith("3d")})
+    )
     results, frames = {}, {}
     for label, value in runs:
         which = "scenes3d.json" if value in ("8", "4") else "scenes.json"
@@ -254,13 +261,18 @@ def test_every_path_gives_the_same_frames_each_cached_under_its_own_key(tmp_path
             env["MFSIM_SIMD"] = value
         out = tmp_path / label
         out.mkdir()
-        done = subprocess.run([sys.executable, str(tmp_path / "worker.py"),
-                               str(tmp_path / which), str(out)], env=env,
-                              capture_output=True, text=True, timeout=1800)
+        done = subprocess.run(
+            [sys.executable, str(tmp_path / "worker.py"), str(tmp_path / which), str(out)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=1800,
+        )
         assert done.returncode == 0, done.stderr[-3000:]
         results[label] = json.loads(done.stdout.strip().splitlines()[-1])
-        frames[label] = {name: _frames(out / f"{name}.h5") for name in scenes
-                         if (out / f"{name}.h5").exists()}
+        frames[label] = {
+            name: _frames(out / f"{name}.h5") for name in scenes if (out / f"{name}.h5").exists()
+        }
 
     assert results["auto"]["path"] == auto
     for label, value in runs[1:]:

@@ -17,17 +17,31 @@ from mfsim.solvers.plan import Solver
 def two_fluids(solver="ddr", order="parallel", steps=12, open_sides=()):
     """A small 2D scene of two fluids (an SPH table when solver = "sph")."""
     data = {
-        "simulation": {"solver": solver, "dimensions": 2, "dt": 0.2 if solver == "ddr" else 0.05,
-                       "steps": steps, "kernel_radius": 1.0, "gravity": [0.0, -0.05],
-                       "order": order},
+        "simulation": {
+            "solver": solver,
+            "dimensions": 2,
+            "dt": 0.2 if solver == "ddr" else 0.05,
+            "steps": steps,
+            "kernel_radius": 1.0,
+            "gravity": [0.0, -0.05],
+            "order": order,
+        },
         "ddr": {"stiffness": 1.0, "near_stiffness": 2.5, "interface_strength": 0.2},
         "domain": {"min": [0.0, 0.0], "max": [8.0, 8.0], "open": list(open_sides)},
-        "fluids": [{"name": "water", "rest_density": 3.0, "viscosity": 0.3},
-                   {"name": "oil", "rest_density": 2.0, "viscosity": 0.1}],
-        "blocks": [{"fluid": "water", "min": [0.0, 0.0], "max": [4.0, 3.0], "spacing": 0.37,
-                    "jitter": 0.05},
-                   {"fluid": "oil", "min": [4.0, 0.0], "max": [8.0, 3.0], "spacing": 0.4,
-                    "jitter": 0.05}],
+        "fluids": [
+            {"name": "water", "rest_density": 3.0, "viscosity": 0.3},
+            {"name": "oil", "rest_density": 2.0, "viscosity": 0.1},
+        ],
+        "blocks": [
+            {
+                "fluid": "water",
+                "min": [0.0, 0.0],
+                "max": [4.0, 3.0],
+                "spacing": 0.37,
+                "jitter": 0.05,
+            },
+            {"fluid": "oil", "min": [4.0, 0.0], "max": [8.0, 3.0], "spacing": 0.4, "jitter": 0.05},
+        ],
         "output": {"every": 4},
     }
     if solver == "sph":
@@ -35,8 +49,9 @@ def two_fluids(solver="ddr", order="parallel", steps=12, open_sides=()):
     return data
 
 
-@pytest.mark.parametrize("name,order", [("ddr", "parallel"), ("ddr", "sequential"),
-                                        ("sph", "sequential")])
+@pytest.mark.parametrize(
+    "name,order", [("ddr", "parallel"), ("ddr", "sequential"), ("sph", "sequential")]
+)
 def test_every_solver_satisfies_the_solver_protocol(name, order):
     solver = make_solver(build_arrays(scene_from_dict(two_fluids(name, order))), name)
     assert isinstance(solver, Solver) and isinstance(solver, SOLVERS[name])
@@ -46,9 +61,26 @@ def test_every_solver_satisfies_the_solver_protocol(name, order):
         pass
 
     partial = NoCheckpoints()
-    for member in ("name", "arrays", "x", "v", "labels", "ids", "n_active", "step_index",
-                   "time", "pass_seconds", "plan", "neighbours", "step", "warm_up",
-                   "describe", "frame_arrays", "active_mask", "active_state"):
+    for member in (
+        "name",
+        "arrays",
+        "x",
+        "v",
+        "labels",
+        "ids",
+        "n_active",
+        "step_index",
+        "time",
+        "pass_seconds",
+        "plan",
+        "neighbours",
+        "step",
+        "warm_up",
+        "describe",
+        "frame_arrays",
+        "active_mask",
+        "active_state",
+    ):
         setattr(partial, member, getattr(solver, member))
     assert not isinstance(partial, Solver)
     partial.state, partial.set_state = solver.state, solver.set_state
@@ -85,7 +117,8 @@ def test_timed_steps_report_every_pass_and_the_guards_without_changing_results(n
     per = timed.pass_seconds_per_step()
     assert {p.name for p in timed.solver.plan} | {"guards"} == set(per)
     assert all(v >= 0.0 for v in per.values()) and list(per.values()) == sorted(
-        per.values(), reverse=True)
+        per.values(), reverse=True
+    )
     split = timed.pass_split()
     assert split.count(" ms (") == len(per) and "guards" in split
     assert per["guards"] == pytest.approx(timed.pass_seconds["guards"] / 4)

@@ -56,16 +56,38 @@ def clavet_step(x, v, g, h, dt, k, k_near, rho0, sigma, beta, lo, hi):
 
 def one_fluid_scene(d, make_scene):
     lo, hi = [0.0] * d, [4.0] * d
-    return make_scene({
-        "simulation": {"dimensions": d, "dt": 0.25, "gravity": [0.0, -0.3] + [0.0] * (d - 2),
-                       "seed": 3, "order": "sequential"},
-        "ddr": {"stiffness": 0.5, "near_stiffness": 1.0, "interface_strength": 0.0},
-        "domain": {"min": lo, "max": hi},
-        "fluids": [{"name": "w", "rest_density": 2.0, "tension": 1.0, "viscosity": 0.4,
-                    "quadratic_viscosity": 0.2}],
-        "blocks": [{"fluid": "w", "min": [0.0] * d, "max": [2.0, 1.6, 1.2][:d], "spacing": 0.4,
-                    "jitter": 0.2, "velocity": [0.3, 0.1, -0.2][:d]}],
-    })
+    return make_scene(
+        {
+            "simulation": {
+                "dimensions": d,
+                "dt": 0.25,
+                "gravity": [0.0, -0.3] + [0.0] * (d - 2),
+                "seed": 3,
+                "order": "sequential",
+            },
+            "ddr": {"stiffness": 0.5, "near_stiffness": 1.0, "interface_strength": 0.0},
+            "domain": {"min": lo, "max": hi},
+            "fluids": [
+                {
+                    "name": "w",
+                    "rest_density": 2.0,
+                    "tension": 1.0,
+                    "viscosity": 0.4,
+                    "quadratic_viscosity": 0.2,
+                }
+            ],
+            "blocks": [
+                {
+                    "fluid": "w",
+                    "min": [0.0] * d,
+                    "max": [2.0, 1.6, 1.2][:d],
+                    "spacing": 0.4,
+                    "jitter": 0.2,
+                    "velocity": [0.3, 0.1, -0.2][:d],
+                }
+            ],
+        }
+    )
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -73,14 +95,31 @@ def test_one_fluid_step_is_clavets_algorithm(d, make_scene):
     arrays = build_arrays(one_fluid_scene(d, make_scene))
     solver = DDRSolver(arrays)
     assert [p.name for p in solver.plan if p.name != "neighbours"] == [
-        "gravity", "viscosity", "predict", "relax", "walls", "velocity"]
+        "gravity",
+        "viscosity",
+        "predict",
+        "relax",
+        "walls",
+        "velocity",
+    ]
     x, v = arrays.positions.copy(), arrays.velocities.copy()
     g = arrays.gravity[0]
     for step in range(6):
         solver.step()
-        x, v = clavet_step(x, v, g, arrays.h, arrays.dt, arrays.stiffness, arrays.near_stiffness,
-                           arrays.rest_density[0], arrays.viscosity[0],
-                           arrays.quadratic_viscosity[0], arrays.domain_min, arrays.domain_max)
+        x, v = clavet_step(
+            x,
+            v,
+            g,
+            arrays.h,
+            arrays.dt,
+            arrays.stiffness,
+            arrays.near_stiffness,
+            arrays.rest_density[0],
+            arrays.viscosity[0],
+            arrays.quadratic_viscosity[0],
+            arrays.domain_min,
+            arrays.domain_max,
+        )
         np.testing.assert_allclose(solver.x, x, rtol=0, atol=1e-12, err_msg=f"step {step}")
         np.testing.assert_allclose(solver.v, v, rtol=0, atol=1e-11, err_msg=f"step {step}")
     assert np.abs(x - arrays.positions).max() > 0.05  # the oracle case really moved
@@ -105,17 +144,35 @@ def test_pair_terms_conserve_momentum(make_scene):
     """No gravity, walls far away: interface, viscosity and relaxation move pairs by equal and
     opposite amounts, so total momentum (unit masses) stays put to round-off."""
     rng_v = [0.05, -0.02, 0.03]
-    sc = make_scene({
-        "simulation": {"dimensions": 3, "dt": 0.2, "gravity": [0.0, 0.0, 0.0], "seed": 1},
-        "ddr": {"stiffness": 0.5, "near_stiffness": 1.0, "interface_strength": 0.2},
-        "domain": {"min": [-50.0] * 3, "max": [50.0] * 3},
-        "fluids": [{"name": "a", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.2},
-                   {"name": "b", "rest_density": 1.5, "viscosity": 0.1, "tension": 0.5}],
-        "blocks": [{"fluid": "a", "min": [0.0] * 3, "max": [3.0] * 3, "spacing": 0.5,
-                    "jitter": 0.2, "velocity": rng_v},
-                   {"fluid": "b", "shape": "sphere", "center": [1.5] * 3, "radius": 0.9,
-                    "spacing": 0.6, "velocity": [-0.1, 0.0, 0.05]}],
-    })
+    sc = make_scene(
+        {
+            "simulation": {"dimensions": 3, "dt": 0.2, "gravity": [0.0, 0.0, 0.0], "seed": 1},
+            "ddr": {"stiffness": 0.5, "near_stiffness": 1.0, "interface_strength": 0.2},
+            "domain": {"min": [-50.0] * 3, "max": [50.0] * 3},
+            "fluids": [
+                {"name": "a", "rest_density": 3.0, "viscosity": 0.5, "quadratic_viscosity": 0.2},
+                {"name": "b", "rest_density": 1.5, "viscosity": 0.1, "tension": 0.5},
+            ],
+            "blocks": [
+                {
+                    "fluid": "a",
+                    "min": [0.0] * 3,
+                    "max": [3.0] * 3,
+                    "spacing": 0.5,
+                    "jitter": 0.2,
+                    "velocity": rng_v,
+                },
+                {
+                    "fluid": "b",
+                    "shape": "sphere",
+                    "center": [1.5] * 3,
+                    "radius": 0.9,
+                    "spacing": 0.6,
+                    "velocity": [-0.1, 0.0, 0.05],
+                },
+            ],
+        }
+    )
     solver = DDRSolver(build_arrays(sc))
     assert {"interface", "viscosity", "relax"} <= set(solver.active_terms)
     assert "gravity" not in solver.active_terms
@@ -145,7 +202,11 @@ def test_plan_has_only_the_terms_a_scene_needs(make_scene, base2d):
     # one fluid, no viscosity, no interface: Clavet's bare relaxation
     assert _plan(make_scene, b(base2d)) == ["gravity", "predict", "relax", "walls", "velocity"]
     assert _plan(make_scene, b(base2d), simulation__gravity=[0.0, 0.0]) == [
-        "predict", "relax", "walls", "velocity"]
+        "predict",
+        "relax",
+        "walls",
+        "velocity",
+    ]
     assert "viscosity" in _plan(make_scene, b(base2d), fluids__0__quadratic_viscosity=0.1)
     assert "interface" in _plan(make_scene, b(base2d), ddr__interface_strength=0.1)
     two = b(base2d)
@@ -154,8 +215,9 @@ def test_plan_has_only_the_terms_a_scene_needs(make_scene, base2d):
     assert "interface" not in _plan(make_scene, b(two))
     assert "interface" in _plan(make_scene, b(two), ddr__interface_strength=0.2)
     # a per-pair table alone switches the pass on
-    assert "interface" in _plan(make_scene, b(two), ddr__interface_pairs=[
-        {"fluids": ["water", "oil"], "strength": 0.1}])
+    assert "interface" in _plan(
+        make_scene, b(two), ddr__interface_pairs=[{"fluids": ["water", "oil"], "strength": 0.1}]
+    )
 
 
 def test_plan_picks_one_fluid_kernels(make_scene, base2d):

@@ -41,7 +41,9 @@ def test_kernel_normalisation_on_a_lattice(d):
     for g in (grad_poly, grad_spiky):
         np.testing.assert_allclose(V * y.T @ g, np.eye(d), atol=1e-2)
     lap_poly = -c_plap * u * (la * h * h - lb * r * r)
-    assert V * np.sum(lap_poly) == pytest.approx(0.0, abs=2e-3 * V * np.sum(np.abs(lap_poly)) + 0.03)
+    assert V * np.sum(lap_poly) == pytest.approx(
+        0.0, abs=2e-3 * V * np.sum(np.abs(lap_poly)) + 0.03
+    )
     assert V * np.sum(r**2 * lap_poly) == pytest.approx(2 * d, rel=1e-2)
     assert V * np.sum(r**2 * c_visc * (h - r)) == pytest.approx(2 * d, rel=1e-2)
     # the 2D trap: the spiky value constant 10/(pi h^5) in the gradient is 3x too weak
@@ -62,17 +64,23 @@ def test_lattice_sum_used_for_masses(d):
 
 
 # ------------------------------------------------------------ scenes
-def sph_scene(d=2, sph=None, blocks=None, fluids=None, gravity=None, lo=-50.0, hi=50.0, dt=0.01,
-              **sim):
+def sph_scene(
+    d=2, sph=None, blocks=None, fluids=None, gravity=None, lo=-50.0, hi=50.0, dt=0.01, **sim
+):
     data = {
-        "simulation": {"solver": "sph", "dimensions": d, "dt": dt, "kernel_radius": 1.0,
-                       "gravity": gravity if gravity is not None else [0.0] * d, "seed": 2,
-                       **sim},
+        "simulation": {
+            "solver": "sph",
+            "dimensions": d,
+            "dt": dt,
+            "kernel_radius": 1.0,
+            "gravity": gravity if gravity is not None else [0.0] * d,
+            "seed": 2,
+            **sim,
+        },
         "sph": sph or {},
         "domain": {"min": [lo] * d, "max": [hi] * d},
         "fluids": fluids or [{"name": "w", "rest_density": 2.0}],
-        "blocks": blocks or [{"fluid": "w", "min": [0.0] * d, "max": [2.0] * d,
-                              "spacing": 0.5}],
+        "blocks": blocks or [{"fluid": "w", "min": [0.0] * d, "max": [2.0] * d, "spacing": 0.5}],
     }
     return scene_from_dict(data, "test")
 
@@ -84,9 +92,19 @@ def solver_for(**kw) -> SPHSolver:
 # ------------------------------------------------------------ two particles by hand
 def test_two_particle_pair_forces_by_hand():
     """Density, pressure and viscosity of one pair in 2D, from the paper's formulas written out."""
-    sc = sph_scene(d=2, sph={"stiffness": 7.0, "viscosity": 0.3, "particle_mass": "spacing"},
-                   blocks=[{"fluid": "w", "min": [0.0, 0.0], "max": [1.2, 0.5], "spacing": 0.6,
-                            "velocity": [0.0, 0.0]}])
+    sc = sph_scene(
+        d=2,
+        sph={"stiffness": 7.0, "viscosity": 0.3, "particle_mass": "spacing"},
+        blocks=[
+            {
+                "fluid": "w",
+                "min": [0.0, 0.0],
+                "max": [1.2, 0.5],
+                "spacing": 0.6,
+                "velocity": [0.0, 0.0],
+            }
+        ],
+    )
     s = make_solver(build_arrays(sc), "sph")
     assert s.x.shape == (2, 2)
     s.v[:] = [[0.1, -0.2], [-0.3, 0.05]]
@@ -162,32 +180,71 @@ def oracle_forces(x, v, lab, mass, rho0, mu, sig_s, sig_i, k, thr, h, variant):
     return rho, p, f
 
 
-THREE = [{"name": "a", "rest_density": 3.0}, {"name": "b", "rest_density": 1.0},
-         {"name": "c", "rest_density": 2.0}]
+THREE = [
+    {"name": "a", "rest_density": 3.0},
+    {"name": "b", "rest_density": 1.0},
+    {"name": "c", "rest_density": 2.0},
+]
 
 
 @pytest.mark.parametrize("d,variant", [(2, "mass"), (3, "number")])
 def test_forces_match_brute_force_oracle(d, variant):
-    sph = {"stiffness": 5.0, "density": variant, "viscosity": {"a": 0.4, "b": 0.1, "c": 0.2},
-           "surface_tension": {"a": 0.3, "c": 0.1}, "interface_tension": 0.2,
-           "interface_pairs": [{"fluids": ["a", "c"], "tension": 0.5}], "normal_threshold": 0.05}
-    blocks = [{"fluid": "a", "min": [0.0] * d, "max": [2.0] * d, "spacing": 0.45, "jitter": 0.3,
-               "velocity": [0.1, -0.2, 0.05][:d]},
-              {"fluid": "b", "shape": "sphere", "center": [1.0] * d, "radius": 0.6,
-               "spacing": 0.4},
-              {"fluid": "c", "min": [0.0] * d, "max": [2.0, 0.6, 2.0][:d], "spacing": 0.4,
-               "jitter": 0.2}]
+    sph = {
+        "stiffness": 5.0,
+        "density": variant,
+        "viscosity": {"a": 0.4, "b": 0.1, "c": 0.2},
+        "surface_tension": {"a": 0.3, "c": 0.1},
+        "interface_tension": 0.2,
+        "interface_pairs": [{"fluids": ["a", "c"], "tension": 0.5}],
+        "normal_threshold": 0.05,
+    }
+    blocks = [
+        {
+            "fluid": "a",
+            "min": [0.0] * d,
+            "max": [2.0] * d,
+            "spacing": 0.45,
+            "jitter": 0.3,
+            "velocity": [0.1, -0.2, 0.05][:d],
+        },
+        {"fluid": "b", "shape": "sphere", "center": [1.0] * d, "radius": 0.6, "spacing": 0.4},
+        {
+            "fluid": "c",
+            "min": [0.0] * d,
+            "max": [2.0, 0.6, 2.0][:d],
+            "spacing": 0.4,
+            "jitter": 0.2,
+        },
+    ]
     s = solver_for(d=d, sph=sph, blocks=blocks, fluids=THREE, gravity=[0.0, -0.1, 0.0][:d])
-    assert set(s.active_terms) == {"density", "pressure", "viscosity", "tension", "gravity",
-                                   "integrate", "walls"}
+    assert set(s.active_terms) == {
+        "density",
+        "pressure",
+        "viscosity",
+        "tension",
+        "gravity",
+        "integrate",
+        "walls",
+    }
     assert len(set(s.labels.tolist())) == 3
     rng = np.random.default_rng(0)
     s.v[:] = rng.normal(0.0, 0.2, s.v.shape)
     for step in range(3):
         P = s.params
-        rho, p, f = oracle_forces(s.x, s.v, s.labels, P.mass, P.rest_density, P.viscosity,
-                                  P.surface_tension, P.interface_tension, P.stiffness,
-                                  P.normal_threshold, 1.0, variant)
+        rho, p, f = oracle_forces(
+            s.x,
+            s.v,
+            s.labels,
+            P.mass,
+            P.rest_density,
+            P.viscosity,
+            P.surface_tension,
+            P.interface_tension,
+            P.stiffness,
+            P.normal_threshold,
+            1.0,
+            variant,
+        )
         x_before, v_before = s.x.copy(), s.v.copy()
         s.step()
         np.testing.assert_allclose(s.rho, rho, rtol=1e-12)
@@ -205,13 +262,32 @@ def test_momentum_conserved_without_walls_and_tension():
     """Pressure and viscosity are pairwise antisymmetric: sum_i m_i v_i stays put (3D,
     two fluids of different mass, both density variants), while tension alone does not."""
     fl = [{"name": "a", "rest_density": 3.0}, {"name": "b", "rest_density": 1.0}]
-    blocks = [{"fluid": "a", "min": [0.0] * 3, "max": [2.5] * 3, "spacing": 0.5, "jitter": 0.3,
-               "velocity": [0.2, -0.1, 0.3]},
-              {"fluid": "b", "shape": "sphere", "center": [1.25] * 3, "radius": 0.8,
-               "spacing": 0.5, "velocity": [-0.3, 0.2, 0.0]}]
+    blocks = [
+        {
+            "fluid": "a",
+            "min": [0.0] * 3,
+            "max": [2.5] * 3,
+            "spacing": 0.5,
+            "jitter": 0.3,
+            "velocity": [0.2, -0.1, 0.3],
+        },
+        {
+            "fluid": "b",
+            "shape": "sphere",
+            "center": [1.25] * 3,
+            "radius": 0.8,
+            "spacing": 0.5,
+            "velocity": [-0.3, 0.2, 0.0],
+        },
+    ]
     for variant in ("mass", "number"):
-        s = solver_for(d=3, sph={"stiffness": 10.0, "viscosity": {"a": 0.5, "b": 0.2},
-                                 "density": variant}, blocks=blocks, fluids=fl, dt=0.01)
+        s = solver_for(
+            d=3,
+            sph={"stiffness": 10.0, "viscosity": {"a": 0.5, "b": 0.2}, "density": variant},
+            blocks=blocks,
+            fluids=fl,
+            dt=0.01,
+        )
         assert "tension" not in s.active_terms and "gravity" not in s.active_terms
         p0 = s.momentum()
         for _ in range(30):
@@ -219,8 +295,9 @@ def test_momentum_conserved_without_walls_and_tension():
         assert np.abs(s.x).max() < 40
         np.testing.assert_allclose(s.momentum(), p0, rtol=0, atol=1e-12 * s.mass.sum())
         assert np.abs(s.v - s.arrays.velocities).max() > 1e-2
-    s = solver_for(d=3, sph={"stiffness": 10.0, "interface_tension": 2.0}, blocks=blocks,
-                   fluids=fl, dt=0.01)
+    s = solver_for(
+        d=3, sph={"stiffness": 10.0, "interface_tension": 2.0}, blocks=blocks, fluids=fl, dt=0.01
+    )
     p0 = s.momentum()
     for _ in range(5):
         s.step()
@@ -232,9 +309,19 @@ def test_rest_lattice_stays_at_rest(d):
     """A lattice seeded at rest density (particle_mass = "lattice"), no gravity: the bulk starts
     at rho0 exactly, the interior feels no force (symmetry), and nothing runs away."""
     side = 6.0
-    s = solver_for(d=d, sph={"stiffness": 20.0, "particle_mass": "lattice", "viscosity": 0.5},
-                   blocks=[{"fluid": "w", "min": [0.0] * d, "max": [side] * d,
-                            "spacing": 0.5 if d == 3 else 1 / 3}], dt=0.01)
+    s = solver_for(
+        d=d,
+        sph={"stiffness": 20.0, "particle_mass": "lattice", "viscosity": 0.5},
+        blocks=[
+            {
+                "fluid": "w",
+                "min": [0.0] * d,
+                "max": [side] * d,
+                "spacing": 0.5 if d == 3 else 1 / 3,
+            }
+        ],
+        dt=0.01,
+    )
     s.plan[0].run()
     s.plan[1].run()
     depth = np.min(np.minimum(s.x, side - s.x), axis=1)
@@ -281,10 +368,17 @@ def test_plan_and_registry():
 
 def test_sph_params_to_arrays():
     fl = [{"name": "water", "rest_density": 3.0}, {"name": "oil", "rest_density": 1.5}]
-    blocks = [{"fluid": "water", "min": [0.0, 0.0], "max": [2.0, 2.0], "spacing": 0.5},
-              {"fluid": "oil", "min": [3.0, 0.0], "max": [5.0, 2.0], "spacing": 0.4}]
-    sph = {"viscosity": {"water": 3.5}, "surface_tension": 0.2, "interface_tension": 0.1,
-           "rest_density": {"oil": 1.2}, "normal_threshold": 0.3}
+    blocks = [
+        {"fluid": "water", "min": [0.0, 0.0], "max": [2.0, 2.0], "spacing": 0.5},
+        {"fluid": "oil", "min": [3.0, 0.0], "max": [5.0, 2.0], "spacing": 0.4},
+    ]
+    sph = {
+        "viscosity": {"water": 3.5},
+        "surface_tension": 0.2,
+        "interface_tension": 0.1,
+        "rest_density": {"oil": 1.2},
+        "normal_threshold": 0.3,
+    }
     a = build_arrays(sph_scene(sph=sph, blocks=blocks, fluids=fl)).sph
     np.testing.assert_allclose(a.rest_density, [3.0, 1.2])
     np.testing.assert_allclose(a.spacing, [0.5, 0.4])
@@ -293,23 +387,29 @@ def test_sph_params_to_arrays():
     np.testing.assert_allclose(a.surface_tension, [0.2, 0.2])
     np.testing.assert_allclose(a.interface_tension, [[0.0, 0.1], [0.1, 0.0]])
     assert a.normal_threshold == pytest.approx(0.3) and a.density == "mass"
-    a = build_arrays(sph_scene(sph={"particle_mass": "lattice", "spacing": 0.4}, blocks=blocks,
-                               fluids=fl)).sph
+    a = build_arrays(
+        sph_scene(sph={"particle_mass": "lattice", "spacing": 0.4}, blocks=blocks, fluids=fl)
+    ).sph
     c = K.kernel_constants(2, 1.0)[0]
     np.testing.assert_allclose(a.mass, np.array([3.0, 1.5]) / K.lattice_poly6_sum(0.4, 1.0, 2, c))
 
 
-@pytest.mark.parametrize("sph,needle", [
-    ({"viscosity": {"sand": 1.0}}, 'sph.viscosity.sand: unknown fluid "sand"'),
-    ({"rest_density": {"w": -1.0}}, "sph.rest_density.w"),
-    ({"interface_pairs": [{"fluids": ["w", "x"], "tension": 1.0}]},
-     'sph.interface_pairs[0].fluids: unknown fluid "x"'),
-    ({"interface_pairs": [{"fluids": ["w", "w"], "tension": 1.0}]}, "two different fluids"),
-    ({"density": "volume"}, "sph.density"),
-    ({"stiffness": 0.0}, "sph.stiffness"),
-    ({"wall_restitution": 1.5}, "sph.wall_restitution"),
-    ({"stifness": 1.0}, "sph.stifness: unknown key"),
-])
+@pytest.mark.parametrize(
+    "sph,needle",
+    [
+        ({"viscosity": {"sand": 1.0}}, 'sph.viscosity.sand: unknown fluid "sand"'),
+        ({"rest_density": {"w": -1.0}}, "sph.rest_density.w"),
+        (
+            {"interface_pairs": [{"fluids": ["w", "x"], "tension": 1.0}]},
+            'sph.interface_pairs[0].fluids: unknown fluid "x"',
+        ),
+        ({"interface_pairs": [{"fluids": ["w", "w"], "tension": 1.0}]}, "two different fluids"),
+        ({"density": "volume"}, "sph.density"),
+        ({"stiffness": 0.0}, "sph.stiffness"),
+        ({"wall_restitution": 1.5}, "sph.wall_restitution"),
+        ({"stifness": 1.0}, "sph.stifness: unknown key"),
+    ],
+)
 def test_bad_sph_values_are_one_line_errors(sph, needle):
     with pytest.raises(InputError) as e:
         sph_scene(sph=sph)
@@ -329,8 +429,9 @@ def test_mfsim_run_writes_sph_frames(tmp_path):
     from mfsim.driver import run_scene
     from mfsim.io import open_run
 
-    sc = sph_scene(sph={"stiffness": 20.0, "viscosity": 0.3}, gravity=[0.0, -0.05], lo=0.0,
-                   hi=4.0, steps=6)
+    sc = sph_scene(
+        sph={"stiffness": 20.0, "viscosity": 0.3}, gravity=[0.0, -0.05], lo=0.0, hi=4.0, steps=6
+    )
     sc.output.every = 3
     res = run_scene(sc, tmp_path / "sph.h5", progress=False)
     assert res.frames == 3

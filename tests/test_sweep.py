@@ -35,10 +35,13 @@ from mfsim.io import open_run
 from mfsim.sweep.cluster import local_shape
 from mfsim.sweep.spec import load_sweep, parse_key, set_key, variant_names
 
-HAVE_DASK = (importlib.util.find_spec("dask") is not None
-             and importlib.util.find_spec("distributed") is not None)
-needs_dask = pytest.mark.skipif(not HAVE_DASK, reason="dask / distributed not installed "
-                                "(pip install 'mfsim[dask]')")
+HAVE_DASK = (
+    importlib.util.find_spec("dask") is not None
+    and importlib.util.find_spec("distributed") is not None
+)
+needs_dask = pytest.mark.skipif(
+    not HAVE_DASK, reason="dask / distributed not installed (pip install 'mfsim[dask]')"
+)
 
 BASE = """
 [simulation]
@@ -138,8 +141,9 @@ def test_keys_are_set_by_path_index_and_name(base2d):
 
 
 def test_variant_names_use_the_last_key_part_unless_ambiguous():
-    assert variant_names(["ddr.interface_strength", "simulation.dt"], [(0.1, 0.2)]) == \
-        ["interface_strength=0.1_dt=0.2"]
+    assert variant_names(["ddr.interface_strength", "simulation.dt"], [(0.1, 0.2)]) == [
+        "interface_strength=0.1_dt=0.2"
+    ]
     names = variant_names(["fluids[0].viscosity", "fluids[1].viscosity"], [(0.1, 1)])
     assert names == ["fluids_0_.viscosity=0.1_fluids_1_.viscosity=1"]
     assert variant_names(["simulation.gravity"], [([0.0, -0.05],)]) == ["gravity=0.0x-0.05"]
@@ -147,8 +151,12 @@ def test_variant_names_use_the_last_key_part_unless_ambiguous():
 
 def test_load_sweep_builds_the_grid_and_checks_every_variant(tmp_path):
     _write_base(tmp_path)
-    sw = load_sweep(_write_sweep(tmp_path, '"ddr.interface_strength" = [0.1, 0.2, 0.3]\n'
-                                           '"fluids.oil.viscosity" = [0.1, 0.4]'))
+    sw = load_sweep(
+        _write_sweep(
+            tmp_path,
+            '"ddr.interface_strength" = [0.1, 0.2, 0.3]\n"fluids.oil.viscosity" = [0.1, 0.4]',
+        )
+    )
     assert len(sw.variants) == 6 and sw.out_dir == (tmp_path / "runs").resolve()
     assert len({v.path for v in sw.variants}) == 6
     v = sw.variants[5]  # the product, last key fastest
@@ -160,13 +168,18 @@ def test_load_sweep_builds_the_grid_and_checks_every_variant(tmp_path):
 
     with pytest.raises(InputError, match=r"variant dt=-0\.1: simulation\.dt: "):
         load_sweep(_write_sweep(tmp_path, '"simulation.dt" = [0.2, -0.1]'))
-    with pytest.raises(InputError, match=r"variant interface_strenght=0\.1: "
-                                         r"ddr\.interface_strenght: unknown key"):
+    with pytest.raises(
+        InputError,
+        match=r"variant interface_strenght=0\.1: "
+        r"ddr\.interface_strenght: unknown key",
+    ):
         load_sweep(_write_sweep(tmp_path, '"ddr.interface_strenght" = [0.1]'))
-    for params, what in (('"fluids[3].viscosity" = [0.1]', "fluids has 2 entries"),
-                         ('"simulation.dt" = []', "non-empty list"),
-                         ('"simulation.dt" = [0.1, 0.1]', "given twice"),
-                         ('"output.path" = ["a.h5"]', "names each variant")):
+    for params, what in (
+        ('"fluids[3].viscosity" = [0.1]', "fluids has 2 entries"),
+        ('"simulation.dt" = []', "non-empty list"),
+        ('"simulation.dt" = [0.1, 0.1]', "given twice"),
+        ('"output.path" = ["a.h5"]', "names each variant"),
+    ):
         with pytest.raises(InputError, match=what):
             load_sweep(_write_sweep(tmp_path, params))
     with pytest.raises(InputError, match="unknown measure 'speed'"):
@@ -195,11 +208,16 @@ def test_measures_of_a_seeded_stack(tmp_path):
 
     lat = lattice_density(0.4, 1.0, 2)
     out = {}
-    for name, kw in (("down", STACK),
-                     ("up", dict(g=0.05, wmin="0.0, 6.0", wmax="10.0, 10.0", omin="0.0, 4.0",
-                                 omax="10.0, 6.0"))):
-        text = BASE.format(steps=0, jitter=0.0, **kw).replace("rest_density = 3.0",
-                                                               f"rest_density = {1.25 * lat!r}")
+    for name, kw in (
+        ("down", STACK),
+        (
+            "up",
+            dict(g=0.05, wmin="0.0, 6.0", wmax="10.0, 10.0", omin="0.0, 4.0", omax="10.0, 6.0"),
+        ),
+    ):
+        text = BASE.format(steps=0, jitter=0.0, **kw).replace(
+            "rest_density = 3.0", f"rest_density = {1.25 * lat!r}"
+        )
         p = tmp_path / f"{name}.toml"
         p.write_text(text)
         from mfsim.config import load_scene
@@ -251,34 +269,49 @@ def test_four_variant_sweep_then_a_rerun_that_skips(tmp_path, pool):
     from mfsim.sweep.run import run_sweep
 
     _write_base(tmp_path)
-    sw = load_sweep(_write_sweep(tmp_path, '"ddr.interface_strength" = [0.1, 0.3]\n'
-                                           '"simulation.dt" = [0.1, 0.2]',
-                                 measures=["layer_heights", "density_deviation",
-                                           "wall_seconds", "rms_speed"]))
+    sw = load_sweep(
+        _write_sweep(
+            tmp_path,
+            '"ddr.interface_strength" = [0.1, 0.3]\n"simulation.dt" = [0.1, 0.2]',
+            measures=["layer_heights", "density_deviation", "wall_seconds", "rms_speed"],
+        )
+    )
     rows = run_sweep(sw, pool, progress=False)
     assert [r["status"] for r in rows] == ["complete"] * 4
     names = sorted(p.name for p in sw.out_dir.glob("*.h5"))
-    assert names == sorted(f"interface_strength={s}_dt={d}.h5"
-                           for s in (0.1, 0.3) for d in (0.1, 0.2))
+    assert names == sorted(
+        f"interface_strength={s}_dt={d}.h5" for s in (0.1, 0.3) for d in (0.1, 0.2)
+    )
     for v, r in zip(sw.variants, rows):  # mfsim run's own frames, whatever the threads
         ref = tmp_path / f"serial_{v.index}.h5"
         run_scene(v.scene, ref, progress=False)
         _assert_same_frames(ref, v.path)
-        assert r["particles"] * r["steps"] / r["wall_seconds"] == \
-            pytest.approx(r["particle_steps_per_second"])
+        assert r["particles"] * r["steps"] / r["wall_seconds"] == pytest.approx(
+            r["particle_steps_per_second"]
+        )
         assert r["steps"] == 12 and r["frames"] == 5 and r["resumed_from"] is None
         assert r["layer_heights"]["water"] < r["layer_heights"]["oil"]  # heavy fluid lowest
         assert 0.0 <= r["density_deviation"] < 1.0 and r["rms_speed"] > 0.0
     with open(sw.out_dir / "summary.csv") as fh:
         table = list(csv.DictReader(fh))
     assert [t["variant"] for t in table] == [v.name for v in sw.variants]
-    assert {"ddr.interface_strength", "simulation.dt", "status", "particle_steps_per_second",
-            "layer_heights.water", "layer_heights.oil", "density_deviation", "wall_seconds",
-            "rms_speed"} <= set(table[0])
+    assert {
+        "ddr.interface_strength",
+        "simulation.dt",
+        "status",
+        "particle_steps_per_second",
+        "layer_heights.water",
+        "layer_heights.oil",
+        "density_deviation",
+        "wall_seconds",
+        "rms_speed",
+    } <= set(table[0])
     assert float(table[3]["simulation.dt"]) == 0.2 and table[3]["status"] == "complete"
     summary = json.loads((sw.out_dir / "summary.json").read_text())
-    assert summary["variants"][2]["parameters"] == {"ddr.interface_strength": 0.3,
-                                                    "simulation.dt": 0.1}
+    assert summary["variants"][2]["parameters"] == {
+        "ddr.interface_strength": 0.3,
+        "simulation.dt": 0.1,
+    }
 
     stamps = {p: p.stat().st_mtime_ns for p in sw.out_dir.glob("*.h5")}
     again = run_sweep(load_sweep(sw.path), pool, progress=False)
@@ -322,8 +355,7 @@ def test_a_stop_request_checkpoints_the_running_variant(tmp_path, pool):
     _write_base(tmp_path, steps=1_000_000)
     sw = load_sweep(_write_sweep(tmp_path, '"simulation.dt" = [0.1, 0.2, 0.15]'))
     sw.out_dir.mkdir()
-    jobs = [Job(v.name, v.params, v.data, str(v.path), "new", sw.measures)
-            for v in sw.variants]
+    jobs = [Job(v.name, v.params, v.data, str(v.path), "new", sw.measures) for v in sw.variants]
     futures = [pool.submit(run_variant, j) for j in jobs]  # 3 jobs, 2 workers
     t0 = time.monotonic()
     while not all(sw.variants[i].path.exists() for i in (0, 1)):
@@ -364,16 +396,24 @@ def test_a_blowing_up_variant_is_reported_and_the_others_finish(tmp_path, pool):
 def test_cli_sweep_on_a_scheduler_and_refusals_before_anything_runs(tmp_path, pool):
     _write_base(tmp_path)
     address = pool.client.scheduler.address
-    r = CliRunner().invoke(main, ["sweep", str(_write_sweep(tmp_path, '"simulation.dt" = '
-                                                            '[0.1, 0.2, 0.3]')),
-                                  "--scheduler", address, "-q"])
+    r = CliRunner().invoke(
+        main,
+        [
+            "sweep",
+            str(_write_sweep(tmp_path, '"simulation.dt" = [0.1, 0.2, 0.3]')),
+            "--scheduler",
+            address,
+            "-q",
+        ],
+    )
     assert r.exit_code == 0, r.output
     with open(tmp_path / "runs" / "summary.csv") as fh:
         assert [t["status"] for t in csv.DictReader(fh)] == ["complete"] * 3
 
     def refused(params, *extra, out="fresh"):
-        r = CliRunner().invoke(main, ["sweep", str(_write_sweep(tmp_path, params, out=out)),
-                                      *extra])
+        r = CliRunner().invoke(
+            main, ["sweep", str(_write_sweep(tmp_path, params, out=out)), *extra]
+        )
         assert r.exit_code == 2, r.output
         assert len(r.output.strip().splitlines()) == 1 and r.output.startswith("error: ")
         return r.output
@@ -381,10 +421,12 @@ def test_cli_sweep_on_a_scheduler_and_refusals_before_anything_runs(tmp_path, po
     msg = refused('"simulation.dt" = [0.1, -0.2]\n"ddr.interface_strength" = [0.1, 0.2]')
     assert "variant dt=-0.2_interface_strength=0.1: simulation.dt:" in msg
     assert not (tmp_path / "fresh").exists()  # nothing started, nothing written
-    assert "more than the" in refused('"simulation.dt" = [0.1]', "--workers", "1",
-                                      "--threads-per-worker", "100000")
-    assert "give one of them" in refused('"simulation.dt" = [0.1]', "--workers", "1",
-                                         "--scheduler", address)
+    assert "more than the" in refused(
+        '"simulation.dt" = [0.1]', "--workers", "1", "--threads-per-worker", "100000"
+    )
+    assert "give one of them" in refused(
+        '"simulation.dt" = [0.1]', "--workers", "1", "--scheduler", address
+    )
     # files of another scene in the output folder: refused, untouched
     _write_base(tmp_path, steps=13)
     stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "runs").glob("*.h5")}
@@ -403,8 +445,9 @@ def test_parallel_extraction_writes_the_serial_files(tmp_path, pool):
     args = ["extract", str(run), "--format", "obj,vtk,vtu", "-q"]
     r = CliRunner().invoke(main, [*args, "-o", str(ser)])
     assert r.exit_code == 0, r.output
-    r = CliRunner().invoke(main, [*args, "-o", str(par), "--scheduler",
-                                  pool.client.scheduler.address])
+    r = CliRunner().invoke(
+        main, [*args, "-o", str(par), "--scheduler", pool.client.scheduler.address]
+    )
     assert r.exit_code == 0, r.output
     files = sorted(p.name for p in ser.iterdir())
     assert files == sorted(p.name for p in par.iterdir())

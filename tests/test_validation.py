@@ -23,8 +23,15 @@ from mfsim.validation import measure as M
 from mfsim.validation.sim import simulate
 from mfsim.validation.units import UnitMap
 
-NAMES = ["hydrostatic_two", "hydrostatic_three", "droplet_2d", "droplet_3d", "dam_break_2d",
-         "rayleigh_taylor_2d", "bubble_rise_2d"]
+NAMES = [
+    "hydrostatic_two",
+    "hydrostatic_three",
+    "droplet_2d",
+    "droplet_3d",
+    "dam_break_2d",
+    "rayleigh_taylor_2d",
+    "bubble_rise_2d",
+]
 
 
 # ----------------------------------------------------------------- helpers (no solver)
@@ -47,7 +54,7 @@ def test_rest_density_at_rest_inverts():
 def test_unit_map():
     u = UnitMap(length=0.01, g_scene=0.05, g_phys=9.81, density=1000.0, spacing=0.5, d=3)
     assert u.time == pytest.approx(math.sqrt(0.05 * 0.01 / 9.81))
-    assert u.particle_mass == pytest.approx(1000.0 * 0.005 ** 3)
+    assert u.particle_mass == pytest.approx(1000.0 * 0.005**3)
     assert u.fluid_density(1.0) == pytest.approx(125.0)
 
 
@@ -81,13 +88,15 @@ def test_measures_on_shapes():
 # ----------------------------------------------------------------- calibration, with the solver
 def _free_block(rho0: float, spacing: float, steps: int = 150) -> float:
     """Radius ratio (second moment, final / initial) of a free 2D square block, zero gravity."""
-    data = {"simulation": {"dimensions": 2, "dt": 0.2, "steps": steps, "gravity": [0.0, 0.0]},
-            "ddr": {"stiffness": 1.0, "near_stiffness": 2.5},
-            "domain": {"min": [0.0, 0.0], "max": [30.0, 30.0]},
-            "fluids": [{"name": "w", "rest_density": rho0, "viscosity": 0.3,
-                        "quadratic_viscosity": 0.1}],
-            "blocks": [{"fluid": "w", "min": [12.0, 12.0], "max": [18.0, 18.0],
-                        "spacing": spacing}]}
+    data = {
+        "simulation": {"dimensions": 2, "dt": 0.2, "steps": steps, "gravity": [0.0, 0.0]},
+        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5},
+        "domain": {"min": [0.0, 0.0], "max": [30.0, 30.0]},
+        "fluids": [
+            {"name": "w", "rest_density": rho0, "viscosity": 0.3, "quadratic_viscosity": 0.1}
+        ],
+        "blocks": [{"fluid": "w", "min": [12.0, 12.0], "max": [18.0, 18.0], "spacing": spacing}],
+    }
     run = simulate(data, every=steps)
     return M.equivalent_radius(run.snapshots[-1].x) / M.equivalent_radius(run.snapshots[0].x)
 

@@ -25,15 +25,20 @@ from mfsim.errors import InputError
 from mfsim.io.xdmf import write_xdmf, xdmf_command
 
 SCENE_3D = {
-    "simulation": {"dimensions": 3, "dt": 0.2, "steps": 6, "kernel_radius": 1.0,
-                   "gravity": [0.0, 0.0, -0.05]},
+    "simulation": {
+        "dimensions": 3,
+        "dt": 0.2,
+        "steps": 6,
+        "kernel_radius": 1.0,
+        "gravity": [0.0, 0.0, -0.05],
+    },
     "ddr": {"stiffness": 1.0, "near_stiffness": 2.5},
     "domain": {"min": [0.0, 0.0, 0.0], "max": [6.0, 6.0, 6.0]},
     "fluids": [{"name": "water", "rest_density": 3.0}, {"name": "oil", "rest_density": 2.0}],
-    "blocks": [{"fluid": "water", "min": [1.0, 1.0, 1.0], "max": [3.0, 3.0, 3.0],
-                "spacing": 0.5},
-               {"fluid": "oil", "min": [3.0, 1.0, 1.0], "max": [5.0, 3.0, 3.0],
-                "spacing": 0.5}],
+    "blocks": [
+        {"fluid": "water", "min": [1.0, 1.0, 1.0], "max": [3.0, 3.0, 3.0], "spacing": 0.5},
+        {"fluid": "oil", "min": [3.0, 1.0, 1.0], "max": [5.0, 3.0, 3.0], "spacing": 0.5},
+    ],
     "output": {"every": 2},
 }
 
@@ -57,8 +62,13 @@ def run2(tmp_path_factory) -> Path:
 def _h5(path: Path):
     with h5py.File(path, "r") as f:
         g = f["frames"]
-        return (g["step"][()], g["time"][()], g["positions"][()], g["velocities"][()],
-                g["labels"][()])
+        return (
+            g["step"][()],
+            g["time"][()],
+            g["positions"][()],
+            g["velocities"][()],
+            g["labels"][()],
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -129,8 +139,14 @@ def test_write_is_atomic_and_reads_an_open_writer_handle(run3, tmp_path, read_xd
 def test_version_1_files_are_indexed_by_their_frame_groups(tmp_path, read_xdmf):
     h5 = tmp_path / "v1.h5"
     rng = np.random.default_rng(1)
-    frames = [(rng.random((7, 3)).astype("f4"), rng.random((7, 3)).astype("f4"),
-               rng.integers(0, 2, 7).astype("u1")) for _ in range(3)]
+    frames = [
+        (
+            rng.random((7, 3)).astype("f4"),
+            rng.random((7, 3)).astype("f4"),
+            rng.integers(0, 2, 7).astype("u1"),
+        )
+        for _ in range(3)
+    ]
     with h5py.File(h5, "w") as f:
         f.attrs.update(format="mfsim-frames", format_version=1, dimensions=3)
         for k, (x, v, lab) in enumerate(frames):
@@ -194,7 +210,6 @@ def test_vtk_xdmf_reader_gives_the_same_positions(which, request):
         assert np.array_equal(vtk_to_numpy(pd.GetArray("label")), lab[k])
 
 
-
 _PVBATCH_SCRIPT = r"""
 import sys
 import numpy as np
@@ -231,8 +246,12 @@ def test_paraview_xdmf_reader_gives_the_same_positions(which, request, tmp_path)
     script = tmp_path / "read.py"
     script.write_text(_PVBATCH_SCRIPT)
     result = tmp_path / "got.npz"
-    r = subprocess.run([pvbatch, str(script), str(xdmf.resolve()), str(result)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [pvbatch, str(script), str(xdmf.resolve()), str(result)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0 and result.exists(), r.stdout + r.stderr
     got = np.load(result)
     steps, times, pos, vel, lab = _h5(h5)

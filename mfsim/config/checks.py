@@ -19,8 +19,9 @@ def _inside_obstacle(obs, lo, hi, center=None, radius=None) -> bool:
     """Whether the box [lo, hi] (or the ball centre/radius, when given) lies entirely inside
     the solid of ``obs`` (an :class:`~mfsim.config.schema.Obstacle`)."""
     if obs.shape == "box":
-        return all(a >= b for a, b in zip(lo, obs.min)) and all(a <= b for a, b in
-                                                                 zip(hi, obs.max))
+        return all(a >= b for a, b in zip(lo, obs.min)) and all(
+            a <= b for a, b in zip(hi, obs.max)
+        )
     if obs.shape == "sphere":
         if center is not None:
             return math.dist(center, obs.center) + radius <= obs.radius
@@ -41,26 +42,34 @@ def check_scene(scene) -> None:
     """Refuse (ValueError naming the key) a valid-looking scene that cannot run as meant."""
     sim, d = scene.simulation, scene.simulation.dimensions
     if sim.steps == 0:
-        raise ValueError("simulation.steps: 0 steps would store only the initial frame; "
-                         "give at least 1")
+        raise ValueError(
+            "simulation.steps: 0 steps would store only the initial frame; give at least 1"
+        )
     if sim.end_time is not None and sim.n_steps == 0:
-        raise ValueError(f"simulation.end_time: {sim.end_time:g} is less than one step "
-                         f"(dt = {sim.dt:g}); give at least {sim.dt:g}")
+        raise ValueError(
+            f"simulation.end_time: {sim.end_time:g} is less than one step "
+            f"(dt = {sim.dt:g}); give at least {sim.dt:g}"
+        )
     lo, hi = scene.domain.min, scene.domain.max
     ext = [b - a for a, b in zip(lo, hi)]
     a = min(range(d), key=lambda i: ext[i])
     if sim.kernel_radius > ext[a]:
-        raise ValueError(f"simulation.kernel_radius: {sim.kernel_radius:g} is larger than the "
-                         f"domain ({ext[a]:g} along axis {a}); every particle would interact "
-                         "with every other")
+        raise ValueError(
+            f"simulation.kernel_radius: {sim.kernel_radius:g} is larger than the "
+            f"domain ({ext[a]:g} along axis {a}); every particle would interact "
+            "with every other"
+        )
     path = scene.output.path
     if path.endswith(("/", "\\")) or path.rstrip("/\\").split("/")[-1] in (".", ".."):
-        raise ValueError(f"output.path: \"{path}\" is a directory; give a file name such as "
-                         f"\"{path.rstrip('/')}/out.h5\"")
+        raise ValueError(
+            f'output.path: "{path}" is a directory; give a file name such as '
+            f'"{path.rstrip("/")}/out.h5"'
+        )
     for k, obs in enumerate(scene.obstacles):
         if _inside_obstacle(obs, lo, hi):
-            raise ValueError(f"obstacles[{k}]: the {obs.shape} covers the whole domain; no "
-                             "particle could move")
+            raise ValueError(
+                f"obstacles[{k}]: the {obs.shape} covers the whole domain; no particle could move"
+            )
     for b, blk in enumerate(scene.blocks):
         if blk.shape == "box":
             bl, bh, c, r = blk.min, blk.max, None, None
@@ -69,6 +78,8 @@ def check_scene(scene) -> None:
             bl, bh = [x - r for x in c], [x + r for x in c]
         for k, obs in enumerate(scene.obstacles):
             if _inside_obstacle(obs, bl, bh, c, r):
-                raise ValueError(f"blocks[{b}]: lies entirely inside obstacles[{k}] (a "
-                                 f"{obs.shape}); its particles would all be pushed out of it "
-                                 "at the first step")
+                raise ValueError(
+                    f"blocks[{b}]: lies entirely inside obstacles[{k}] (a "
+                    f"{obs.shape}); its particles would all be pushed out of it "
+                    "at the first step"
+                )

@@ -32,8 +32,13 @@ def toml_value(v: Any, limit: int = 60) -> str:
     elif isinstance(v, str):
         t = '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
     elif isinstance(v, float):
-        t = ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")) if not math.isfinite(v) \
-            else f"{v:.6g}" if abs(v) >= 1e6 or (v != 0 and abs(v) < 1e-4) else repr(v)
+        t = (
+            ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+            if not math.isfinite(v)
+            else f"{v:.6g}"
+            if abs(v) >= 1e6 or (v != 0 and abs(v) < 1e-4)
+            else repr(v)
+        )
     elif isinstance(v, (list, tuple)):
         t = "[" + ", ".join(toml_value(e, limit) for e in v) + "]"
     elif isinstance(v, dict):
@@ -42,7 +47,7 @@ def toml_value(v: Any, limit: int = 60) -> str:
         t = "(nothing)"
     else:
         t = str(v)
-    return t if len(t) <= limit else t[:limit - 3] + "..."
+    return t if len(t) <= limit else t[: limit - 3] + "..."
 
 
 #: single-quoted words in pydantic's and tomllib's own texts, shown in TOML's double quotes
@@ -53,7 +58,7 @@ def _one_line(err: dict[str, Any]) -> str:
     msg = str(err.get("msg", "invalid value"))
     for prefix in ("Value error, ", "Assertion failed, "):
         if msg.startswith(prefix):
-            msg = msg[len(prefix):]
+            msg = msg[len(prefix) :]
     path = _key_path(tuple(err.get("loc", ())))
     kind = err.get("type", "")
     if kind == "extra_forbidden":
@@ -62,8 +67,9 @@ def _one_line(err: dict[str, Any]) -> str:
         return f"{path}: required key is missing"
     if kind in ("value_error", "assertion_error"):
         # our validators put the key path first; a model-level one repeats the model's name
-        if path and (msg.startswith(path + ":") or msg.startswith(path + ".")
-                     or msg.startswith(path + "[")):
+        if path and (
+            msg.startswith(path + ":") or msg.startswith(path + ".") or msg.startswith(path + "[")
+        ):
             return msg
         return f"{path}: {msg}" if path else msg
     msg = _QUOTED.sub(lambda m: f'"{m.group(1)}"', msg)
@@ -87,8 +93,11 @@ def format_validation_error(exc: ValidationError) -> str:
 def _toml_message(exc: tomllib.TOMLDecodeError) -> str:
     """tomllib's message without Python reprs: ``('domain',)`` -> ``[domain]``."""
     msg = str(exc)
-    msg = re.sub(r"\(((?:'[^']*',? ?)+)\)",
-                 lambda m: "[" + ".".join(re.findall(r"'([^']*)'", m.group(1))) + "]", msg)
+    msg = re.sub(
+        r"\(((?:'[^']*',? ?)+)\)",
+        lambda m: "[" + ".".join(re.findall(r"'([^']*)'", m.group(1))) + "]",
+        msg,
+    )
     msg = msg.replace("'\\n'", "(a line break)").replace("'\\t'", "(a tab)")
     return _QUOTED.sub(lambda m: f'"{m.group(1)}"', msg)
 

@@ -19,7 +19,7 @@ from mfsim.config.schema import Scene
 
 #: A scene with every key (commented where a key has no default value to show), written out
 #: at the top of the page; tests check that it validates and names every key of the schema.
-EXAMPLE = '''\
+EXAMPLE = """\
 # reference scene: every key, with its default value
 [simulation]
 solver = "ddr"                 # "ddr": multi-fluid double density relaxation; "sph": the SPH baseline
@@ -116,7 +116,7 @@ every = 10                     # steps per stored frame (the last step is always
 precision = "float32"          # or "float64": type of stored positions and velocities
 velocities = true              # store velocities in each frame
 checkpoint_every = 50          # steps per checkpoint (0: only at step 0, on SIGINT/SIGTERM, at the end)
-'''
+"""
 
 INTRO = """\
 A scene is a TOML file. Unknown keys are errors, types are strict (`dt = "0.1"` is rejected,
@@ -179,7 +179,7 @@ def _type(p: dict, defs: dict) -> str:
         inner = _type(items, defs)
         for word in ("number", "string", "integer"):
             if inner.startswith(word):
-                inner = word + "s" + inner[len(word):]
+                inner = word + "s" + inner[len(word) :]
         if "enum" in items:
             inner = "names from " + inner.replace(" or ", ", ")
         out = f"array of {inner}"
@@ -232,9 +232,14 @@ def _tables() -> list[tuple[str, str, dict]]:
 
 def table_keys() -> dict[str, list[str]]:
     """{TOML header: its keys}, for every table of the schema (tests compare the example)."""
-    return {header: [k for k, p in model["properties"].items()
-                     if not ("$ref" in p or "$ref" in p.get("items", {}))]
-            for header, _, model in _tables()}
+    return {
+        header: [
+            k
+            for k, p in model["properties"].items()
+            if not ("$ref" in p or "$ref" in p.get("items", {}))
+        ]
+        for header, _, model in _tables()
+    }
 
 
 def render() -> str:
@@ -263,17 +268,22 @@ def render() -> str:
         where += " table" if header.startswith("[[") is False else " array of tables"
         text = _md(model.get("description", ""))
         if text.startswith(f"`{header}`:"):  # the model docstrings open with their header
-            text = text[len(header) + 3:].strip()
+            text = text[len(header) + 3 :].strip()
         lines += [f"### `{header}`", "", f"{where.capitalize()}: {text}", ""]
-        keys = [(k, p) for k, p in model["properties"].items()
-                if not ("$ref" in p or "$ref" in p.get("items", {}))]
+        keys = [
+            (k, p)
+            for k, p in model["properties"].items()
+            if not ("$ref" in p or "$ref" in p.get("items", {}))
+        ]
         subs = [k for k, p in model["properties"].items() if k not in dict(keys)]
         if keys:
             lines += ["| key | type | default | description |", "|---|---|---|---|"]
             req = model.get("required", [])
             for k, p in keys:
-                lines.append(f"| `{k}` | {_md(_type(p, defs))} | {_default(k, p, req)} | "
-                             f"{_md(p.get('description', ''))} |")
+                lines.append(
+                    f"| `{k}` | {_md(_type(p, defs))} | {_default(k, p, req)} | "
+                    f"{_md(p.get('description', ''))} |"
+                )
             lines.append("")
         for k in subs:
             desc = _md(model["properties"][k].get("description", ""))
@@ -284,15 +294,21 @@ def render() -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", type=Path, help="write here (default: standard output)")
-    ap.add_argument("--check", type=Path, metavar="PATH",
-                    help="exit 1 if PATH differs from what would be generated")
+    ap.add_argument(
+        "--check",
+        type=Path,
+        metavar="PATH",
+        help="exit 1 if PATH differs from what would be generated",
+    )
     args = ap.parse_args(argv)
     text = render()
     if args.check is not None:
         current = args.check.read_text(encoding="utf-8") if args.check.exists() else ""
         if current != text:
-            print(f"{args.check} is stale: run python -m mfsim.config.reference -o {args.check}",
-                  file=sys.stderr)
+            print(
+                f"{args.check} is stale: run python -m mfsim.config.reference -o {args.check}",
+                file=sys.stderr,
+            )
             return 1
         return 0
     if args.output is not None:

@@ -61,9 +61,9 @@ class Simulation(_Strict):
     order: Literal["parallel", "sequential"] = Field(
         "parallel",
         description='"parallel": particles sorted by grid cell, passes run over slabs at '
-        'least two cutoffs thick (even slabs at once, then odd), on all threads, results independent of '
+        "least two cutoffs thick (even slabs at once, then odd), on all threads, results independent of "
         'the thread count; "sequential": the reference Gauss-Seidel order by particle index, '
-        'one thread.',
+        "one thread.",
     )
 
     @model_validator(mode="after")
@@ -148,8 +148,9 @@ class SPH(_Strict):
         "sum_j W_ij (Solenthaler and Pajarola 2008).",
     )
     rest_density: dict[str, PositiveFloat] | None = Field(
-        None, description="Deprecated: set [[fluids]] density instead. Per-fluid rho0 "
-        "override (default: [[fluids]] density, else rest_density)."
+        None,
+        description="Deprecated: set [[fluids]] density instead. Per-fluid rho0 "
+        "override (default: [[fluids]] density, else rest_density).",
     )
     viscosity: PerFluid = Field(0.0, description="mu, MSKG05 eq. (9); 0 everywhere: no pass.")
     surface_tension: PerFluid = Field(
@@ -193,8 +194,7 @@ class Domain(_Strict):
         "simulation for good: from that step on it no longer interacts, is not projected or "
         "checked by the guards, and its last position is kept (frozen) in later frames. "
         "Default: none (a closed box).",
-        json_schema_extra={"items": {"type": "string", "enum": list(SIDES)},
-                           "uniqueItems": True},
+        json_schema_extra={"items": {"type": "string", "enum": list(SIDES)}, "uniqueItems": True},
     )
 
 
@@ -243,9 +243,10 @@ class Fluid(_Strict):
         description="Mass density (mass per volume): the particle mass of [ddr] "
         'particle_mass = "density" and the SPH baseline\'s rho0 (default: rest_density).',
     )
-    color: Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]], Field(min_length=3, max_length=3)] | None = Field(
-        None, description="RGB in [0, 1], for meshes and previews."
-    )
+    color: (
+        Annotated[list[Annotated[float, Field(ge=0.0, le=1.0)]], Field(min_length=3, max_length=3)]
+        | None
+    ) = Field(None, description="RGB in [0, 1], for meshes and previews.")
 
 
 class Block(_Strict):
@@ -320,21 +321,23 @@ class Scene(_Strict):
                     f"({self.domain.max[a]} <= {self.domain.min[a]})"
                 )
 
-        allowed = ", ".join(SIDES[:2 * d])
+        allowed = ", ".join(SIDES[: 2 * d])
         for k, side in enumerate(self.domain.open):
             if side not in SIDES:
-                raise ValueError(f"domain.open: unknown side \"{side}\" (allowed: {allowed})")
+                raise ValueError(f'domain.open: unknown side "{side}" (allowed: {allowed})')
             if SIDES.index(side) >= 2 * d:
-                raise ValueError(f"domain.open: \"{side}\" is not a side of a {d}D domain "
-                                 f"(allowed: {allowed})")
+                raise ValueError(
+                    f'domain.open: "{side}" is not a side of a {d}D domain (allowed: {allowed})'
+                )
             if side in self.domain.open[:k]:
-                raise ValueError(f"domain.open: side \"{side}\" is listed twice "
-                                 f"(allowed: {allowed})")
+                raise ValueError(
+                    f'domain.open: side "{side}" is listed twice (allowed: {allowed})'
+                )
 
         names = [f.name for f in self.fluids]
         for i, n in enumerate(names):
             if n in names[:i]:
-                raise ValueError(f"fluids[{i}].name: fluid name \"{n}\" is used twice")
+                raise ValueError(f'fluids[{i}].name: fluid name "{n}" is used twice')
 
         h = self.simulation.kernel_radius
         lo, hi = self.domain.min, self.domain.max
@@ -342,7 +345,7 @@ class Scene(_Strict):
             p = f"blocks[{b}]"
             if blk.fluid not in names:
                 raise ValueError(
-                    f"{p}.fluid: unknown fluid \"{blk.fluid}\" (known: {', '.join(names)})"
+                    f'{p}.fluid: unknown fluid "{blk.fluid}" (known: {", ".join(names)})'
                 )
             for key in ("min", "max", "center", "velocity"):
                 vec(f"{p}.{key}", getattr(blk, key))
@@ -386,7 +389,11 @@ class Scene(_Strict):
                         "(more than 2e8); use a larger spacing"
                     )
 
-        needs = {"sphere": ("center", "radius"), "box": ("min", "max"), "plane": ("point", "normal")}
+        needs = {
+            "sphere": ("center", "radius"),
+            "box": ("min", "max"),
+            "plane": ("point", "normal"),
+        }
         for k, obs in enumerate(self.obstacles):
             p = f"obstacles[{k}]"
             for key in ("center", "min", "max", "point", "normal"):
@@ -394,11 +401,14 @@ class Scene(_Strict):
             for key in ("center", "radius", "min", "max", "point", "normal"):
                 given = getattr(obs, key) is not None
                 if key in needs[obs.shape] and not given:
-                    raise ValueError(f"{p}.{key}: a {obs.shape} obstacle needs "
-                                     f"{' and '.join(needs[obs.shape])}")
+                    raise ValueError(
+                        f"{p}.{key}: a {obs.shape} obstacle needs {' and '.join(needs[obs.shape])}"
+                    )
                 if key not in needs[obs.shape] and given:
-                    raise ValueError(f"{p}.{key}: not used by a {obs.shape} obstacle (use "
-                                     f"{' and '.join(needs[obs.shape])})")
+                    raise ValueError(
+                        f"{p}.{key}: not used by a {obs.shape} obstacle (use "
+                        f"{' and '.join(needs[obs.shape])})"
+                    )
             if obs.shape == "box":
                 for a in range(d):
                     if not obs.max[a] > obs.min[a]:
@@ -413,14 +423,15 @@ class Scene(_Strict):
                 raise ValueError(
                     f"ddr.gravity_scaling: {ddr.gravity_scaling!r} is not allowed with "
                     'ddr.particle_mass = "density" (gravity acts alike on every fluid there: '
-                    'use "uniform" or leave the key out)')
+                    'use "uniform" or leave the key out)'
+                )
             ddr.gravity_scaling = "uniform"
 
         for k, pair in enumerate(self.ddr.interface_pairs):
             for name in pair.fluids:
                 if name not in names:
                     raise ValueError(
-                        f"ddr.interface_pairs[{k}].fluids: unknown fluid \"{name}\" "
+                        f'ddr.interface_pairs[{k}].fluids: unknown fluid "{name}" '
                         f"(known: {', '.join(names)})"
                     )
 
@@ -430,19 +441,19 @@ class Scene(_Strict):
                 for name in table:
                     if name not in names:
                         raise ValueError(
-                            f"sph.{key}.{name}: unknown fluid \"{name}\" (known: {', '.join(names)})"
+                            f'sph.{key}.{name}: unknown fluid "{name}" (known: {", ".join(names)})'
                         )
         for k, pair in enumerate(self.sph.interface_pairs):
             for name in pair.fluids:
                 if name not in names:
                     raise ValueError(
-                        f"sph.interface_pairs[{k}].fluids: unknown fluid \"{name}\" "
+                        f'sph.interface_pairs[{k}].fluids: unknown fluid "{name}" '
                         f"(known: {', '.join(names)})"
                     )
             if pair.fluids[0] == pair.fluids[1]:
                 raise ValueError(
                     f"sph.interface_pairs[{k}].fluids: needs two different fluids "
-                    f"(got \"{pair.fluids[0]}\" twice)"
+                    f'(got "{pair.fluids[0]}" twice)'
                 )
         return self
 

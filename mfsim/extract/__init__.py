@@ -9,10 +9,16 @@
 """
 
 _EXPORTS = {
-    "Grid": "density", "make_grid": "density", "sample_density": "density",
-    "auto_threshold": "labels", "label_vertices": "labels",
-    "Interfaces": "mesh", "check_interfaces": "mesh", "extract_interfaces": "mesh",
-    "smooth": "mesh", "extract_frame": "pipeline",
+    "Grid": "density",
+    "make_grid": "density",
+    "sample_density": "density",
+    "auto_threshold": "labels",
+    "label_vertices": "labels",
+    "Interfaces": "mesh",
+    "check_interfaces": "mesh",
+    "extract_interfaces": "mesh",
+    "smooth": "mesh",
+    "extract_frame": "pipeline",
 }
 __all__ = sorted(_EXPORTS)
 

@@ -27,7 +27,7 @@ def _parse_formats(text: str) -> list[str]:
     fmts = [f.strip().lower() for f in text.split(",") if f.strip()]
     bad = [f for f in fmts if f not in FORMATS]
     if bad or not fmts:
-        raise InputError(f"--format \"{text}\": choose from {','.join(FORMATS)}")
+        raise InputError(f'--format "{text}": choose from {",".join(FORMATS)}')
     return list(dict.fromkeys(fmts))
 
 
@@ -42,32 +42,41 @@ def _build_grid(run, spacing, resolution):
         try:
             res = [int(x) for x in resolution.split(",")]
         except ValueError:
-            raise InputError(f"--resolution \"{resolution}\": give {d} integers, e.g. "
-                             f"{','.join(['128'] * d)}") from None
+            raise InputError(
+                f'--resolution "{resolution}": give {d} integers, e.g. {",".join(["128"] * d)}'
+            ) from None
         if len(res) != d or min(res) < 3:
-            raise InputError(f"--resolution \"{resolution}\": give {d} cell counts of at least 3 "
-                             f"(the run is {d}D)")
+            raise InputError(
+                f'--resolution "{resolution}": give {d} cell counts of at least 3 '
+                f"(the run is {d}D)"
+            )
     if spacing is not None and not (math.isfinite(spacing) and spacing > 0):
         raise InputError(f"--spacing {spacing:g}: must be a positive, finite length")
     if spacing is not None:
         longest = float(np.max(run.domain_max - run.domain_min + 2 * run.kernel_radius))
         if spacing >= 0.5 * longest:
-            raise InputError(f"--spacing {spacing:g}: the grid would have fewer than two cells "
-                             f"across the padded domain ({longest:g} long); give a spacing "
-                             f"well below {run.kernel_radius:g} (the kernel radius)")
+            raise InputError(
+                f"--spacing {spacing:g}: the grid would have fewer than two cells "
+                f"across the padded domain ({longest:g} long); give a spacing "
+                f"well below {run.kernel_radius:g} (the kernel radius)"
+            )
     if spacing is not None and res is not None:
         raise InputError("--spacing and --resolution: give one of them, not both")
     if spacing is not None:
         cells = np.ceil((run.domain_max - run.domain_min + 2 * run.kernel_radius) / spacing)
         if np.prod(cells + 3) > 2**40:
-            raise InputError(f"--spacing {spacing}: the grid would have ~{np.prod(cells):.3g} "
-                             f"cells; use a larger spacing")
-    return make_grid(run.domain_min, run.domain_max, run.kernel_radius, spacing=spacing,
-                     resolution=res)
+            raise InputError(
+                f"--spacing {spacing}: the grid would have ~{np.prod(cells):.3g} "
+                f"cells; use a larger spacing"
+            )
+    return make_grid(
+        run.domain_min, run.domain_max, run.kernel_radius, spacing=spacing, resolution=res
+    )
 
 
-def _write_pair(out_dir: Path, stem: str, fmts, ifaces, pair, names,
-                material: str | None = None) -> list[str]:
+def _write_pair(
+    out_dir: Path, stem: str, fmts, ifaces, pair, names, material: str | None = None
+) -> list[str]:
     """All requested files of one interface; returns the file names written.
 
     ``material``: the OBJ's ``usemtl`` (its first side's material in ``materials.mtl``).
@@ -80,20 +89,29 @@ def _write_pair(out_dir: Path, stem: str, fmts, ifaces, pair, names,
     pts, cells, gids = ifaces.pair_mesh(pair)
     pts32 = pts.astype(np.float32)
     kind = ifaces.point_kind[gids]
-    comment = (f"mfsim-interface labels {pair[0]} {pair[1]} ({names}); normals from "
-               f"{names.split('-')[0]} to {names.split('-')[1]}")
+    comment = (
+        f"mfsim-interface labels {pair[0]} {pair[1]} ({names}); normals from "
+        f"{names.split('-')[0]} to {names.split('-')[1]}"
+    )
     written = []
     for fmt in fmts:
         path = out_dir / f"{stem}.{fmt}"
         tmp = out_dir / f".{stem}.{fmt}.part"
         try:
             if fmt == "obj":
-                writers.write_obj(tmp, pts32, cells, names, comment,
-                                  mtllib=writers.MTL_NAME if material else None,
-                                  material=material)
+                writers.write_obj(
+                    tmp,
+                    pts32,
+                    cells,
+                    names,
+                    comment,
+                    mtllib=writers.MTL_NAME if material else None,
+                    material=material,
+                )
             elif fmt == "vtk" and ifaces.dimensions == 2:
-                writers.write_vtk_polylines(tmp, pts32, polylines(pts32.shape[0], cells), pair,
-                                            kind)
+                writers.write_vtk_polylines(
+                    tmp, pts32, polylines(pts32.shape[0], cells), pair, kind
+                )
             elif fmt == "vtk":
                 writers.write_vtk(tmp, pts32, cells, pair, kind)
             else:
@@ -127,8 +145,10 @@ def _check_max_memory(max_memory: float | None) -> None:
         raise InputError(f"--max-memory {max_memory:g}: give a positive number of GB")
     total = _total_memory()
     if max_memory * 2**30 > total:
-        raise InputError(f"--max-memory {max_memory:g}: more than the {total / 2**30:.1f} GiB "
-                         "of memory this machine has")
+        raise InputError(
+            f"--max-memory {max_memory:g}: more than the {total / 2**30:.1f} GiB "
+            "of memory this machine has"
+        )
 
 
 def _probe(folder: Path, key: str, out: Path) -> None:
@@ -141,8 +161,9 @@ def _probe(folder: Path, key: str, out: Path) -> None:
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise InputError(f"{key} {out}: cannot write in {folder} ({exc.strerror or exc})") \
-            from None
+        raise InputError(
+            f"{key} {out}: cannot write in {folder} ({exc.strerror or exc})"
+        ) from None
 
 
 def _check_folder(out: Path, key: str, clean: bool, frames: list[int]) -> None:
@@ -162,7 +183,8 @@ def _check_folder(out: Path, key: str, clean: bool, frames: list[int]) -> None:
             raise InputError(
                 f"{key} {out}: holds {n_files} mesh files of {len(stale)} other frame"
                 f"{'s' if len(stale) > 1 else ''} ({shown}) that the new interfaces.pvd would "
-                "not list; extract into another folder, or pass --clean to remove them")
+                "not list; extract into another folder, or pass --clean to remove them"
+            )
         _probe(out, key, out)
         return
     anc = out.parent
@@ -193,60 +215,142 @@ def _finite_particles(fr, k: int, say) -> tuple:
     whose position is not finite (named in a warning)."""
     import numpy as np
 
-    pos, lab = ((fr.positions, fr.labels) if fr.n_active == fr.labels.shape[0]
-                else (fr.positions[fr.active], fr.labels[fr.active]))
+    pos, lab = (
+        (fr.positions, fr.labels)
+        if fr.n_active == fr.labels.shape[0]
+        else (fr.positions[fr.active], fr.labels[fr.active])
+    )
     ok = np.isfinite(pos).all(axis=1)
     if not ok.all():
         bad = int((~ok).sum())
-        say(f"warning: frame {k}: {bad} of {len(ok)} particles have non-finite positions "
-            "(NaN or inf); they are left out of its meshes")
+        say(
+            f"warning: frame {k}: {bad} of {len(ok)} particles have non-finite positions "
+            "(NaN or inf); they are left out of its meshes"
+        )
         pos, lab = pos[ok], lab[ok]
     return pos, lab
 
 
 @click.command("extract")
 @click.argument("run_file", type=click.Path(path_type=str))
-@click.option("-o", "--output", "out_dir", type=click.Path(path_type=str),
-              default=None, help="Output folder [default: RUN_FILE without .h5 + '_meshes'].")
-@click.option("--frames", default=None, metavar="SPEC",
-              help="Frames to extract: START:STOP:STEP (stop exclusive), N, or N,M,... "
-                   "[default: all].")
-@click.option("--spacing", type=float, default=None, metavar="DX",
-              help="Grid cell size (scene length units) [default: 64 cells on the longest axis].")
-@click.option("--resolution", default=None, metavar="NX,NY[,NZ]",
-              help="Grid cells per axis over the padded domain (instead of --spacing).")
-@click.option("--threshold", default="auto", metavar="T",
-              help="Free-surface threshold on the summed density, eq. (11); 'auto' = half the "
-                   "bulk value of the run's frame 0, whatever frames are extracted (recorded "
-                   "in extraction.json) [default: auto].")
-@click.option("--format", "formats", default="obj,vtu", metavar="LIST",
-              help="Comma list of obj, vtk (legacy binary), vtu (XML; indexed by "
-                   "interfaces.pvd) [default: obj,vtu].")
-@click.option("--vertices", type=click.Choice(["interpolate", "midpoint"]),
-              default="interpolate",
-              help="Where an edge vertex goes: where the two labels' densities cross, or the "
-                   "edge midpoint [default: interpolate].")
-@click.option("--relax", type=click.IntRange(min=0), default=3, metavar="N",
-              help="Tangential relaxation iterations (triangle quality, shape kept) [default: 3].")
-@click.option("--smooth", type=click.IntRange(min=0), default=0, metavar="N",
-              help="Taubin smoothing iterations on all interfaces at once [default: 0].")
-@click.option("--check", is_flag=True,
-              help="Verify closedness and junction sharing of every frame; fail if broken.")
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(path_type=str),
+    default=None,
+    help="Output folder [default: RUN_FILE without .h5 + '_meshes'].",
+)
+@click.option(
+    "--frames",
+    default=None,
+    metavar="SPEC",
+    help="Frames to extract: START:STOP:STEP (stop exclusive), N, or N,M,... [default: all].",
+)
+@click.option(
+    "--spacing",
+    type=float,
+    default=None,
+    metavar="DX",
+    help="Grid cell size (scene length units) [default: 64 cells on the longest axis].",
+)
+@click.option(
+    "--resolution",
+    default=None,
+    metavar="NX,NY[,NZ]",
+    help="Grid cells per axis over the padded domain (instead of --spacing).",
+)
+@click.option(
+    "--threshold",
+    default="auto",
+    metavar="T",
+    help="Free-surface threshold on the summed density, eq. (11); 'auto' = half the "
+    "bulk value of the run's frame 0, whatever frames are extracted (recorded "
+    "in extraction.json) [default: auto].",
+)
+@click.option(
+    "--format",
+    "formats",
+    default="obj,vtu",
+    metavar="LIST",
+    help="Comma list of obj, vtk (legacy binary), vtu (XML; indexed by "
+    "interfaces.pvd) [default: obj,vtu].",
+)
+@click.option(
+    "--vertices",
+    type=click.Choice(["interpolate", "midpoint"]),
+    default="interpolate",
+    help="Where an edge vertex goes: where the two labels' densities cross, or the "
+    "edge midpoint [default: interpolate].",
+)
+@click.option(
+    "--relax",
+    type=click.IntRange(min=0),
+    default=3,
+    metavar="N",
+    help="Tangential relaxation iterations (triangle quality, shape kept) [default: 3].",
+)
+@click.option(
+    "--smooth",
+    type=click.IntRange(min=0),
+    default=0,
+    metavar="N",
+    help="Taubin smoothing iterations on all interfaces at once [default: 0].",
+)
+@click.option(
+    "--check",
+    is_flag=True,
+    help="Verify closedness and junction sharing of every frame; fail if broken.",
+)
 @click.option("--quality", is_flag=True, help="Print the smallest-angle distribution per frame.")
-@click.option("--max-memory", type=float, default=None, metavar="GB",
-              help="Memory the extraction may use [default: 90% of what is available].")
-@click.option("--clean", is_flag=True,
-              help="Remove mesh files of other frames from the output folder first (without "
-                   "it, such files are refused: the new interfaces.pvd would not list them).")
+@click.option(
+    "--max-memory",
+    type=float,
+    default=None,
+    metavar="GB",
+    help="Memory the extraction may use [default: 90% of what is available].",
+)
+@click.option(
+    "--clean",
+    is_flag=True,
+    help="Remove mesh files of other frames from the output folder first (without "
+    "it, such files are refused: the new interfaces.pvd would not list them).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No per-frame summary lines.")
-@click.option("--workers", type=int, default=None, metavar="N",
-              help="Extract frames in parallel on a local Dask cluster of N worker processes "
-                   "(same meshes; needs mfsim[dask]).")
-@click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Extract frames in parallel on a running Dask scheduler's workers (files on "
-                   "storage they all see).")
-def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, vertices, relax,
-            smooth, check, quality, max_memory, clean, quiet, workers=None, scheduler=None):
+@click.option(
+    "--workers",
+    type=int,
+    default=None,
+    metavar="N",
+    help="Extract frames in parallel on a local Dask cluster of N worker processes "
+    "(same meshes; needs mfsim[dask]).",
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="Extract frames in parallel on a running Dask scheduler's workers (files on "
+    "storage they all see).",
+)
+def extract(
+    run_file,
+    out_dir,
+    frames,
+    spacing,
+    resolution,
+    threshold,
+    formats,
+    vertices,
+    relax,
+    smooth,
+    check,
+    quality,
+    max_memory,
+    clean,
+    quiet,
+    workers=None,
+    scheduler=None,
+):
     """Extract the interface meshes between all fluids and empty space from RUN_FILE.
 
     One mesh per interface pair and frame, e.g. 0040_water-oil.obj, 0040_water-air.vtu, all
@@ -292,7 +396,7 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
         try:
             thr = float(threshold)
         except ValueError:
-            raise InputError(f"--threshold \"{threshold}\": give a number or auto") from None
+            raise InputError(f'--threshold "{threshold}": give a number or auto') from None
         if not (math.isfinite(thr) and thr > 0):
             raise InputError(f"--threshold {threshold}: must be a positive, finite number")
     _check_max_memory(max_memory)
@@ -309,9 +413,13 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
             raise InputError(
                 f"grid {'x'.join(str(c) for c in grid.cells)} cells would need about "
                 f"{need / 2**30:.1f} GiB, more than the {limit / 2**30:.1f} GiB available; use "
-                f"a larger --spacing or a smaller --resolution")
-        out = Path(out_dir) if out_dir is not None else Path(run_file).with_suffix("").with_name(
-            Path(run_file).stem + "_meshes")
+                f"a larger --spacing or a smaller --resolution"
+            )
+        out = (
+            Path(out_dir)
+            if out_dir is not None
+            else Path(run_file).with_suffix("").with_name(Path(run_file).stem + "_meshes")
+        )
         key = "output folder" if out_dir is None else "-o"
         _check_folder(out, key, clean, indices)
         empty = empty_name(names)
@@ -319,56 +427,86 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
         part_of = {p: i for i, p in enumerate(pair_list)}
         width = max(4, len(str(run.n_frames - 1)))
         pvd: list[tuple[float, int, str, str]] = []
-        say(f"{run_file}: {len(indices)} frame(s), grid "
+        say(
+            f"{run_file}: {len(indices)} frame(s), grid "
             f"{'x'.join(str(c) for c in grid.cells)} cells of "
-            f"{'x'.join(f'{s:.4g}' for s in grid.spacing)}, -> {out}/")
-        say("the first frame loads the extraction kernels (compiled on first use, which takes "
-            "a while; cached afterwards)")
+            f"{'x'.join(f'{s:.4g}' for s in grid.spacing)}, -> {out}/"
+        )
+        say(
+            "the first frame loads the extraction kernels (compiled on first use, which takes "
+            "a while; cached afterwards)"
+        )
         auto = thr is None
         if auto:  # one threshold for the whole run, from its frame 0
             pos0, lab0 = _finite_particles(run.frame(0), 0, lambda m: None)
             try:
                 thr = run_threshold(pos0, lab0, nf, run.kernel_radius, grid)
             except MemoryError:
-                raise InputError("out of memory sampling frame 0 for the threshold; use a "
-                                 "larger --spacing or a smaller --resolution") from None
+                raise InputError(
+                    "out of memory sampling frame 0 for the threshold; use a "
+                    "larger --spacing or a smaller --resolution"
+                ) from None
             if not (math.isfinite(thr) and thr > 0):
-                raise InputError(f"{run_file}: frame 0 has no bulk fluid to set the automatic "
-                                 "threshold from; give --threshold")
+                raise InputError(
+                    f"{run_file}: frame 0 has no bulk fluid to set the automatic "
+                    "threshold from; give --threshold"
+                )
         _make_folder(out, key, clean, indices)
-        record = {"run_file": str(Path(run_file).name), "threshold": thr,
-                  "threshold_from": "auto: half the bulk summed density of frame 0" if auto
-                  else "--threshold",
-                  "grid_cells": [int(c) for c in grid.cells],
-                  "grid_spacing": [float(x) for x in grid.spacing],
-                  "vertices": vertices, "relax": relax, "smooth": smooth,
-                  "formats": fmts, "frames": indices}
+        record = {
+            "run_file": str(Path(run_file).name),
+            "threshold": thr,
+            "threshold_from": "auto: half the bulk summed density of frame 0"
+            if auto
+            else "--threshold",
+            "grid_cells": [int(c) for c in grid.cells],
+            "grid_spacing": [float(x) for x in grid.spacing],
+            "vertices": vertices,
+            "relax": relax,
+            "smooth": smooth,
+            "formats": fmts,
+            "frames": indices,
+        }
         try:
             tmp = out / f".{RECORD_NAME}.part"
             tmp.write_text(json.dumps(record, indent=1) + "\n")
             os.replace(tmp, out / RECORD_NAME)
         except OSError as exc:
-            raise InputError(f"{out / RECORD_NAME}: cannot write it ({exc.strerror or exc})") \
-                from None
+            raise InputError(
+                f"{out / RECORD_NAME}: cannot write it ({exc.strerror or exc})"
+            ) from None
         if "obj" in fmts:
             try:
-                writers.write_mtl(out / writers.MTL_NAME,
-                                  materials(names, run.fluid_colors, empty),
-                                  comment=f"fluids of {Path(run_file).name}; {empty} = empty "
-                                  "space")
+                writers.write_mtl(
+                    out / writers.MTL_NAME,
+                    materials(names, run.fluid_colors, empty),
+                    comment=f"fluids of {Path(run_file).name}; {empty} = empty space",
+                )
             except OSError as exc:
-                raise InputError(f"{out / writers.MTL_NAME}: cannot write it "
-                                 f"({exc.strerror or exc})") from None
+                raise InputError(
+                    f"{out / writers.MTL_NAME}: cannot write it ({exc.strerror or exc})"
+                ) from None
         if "vtu" not in fmts:  # an earlier extraction's index names files removed below
             _unlink_quietly(out / "interfaces.pvd")
         old_files = mesh_files(out)
         if parallel:  # the same threshold, folder and record as the serial path
             from mfsim.sweep.extract import extract_parallel
 
-            extract_parallel(run_file, out, indices, grid, thr, fmts=fmts,
-                             midpoint=(vertices == "midpoint"), relax=relax, smooth=smooth,
-                             check=check, quality=quality, scheduler=scheduler, workers=workers,
-                             echo=None if quiet else (lambda msg: click.echo(msg, err=True)))
+            extract_parallel(
+                run_file,
+                out,
+                indices,
+                grid,
+                thr,
+                fmts=fmts,
+                midpoint=(vertices == "midpoint"),
+                relax=relax,
+                smooth=smooth,
+                check=check,
+                quality=quality,
+                scheduler=scheduler,
+                workers=workers,
+                echo=None if quiet else (lambda msg: click.echo(msg, err=True)),
+            )
             return
         total_tris = 0
         empty_frames = []
@@ -378,12 +516,21 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
             # particles that left through an open side contribute nothing
             pos, lab = _finite_particles(fr, k, warn)
             try:
-                res = extract_frame(pos, lab, nf, run.kernel_radius, grid,
-                                    threshold=thr, midpoint=(vertices == "midpoint"),
-                                    relax=relax, smooth_iterations=smooth)
+                res = extract_frame(
+                    pos,
+                    lab,
+                    nf,
+                    run.kernel_radius,
+                    grid,
+                    threshold=thr,
+                    midpoint=(vertices == "midpoint"),
+                    relax=relax,
+                    smooth_iterations=smooth,
+                )
             except MemoryError:
-                raise InputError(f"frame {k}: out of memory; use a larger --spacing or a "
-                                 "smaller --resolution") from None
+                raise InputError(
+                    f"frame {k}: out of memory; use a larger --spacing or a smaller --resolution"
+                ) from None
             ifaces = res.interfaces
             if check:
                 problems = check_interfaces(ifaces)
@@ -394,8 +541,15 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
             written = set()
             for pair in pairs:
                 nm = pair_name(pair, names, empty)
-                files = _write_pair(out, f"{k:0{width}d}_{nm}", fmts, ifaces, pair, nm,
-                                    material_name(pair[0], names, empty))
+                files = _write_pair(
+                    out,
+                    f"{k:0{width}d}_{nm}",
+                    fmts,
+                    ifaces,
+                    pair,
+                    nm,
+                    material_name(pair[0], names, empty),
+                )
                 written.update(files)
                 for f in files:
                     if f.endswith(".vtu"):
@@ -407,29 +561,41 @@ def extract(run_file, out_dir, frames, spacing, resolution, threshold, formats, 
                 try:
                     writers.write_pvd(out / "interfaces.pvd", pvd)
                 except OSError as exc:
-                    raise InputError(f"{out / 'interfaces.pvd'}: cannot write it "
-                                     f"({exc.strerror or exc})") from None
+                    raise InputError(
+                        f"{out / 'interfaces.pvd'}: cannot write it ({exc.strerror or exc})"
+                    ) from None
             t2 = time.perf_counter()
             total_tris += ifaces.n_cells
             if ifaces.n_cells == 0 and len(pos):
                 empty_frames.append(k)
             tm = res.timings
             what = "triangles" if ifaces.dimensions == 3 else "segments"
-            say(f"frame {k:>{width}d}  step {fr.step}  t={fr.time:.4g}: {ifaces.n_cells} "
+            say(
+                f"frame {k:>{width}d}  step {fr.step}  t={fr.time:.4g}: {ifaces.n_cells} "
                 f"{what}, {len(pairs)} interfaces, {t2 - t0:.2f} s (density "
                 f"{tm['density']:.2f}, labels {tm['labels']:.2f}, mesh {tm['mesh']:.2f}, "
-                f"smooth {tm['smooth']:.2f}, write {t2 - t1:.2f})")
+                f"smooth {tm['smooth']:.2f}, write {t2 - t1:.2f})"
+            )
             if quality and ifaces.dimensions == 3 and not quiet:
                 q = quality_histogram(ifaces.points, ifaces.cells)
                 bins = ", ".join(f"{b}: {v:.1%}" for b, v in q["bins"].items())
-                click.echo(f"  smallest angle (deg) {bins}; under 10 deg "
-                           f"{q['under_10deg']:.2%}", err=True)
+                click.echo(
+                    f"  smallest angle (deg) {bins}; under 10 deg {q['under_10deg']:.2%}", err=True
+                )
         if empty_frames:
-            shown = ", ".join(str(k) for k in empty_frames[:5]) + \
-                (" ..." if len(empty_frames) > 5 else "")
-            hint = ("the grid may be too coarse for the particles" if auto else
-                    f"--threshold {thr:g} may be above the fluid's summed density; try auto")
-            warn(f"warning: {len(empty_frames)} frame(s) with particles gave no interface "
-                 f"({shown}): {hint}")
-        say(f"done: {len(indices)} frame(s), {total_tris} cells, threshold {thr:.4g}"
-            f"{' (auto, from frame 0)' if auto else ''}")
+            shown = ", ".join(str(k) for k in empty_frames[:5]) + (
+                " ..." if len(empty_frames) > 5 else ""
+            )
+            hint = (
+                "the grid may be too coarse for the particles"
+                if auto
+                else f"--threshold {thr:g} may be above the fluid's summed density; try auto"
+            )
+            warn(
+                f"warning: {len(empty_frames)} frame(s) with particles gave no interface "
+                f"({shown}): {hint}"
+            )
+        say(
+            f"done: {len(indices)} frame(s), {total_tris} cells, threshold {thr:.4g}"
+            f"{' (auto, from frame 0)' if auto else ''}"
+        )

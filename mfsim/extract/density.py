@@ -43,8 +43,7 @@ class Grid:
         return tuple(n - 1 for n in self.shape)
 
 
-def make_grid(lo, hi, kernel_radius: float, spacing: float | None = None,
-              resolution=None) -> Grid:
+def make_grid(lo, hi, kernel_radius: float, spacing: float | None = None, resolution=None) -> Grid:
     """Grid over the box [lo, hi] padded by the kernel radius plus one cell on every side.
 
     The padding makes the outermost vertex layer empty (no particle within h of it), so every
@@ -121,8 +120,7 @@ def footprints(positions, origin, spacing, h, shape, out):
         for a in range(1, d):
             x = positions[p, a]
             out[p, 2 * a - 2] = max(int(np.ceil((x - h - origin[a]) / spacing[a])), 0)
-            out[p, 2 * a - 1] = min(int(np.floor((x + h - origin[a]) / spacing[a])),
-                                    shape[a] - 1)
+            out[p, 2 * a - 1] = min(int(np.floor((x + h - origin[a]) / spacing[a])), shape[a] - 1)
 
 
 @kernel(parallel=True)
@@ -225,8 +223,9 @@ def density_2d(positions, labels, order, start, foot, origin, spacing, h, n_thre
                 col[j, f] = np.sqrt(col[j, f])
 
 
-def sample_density(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float,
-                   grid: Grid) -> np.ndarray:
+def sample_density(
+    positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float, grid: Grid
+) -> np.ndarray:
     """Per-fluid density D_L (eq. (9)) at every grid vertex.
 
     positions (n, d) float, labels (n,) int 0-based fluid index, h the kernel radius.
@@ -241,8 +240,7 @@ def sample_density(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: 
     foot = np.empty((pos.shape[0], 2 * (grid.dimensions - 1)), np.int32)
     footprints(pos, origin, spacing, float(h), np.asarray(grid.shape, np.int64), foot)
     kernel = density_3d if grid.dimensions == 3 else density_2d
-    kernel(pos, lab, order, start, foot, origin, spacing, float(h), numba.get_num_threads(),
-           out)
+    kernel(pos, lab, order, start, foot, origin, spacing, float(h), numba.get_num_threads(), out)
     return out
 
 

@@ -64,8 +64,14 @@ class Interfaces:
 
         Cells keep their order; local ids number the used points by increasing global id.
         """
-        return _pair_submesh(self.cells, self.cell_pair, int(pair[0]), int(pair[1]),
-                             self.points, 4 * numba.get_num_threads())
+        return _pair_submesh(
+            self.cells,
+            self.cell_pair,
+            int(pair[0]),
+            int(pair[1]),
+            self.points,
+            4 * numba.get_num_threads(),
+        )
 
 
 @kernel(parallel=True)
@@ -131,8 +137,9 @@ def _pair_submesh(cells, cell_pair, a, b, points, nch):
     return pts, out, used
 
 
-def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, threshold: float,
-                       midpoint: bool = False) -> Interfaces:
+def extract_interfaces(
+    dens: np.ndarray, labels: np.ndarray, grid: Grid, threshold: float, midpoint: bool = False
+) -> Interfaces:
     """Interfaces between all labels of a labelled grid (docs/method.md (M16)-(M18)).
 
     dens (*grid.shape, F) per-fluid densities (eq. (9)) used to place edge points; labels
@@ -155,10 +162,26 @@ def extract_interfaces(dens: np.ndarray, labels: np.ndarray, grid: Grid, thresho
     if grid.dimensions == 2:
         active = tetra.find_active_squares_2d(lab3)
         pts, plab, pkind, segs, spair = tetra.mesh_2d(
-            lab, flat_dens, np.asarray(grid.shape, np.int64), active, origin, spacing,
-            float(threshold), bool(midpoint), *tetra.TRI_TABLE)
-        return Interfaces(2, pts, plab, pkind, segs, spair, np.zeros((0, 2), np.int64),
-                          {"active_cells": int(active.shape[0])})
+            lab,
+            flat_dens,
+            np.asarray(grid.shape, np.int64),
+            active,
+            origin,
+            spacing,
+            float(threshold),
+            bool(midpoint),
+            *tetra.TRI_TABLE,
+        )
+        return Interfaces(
+            2,
+            pts,
+            plab,
+            pkind,
+            segs,
+            spair,
+            np.zeros((0, 2), np.int64),
+            {"active_cells": int(active.shape[0])},
+        )
     return _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint)
 
 
@@ -169,13 +192,15 @@ CUBES_PER_CHUNK = 1024
 def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint):
     nx, ny, nz = grid.shape
     active = tetra.find_active_cubes_3d(lab3)
-    off = np.array([(b & 1) * ny * nz + (b >> 1 & 1) * nz + (b >> 2 & 1) for b in range(8)],
-                   np.int64)
+    off = np.array(
+        [(b & 1) * ny * nz + (b >> 1 & 1) * nz + (b >> 2 & 1) for b in range(8)], np.int64
+    )
     corners, parity = tetra.KUHN_TABLES[:2]
     n_poly, poly, poly_vw, n_tri, n_junc, junc = tetra.TET_TABLE
     nch = max(1, min(16 * numba.get_num_threads(), active.shape[0] // CUBES_PER_CHUNK))
     emask, fmask, tmask, counts = tetra.cube_masks_3d(
-        lab, active, off, tetra.FACE_D1, tetra.FACE_D2, corners, n_tri, n_junc, nch)
+        lab, active, off, tetra.FACE_D1, tetra.FACE_D2, corners, n_tri, n_junc, nch
+    )
     na = active.shape[0]
     bases = np.zeros((na + 1, 5), np.int64)  # prefix sums of the per-cube counts
     np.cumsum(counts, axis=0, out=bases[1:])
@@ -195,15 +220,54 @@ def _extract_3d(lab3, lab, flat_dens, grid, origin, spacing, threshold, midpoint
     first = bases[:, 3:]
     done = np.zeros((nch, 2), np.int64)
     tetra.mesh_cubes_3d(
-        lab, flat_dens, np.asarray(grid.shape, np.int64), active, off, emask, fmask, tmask,
-        ebase, fbase, cbase, *tetra.CUBE_TABLES, corners, parity, n_poly, poly, poly_vw, n_junc,
-        junc, origin, spacing, float(threshold), bool(midpoint), pts, plab, pkind, tris, tpair,
-        jsegs, chunk, first[chunk[:-1], 0].copy(), first[chunk[:-1], 1].copy(), done)
-    assert np.array_equal(done, np.diff(first[chunk], axis=0)), \
+        lab,
+        flat_dens,
+        np.asarray(grid.shape, np.int64),
+        active,
+        off,
+        emask,
+        fmask,
+        tmask,
+        ebase,
+        fbase,
+        cbase,
+        *tetra.CUBE_TABLES,
+        corners,
+        parity,
+        n_poly,
+        poly,
+        poly_vw,
+        n_junc,
+        junc,
+        origin,
+        spacing,
+        float(threshold),
+        bool(midpoint),
+        pts,
+        plab,
+        pkind,
+        tris,
+        tpair,
+        jsegs,
+        chunk,
+        first[chunk[:-1], 0].copy(),
+        first[chunk[:-1], 1].copy(),
+        done,
+    )
+    assert np.array_equal(done, np.diff(first[chunk], axis=0)), (
         "cube counts and emitted patches disagree"
+    )
     n_cubes = (nx - 1) * (ny - 1) * (nz - 1)
-    return Interfaces(3, pts, plab, pkind, tris, tpair, jsegs,
-                      {"active_cells": int(active.shape[0]), "cells": n_cubes})
+    return Interfaces(
+        3,
+        pts,
+        plab,
+        pkind,
+        tris,
+        tpair,
+        jsegs,
+        {"active_cells": int(active.shape[0]), "cells": n_cubes},
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -295,8 +359,7 @@ def _split_ring_rows(tris, start, entry, nbr, tri_of):
 
 
 @kernel(parallel=True)
-def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam, tangential,
-                 out):
+def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam, tangential, out):
     """One Jacobi step of constrained umbrella smoothing, into out (P, 3), parallel over points.
 
     kind 2 (one interface): move by lam x (ring mean - x); tangential=True drops the component
@@ -346,7 +409,7 @@ def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam
                     vn0 += uy * wz - uz * wy
                     vn1 += uz * wx - ux * wz
                     vn2 += ux * wy - uy * wx
-                nn = vn0 ** 2 + vn1 ** 2 + vn2 ** 2
+                nn = vn0**2 + vn1**2 + vn2**2
                 if nn > 0.0:
                     dn = (d0 * vn0 + d1 * vn1 + d2 * vn2) / nn
                     d0 -= dn * vn0
@@ -442,8 +505,20 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
     out = np.empty_like(pts)
     for _ in range(int(iterations)):
         for lam in steps:
-            _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam,
-                         mode == "relax", out)
+            _smooth_step(
+                pts,
+                kind,
+                tris,
+                tstart,
+                tri_of,
+                nstart,
+                nbr,
+                jstart,
+                jnbr,
+                lam,
+                mode == "relax",
+                out,
+            )
             pts, out = out, pts
     ifaces.points = pts
 
@@ -479,10 +554,15 @@ def quality_histogram(points: np.ndarray, tris: np.ndarray) -> dict:
     ang = min_angles(points, tris)
     counts, _ = np.histogram(ang, bins=QUALITY_BINS)
     n = max(ang.shape[0], 1)
-    hist = {f"{QUALITY_BINS[i]:g}-{min(QUALITY_BINS[i + 1], 60):g}": counts[i] / n
-            for i in range(len(counts))}
-    return {"under_10deg": float(np.mean(ang < 10.0)) if ang.size else 0.0,
-            "min_deg": float(ang.min()) if ang.size else 0.0, "bins": hist}
+    hist = {
+        f"{QUALITY_BINS[i]:g}-{min(QUALITY_BINS[i + 1], 60):g}": counts[i] / n
+        for i in range(len(counts))
+    }
+    return {
+        "under_10deg": float(np.mean(ang < 10.0)) if ang.size else 0.0,
+        "min_deg": float(ang.min()) if ang.size else 0.0,
+        "bins": hist,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -514,13 +594,19 @@ def check_interfaces(ifaces: Interfaces) -> list[str]:
         as_second = pair[:, 1] == label
         c = np.concatenate([cells[as_first], cells[as_second][:, ::-1]])
         if ifaces.dimensions == 3:
-            d = np.concatenate([_edge_keys(c[:, 0], c[:, 1], n), _edge_keys(c[:, 1], c[:, 2], n),
-                                _edge_keys(c[:, 2], c[:, 0], n)])
+            d = np.concatenate(
+                [
+                    _edge_keys(c[:, 0], c[:, 1], n),
+                    _edge_keys(c[:, 1], c[:, 2], n),
+                    _edge_keys(c[:, 2], c[:, 0], n),
+                ]
+            )
             r = (d % n) * n + d // n
             ds = np.sort(d)
             if ds.size and np.any(ds[1:] == ds[:-1]):
-                problems.append(f"label {label}: a directed edge is used twice (orientation or "
-                                f"non-manifold)")
+                problems.append(
+                    f"label {label}: a directed edge is used twice (orientation or non-manifold)"
+                )
             rs = np.sort(r)
             if not np.array_equal(ds, rs):
                 problems.append(f"label {label}: union of its interfaces is not closed")
@@ -551,7 +637,7 @@ def check_interfaces(ifaces: Interfaces) -> list[str]:
         verts[p] = np.unique(cells[keys_all == p[0] * 256 + p[1]])
     plab = ifaces.point_labels
     for i, p in enumerate(plist):
-        for q in plist[i + 1:]:
+        for q in plist[i + 1 :]:
             shared = np.intersect1d(verts[p], verts[q], assume_unique=True)
             need = set(p) | set(q)
             cand = np.nonzero(ifaces.point_kind >= 3)[0]
@@ -560,6 +646,8 @@ def check_interfaces(ifaces: Interfaces) -> list[str]:
                 has &= np.any(plab[cand] == lab, axis=1)
             expected = cand[has]
             if not np.array_equal(shared, expected):
-                problems.append(f"interfaces {p} and {q} share {shared.size} points, expected "
-                                f"{expected.size} junction points")
+                problems.append(
+                    f"interfaces {p} and {q} share {shared.size} points, expected "
+                    f"{expected.size} junction points"
+                )
     return problems

@@ -54,9 +54,17 @@ def peak_memory() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def extract_frame(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float,
-                  grid: Grid, threshold: float | None = None, midpoint: bool = False,
-                  relax: int = 3, smooth_iterations: int = 0) -> FrameResult:
+def extract_frame(
+    positions: np.ndarray,
+    labels: np.ndarray,
+    n_fluids: int,
+    h: float,
+    grid: Grid,
+    threshold: float | None = None,
+    midpoint: bool = False,
+    relax: int = 3,
+    smooth_iterations: int = 0,
+) -> FrameResult:
     """Interfaces of one frame of particles.
 
     positions (n, d) float, labels (n,) 0-based fluid index, h the kernel radius (length).
@@ -88,9 +96,12 @@ def extract_frame(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: f
     smooth(ifaces, smooth_iterations, mode="taubin")
     t4 = time.perf_counter()
     mark("smooth")
-    return FrameResult(ifaces, float(threshold),
-                       {"density": t1 - t0, "labels": t2 - t1, "mesh": t3 - t2,
-                        "smooth": t4 - t3}, memory)
+    return FrameResult(
+        ifaces,
+        float(threshold),
+        {"density": t1 - t0, "labels": t2 - t1, "mesh": t3 - t2, "smooth": t4 - t3},
+        memory,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -139,13 +150,13 @@ def _chain(n_points, segs):
                 p = q
             m += 1
             start[m] = n
-    return order[:n], start[:m + 1]
+    return order[:n], start[: m + 1]
 
 
 def polylines(n_points: int, segs: np.ndarray) -> list[np.ndarray]:
     """Chain directed segments (S, 2) into polylines (lists of point ids)."""
     order, start = _chain(n_points, np.ascontiguousarray(segs, dtype=np.int64))
-    return [order[start[i]:start[i + 1]] for i in range(start.shape[0] - 1)]
+    return [order[start[i] : start[i + 1]] for i in range(start.shape[0] - 1)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -169,8 +180,10 @@ def safe_name(name: str) -> str:
 
 def pair_name(pair: tuple[int, int], fluid_names: list[str], empty: str) -> str:
     """``water-oil`` for labels (1, 2), ``water-air`` for (1, 0): first name = lower rank."""
+
     def nm(label):
         return empty if label == tetra.EMPTY else safe_name(fluid_names[label - 1])
+
     return f"{nm(pair[0])}-{nm(pair[1])}"
 
 
@@ -179,12 +192,15 @@ def material_name(label: int, fluid_names: list[str], empty: str) -> str:
     return empty if label == tetra.EMPTY else safe_name(fluid_names[label - 1])
 
 
-def materials(fluid_names: list[str], colors, empty: str
-              ) -> list[tuple[str, tuple[float, float, float], float]]:
+def materials(
+    fluid_names: list[str], colors, empty: str
+) -> list[tuple[str, tuple[float, float, float], float]]:
     """The ``materials.mtl`` entries: (name, rgb, opacity) per fluid (its colour in the run
     file's ``/fluids`` table, opaque), then empty space (white, fully transparent)."""
-    out = [(material_name(k + 1, fluid_names, empty), tuple(float(c) for c in colors[k]), 1.0)
-           for k in range(len(fluid_names))]
+    out = [
+        (material_name(k + 1, fluid_names, empty), tuple(float(c) for c in colors[k]), 1.0)
+        for k in range(len(fluid_names))
+    ]
     out.append((empty, (1.0, 1.0, 1.0), 0.0))
     return out
 
@@ -209,7 +225,7 @@ def parse_frames(spec: str | None, n_frames: int, path: str) -> list[int]:
         try:
             k = int(text)
         except ValueError:
-            raise InputError(f"--frames \"{spec}\": {what} \"{text}\" is not an integer") from None
+            raise InputError(f'--frames "{spec}": {what} "{text}" is not an integer') from None
         if k < 0:
             k += n_frames
         return k
@@ -220,28 +236,35 @@ def parse_frames(spec: str | None, n_frames: int, path: str) -> list[int]:
         if ":" in part:
             bits = part.split(":")
             if len(bits) > 3:
-                raise InputError(f"--frames \"{spec}\": use START:STOP:STEP")
+                raise InputError(f'--frames "{spec}": use START:STOP:STEP')
             start = index(bits[0], "start") if bits[0] else 0
             stop = index(bits[1], "stop") if len(bits) > 1 and bits[1] else n_frames
             try:
                 step = int(bits[2]) if len(bits) > 2 and bits[2] else 1
             except ValueError:
-                raise InputError(f"--frames \"{spec}\": step \"{bits[2]}\" is not an "
-                                 "integer") from None
+                raise InputError(
+                    f'--frames "{spec}": step "{bits[2]}" is not an integer'
+                ) from None
             if step <= 0:
-                raise InputError(f"--frames \"{spec}\": the step must be positive")
+                raise InputError(f'--frames "{spec}": the step must be positive')
             if 0 <= start < n_frames and 0 <= stop <= n_frames and stop <= start:
-                raise InputError(f"--frames \"{spec}\": {part} selects no frame (STOP is "
-                                 "exclusive: give a STOP greater than START)")
+                raise InputError(
+                    f'--frames "{spec}": {part} selects no frame (STOP is '
+                    "exclusive: give a STOP greater than START)"
+                )
             if not 0 <= start < n_frames or not start < stop <= n_frames:
-                raise InputError(f"--frames \"{spec}\": outside the file's frames 0:{n_frames} "
-                                 f"({path} has {n_frames})")
+                raise InputError(
+                    f'--frames "{spec}": outside the file\'s frames 0:{n_frames} '
+                    f"({path} has {n_frames})"
+                )
             out.extend(range(start, stop, step))
         else:
             k = index(part, "frame")
             if not 0 <= k < n_frames:
-                raise InputError(f"--frames \"{spec}\": frame {part} outside 0..{n_frames - 1} "
-                                 f"({path} has {n_frames})")
+                raise InputError(
+                    f'--frames "{spec}": frame {part} outside 0..{n_frames - 1} '
+                    f"({path} has {n_frames})"
+                )
             out.append(k)
     out = list(dict.fromkeys(out))  # each frame once, in the order given
     return out
@@ -252,8 +275,9 @@ def parse_frames(spec: str | None, n_frames: int, path: str) -> list[int]:
 # ---------------------------------------------------------------------------------------------
 
 
-def run_threshold(positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float,
-                  grid: Grid) -> float:
+def run_threshold(
+    positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float, grid: Grid
+) -> float:
     """The automatic eq. (11) threshold of a whole run: ``auto_threshold`` of its first frame.
 
     positions (n, d), labels (n,) of frame 0 (particles in the simulation, finite positions).

@@ -187,9 +187,7 @@ def build_tet_table():
 #: The 6 axis orders of the Kuhn tetrahedra; parity +1 for even permutations.
 KUHN_PERMS = tuple(permutations(range(3)))
 #: (d1, d2) offset bitmasks of the 12 triangle types owned by a grid vertex.
-FACE_TYPES = tuple(
-    (d1, d2) for d1 in range(1, 8) for d2 in range(1, 8) if d1 & d2 == 0
-)
+FACE_TYPES = tuple((d1, d2) for d1 in range(1, 8) for d2 in range(1, 8) if d1 & d2 == 0)
 
 
 def build_kuhn_tables():
@@ -250,8 +248,9 @@ def build_cube_tables():
     edge_d = np.array([d for _, d in edges], np.int64)
     face_c = np.array([(b, b | d1, b | d1 | d2) for b, d1, d2 in faces], np.int64)
     face_type = np.array([ftype[(d1, d2)] for _, d1, d2 in faces], np.int64)
-    face_edges = np.array([(eidx[(b, d1)], eidx[(b | d1, d2)], eidx[(b, d1 | d2)])
-                           for b, d1, d2 in faces], np.int64)
+    face_edges = np.array(
+        [(eidx[(b, d1)], eidx[(b | d1, d2)], eidx[(b, d1 | d2)]) for b, d1, d2 in faces], np.int64
+    )
     corners = KUHN_TABLES[0]
     tet_point = np.zeros((6, 11), np.int64)
     for s in range(6):
@@ -296,8 +295,15 @@ def build_tri_table():
             a, b = sorted(groups, key=len)
             (u,) = a
             x, y = b
-            items.append(([TRI_EDGES.index(tuple(sorted((u, x)))),
-                           TRI_EDGES.index(tuple(sorted((u, y))))], (u, x)))
+            items.append(
+                (
+                    [
+                        TRI_EDGES.index(tuple(sorted((u, x)))),
+                        TRI_EDGES.index(tuple(sorted((u, y)))),
+                    ],
+                    (u, x),
+                )
+            )
         else:
             for e, (i, j) in enumerate(TRI_EDGES):
                 items.append(([e, 3], (i, j)))
@@ -404,10 +410,10 @@ def _cube_row_flags(lab, base, sx, sy, nz, diff, out):
     neighbour; the cube is uniform iff diff[k] == diff[k + 1] == 0 and the vertex equals its
     +z neighbour. Loops over aligned slices so that they vectorise.
     """
-    a = lab[base:base + nz]
-    b = lab[base + sy:base + sy + nz]
-    c = lab[base + sx:base + sx + nz]
-    d = lab[base + sx + sy:base + sx + sy + nz]
+    a = lab[base : base + nz]
+    b = lab[base + sy : base + sy + nz]
+    c = lab[base + sx : base + sx + nz]
+    d = lab[base + sx + sy : base + sx + sy + nz]
     for k in range(nz):
         v = a[k]
         diff[k] = (b[k] ^ v) | (c[k] ^ v) | (d[k] ^ v)
@@ -463,8 +469,9 @@ def find_active_cubes_3d(labels):
 
 
 @kernel(inline="always")
-def _cube_masks_one(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, a, lc, emask,
-                    fmask, tmask, counts):
+def _cube_masks_one(
+    lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, a, lc, emask, fmask, tmask, counts
+):
     """``cube_masks_3d`` for active cube a (lc: (8,) scratch)."""
     p = active[a]
     for b in range(8):
@@ -488,8 +495,14 @@ def _cube_masks_one(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, 
         l1 = lc[corners[s, 1]]
         l2 = lc[corners[s, 2]]
         l3 = lc[corners[s, 3]]
-        m = ((l0 == l1) | ((l0 == l2) << 1) | ((l0 == l3) << 2) | ((l1 == l2) << 3)
-             | ((l1 == l3) << 4) | ((l2 == l3) << 5))
+        m = (
+            (l0 == l1)
+            | ((l0 == l2) << 1)
+            | ((l0 == l3) << 2)
+            | ((l1 == l2) << 3)
+            | ((l1 == l3) << 4)
+            | ((l2 == l3) << 5)
+        )
         nt += n_tri[m]
         nj += n_junc[m]
         if m == 0:
@@ -523,8 +536,22 @@ def cube_masks_3d(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, nc
     for ch in numba.prange(nch):
         lc = np.empty(8, np.int64)
         for a in range(ch * step, min((ch + 1) * step, na)):
-            _cube_masks_one(lab, active, off, face_d1, face_d2, corners, n_tri, n_junc, a, lc,
-                            emask, fmask, tmask, counts)
+            _cube_masks_one(
+                lab,
+                active,
+                off,
+                face_d1,
+                face_d2,
+                corners,
+                n_tri,
+                n_junc,
+                a,
+                lc,
+                emask,
+                fmask,
+                tmask,
+                counts,
+            )
     return emask, fmask, tmask, counts
 
 
@@ -555,10 +582,46 @@ def _find_forward(active, walk, b, target):
 
 
 @kernel(parallel=True)
-def mesh_cubes_3d(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase,
-                  edge_u, edge_d, face_c, face_type, face_edges, tet_point, corners, parity,
-                  n_poly, poly, poly_vw, n_junc, junc, origin, spacing, threshold, midpoint,
-                  pts, plab, pkind, tris, tpair, jsegs, chunk, tfirst, jfirst, done):
+def mesh_cubes_3d(
+    lab,
+    dens,
+    shape,
+    active,
+    off,
+    emask,
+    fmask,
+    tmask,
+    ebase,
+    fbase,
+    cbase,
+    edge_u,
+    edge_d,
+    face_c,
+    face_type,
+    face_edges,
+    tet_point,
+    corners,
+    parity,
+    n_poly,
+    poly,
+    poly_vw,
+    n_junc,
+    junc,
+    origin,
+    spacing,
+    threshold,
+    midpoint,
+    pts,
+    plab,
+    pkind,
+    tris,
+    tpair,
+    jsegs,
+    chunk,
+    tfirst,
+    jfirst,
+    done,
+):
     """Every shared point and every triangle, in parallel over chunks of the active cubes.
 
     Chunk c covers active cubes chunk[c]:chunk[c + 1] and writes its triangles from
@@ -569,19 +632,90 @@ def mesh_cubes_3d(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fba
     """
     for c in numba.prange(chunk.shape[0] - 1):
         nt, nj = _mesh_cube_range(
-            lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase, edge_u,
-            edge_d, face_c, face_type, face_edges, tet_point, corners, parity, n_poly, poly,
-            poly_vw, n_junc, junc, origin, spacing, threshold, midpoint, pts, plab, pkind, tris,
-            tpair, jsegs, chunk[c], chunk[c + 1], tfirst[c], jfirst[c])
+            lab,
+            dens,
+            shape,
+            active,
+            off,
+            emask,
+            fmask,
+            tmask,
+            ebase,
+            fbase,
+            cbase,
+            edge_u,
+            edge_d,
+            face_c,
+            face_type,
+            face_edges,
+            tet_point,
+            corners,
+            parity,
+            n_poly,
+            poly,
+            poly_vw,
+            n_junc,
+            junc,
+            origin,
+            spacing,
+            threshold,
+            midpoint,
+            pts,
+            plab,
+            pkind,
+            tris,
+            tpair,
+            jsegs,
+            chunk[c],
+            chunk[c + 1],
+            tfirst[c],
+            jfirst[c],
+        )
         done[c, 0] = nt - tfirst[c]
         done[c, 1] = nj - jfirst[c]
 
 
 @kernel
-def _mesh_cube_range(lab, dens, shape, active, off, emask, fmask, tmask, ebase, fbase, cbase,
-                     edge_u, edge_d, face_c, face_type, face_edges, tet_point, corners, parity,
-                     n_poly, poly, poly_vw, n_junc, junc, origin, spacing, threshold, midpoint,
-                     pts, plab, pkind, tris, tpair, jsegs, a0, a1, t, js):
+def _mesh_cube_range(
+    lab,
+    dens,
+    shape,
+    active,
+    off,
+    emask,
+    fmask,
+    tmask,
+    ebase,
+    fbase,
+    cbase,
+    edge_u,
+    edge_d,
+    face_c,
+    face_type,
+    face_edges,
+    tet_point,
+    corners,
+    parity,
+    n_poly,
+    poly,
+    poly_vw,
+    n_junc,
+    junc,
+    origin,
+    spacing,
+    threshold,
+    midpoint,
+    pts,
+    plab,
+    pkind,
+    tris,
+    tpair,
+    jsegs,
+    a0,
+    a1,
+    t,
+    js,
+):
     """Every shared point and every triangle of the active cubes a0:a1, in one pass.
 
     Per active cube: the crossing points of its 19 edges and the face points of its 18
@@ -599,10 +733,10 @@ def _mesh_cube_range(lab, dens, shape, active, off, emask, fmask, tmask, ebase, 
     """
     ny = shape[1]
     nz = shape[2]
-    loc = np.empty((38, 3))        # slots: 0-18 edge points, 19-36 face points, 37 cell point
+    loc = np.empty((38, 3))  # slots: 0-18 edge points, 19-36 face points, 37 cell point
     gid = np.empty(38, np.int64)
     owner = np.empty(8, np.int64)  # active index of the cube based at each corner (lazy)
-    walk = np.empty(8, np.int64)   # per corner: a cursor into active, only moving forward
+    walk = np.empty(8, np.int64)  # per corner: a cursor into active, only moving forward
     cu = np.empty(3, np.int64)
     xs = np.empty((3, 2))
     lc = np.empty(8, np.int64)
@@ -640,8 +774,9 @@ def _mesh_cube_range(lab, dens, shape, active, off, emask, fmask, tmask, ebase, 
             lv = lc[bv]
             if lu == lv:
                 continue
-            tt = _edge_t_sums(dens, p + off[bu], p + off[bv], lu, lv, csum[bu], csum[bv],
-                              threshold, midpoint)
+            tt = _edge_t_sums(
+                dens, p + off[bu], p + off[bv], lu, lv, csum[bu], csum[bv], threshold, midpoint
+            )
             for c in range(3):
                 xu = xs[c, bu >> c & 1]
                 xv = xs[c, bv >> c & 1]
@@ -711,8 +846,14 @@ def _mesh_cube_range(lab, dens, shape, active, off, emask, fmask, tmask, ebase, 
         for s in range(6):
             for i in range(4):
                 lt[i] = lc[corners[s, i]]
-            m = ((lt[0] == lt[1]) | ((lt[0] == lt[2]) << 1) | ((lt[0] == lt[3]) << 2)
-                 | ((lt[1] == lt[2]) << 3) | ((lt[1] == lt[3]) << 4) | ((lt[2] == lt[3]) << 5))
+            m = (
+                (lt[0] == lt[1])
+                | ((lt[0] == lt[2]) << 1)
+                | ((lt[0] == lt[3]) << 2)
+                | ((lt[1] == lt[2]) << 3)
+                | ((lt[1] == lt[3]) << 4)
+                | ((lt[2] == lt[3]) << 5)
+            )
             if m == 63:
                 continue
             if m == 0:  # cell point (kind 4): the mean of the six edge points

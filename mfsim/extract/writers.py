@@ -187,8 +187,16 @@ def _write_chunks(f, points, cells, tag) -> None:
 MTL_NAME = "materials.mtl"
 
 
-def write_obj(path: Path, points: np.ndarray, cells: np.ndarray, name: str,
-              comment: str, *, mtllib: str | None = None, material: str | None = None) -> None:
+def write_obj(
+    path: Path,
+    points: np.ndarray,
+    cells: np.ndarray,
+    name: str,
+    comment: str,
+    *,
+    mtllib: str | None = None,
+    material: str | None = None,
+) -> None:
     """Wavefront OBJ of triangles (cells (T, 3)) or polylines/segments (cells (S, 2)).
 
     points (P, 2 or 3) float32 (2D gets z = 0); ``name`` becomes the ``o`` line. ``mtllib``:
@@ -214,8 +222,9 @@ def write_obj(path: Path, points: np.ndarray, cells: np.ndarray, name: str,
         _write_chunks(f, pts[:0], cells, tag)
 
 
-def write_mtl(path: Path, materials: list[tuple[str, tuple[float, float, float], float]],
-              comment: str = "") -> None:
+def write_mtl(
+    path: Path, materials: list[tuple[str, tuple[float, float, float], float]], comment: str = ""
+) -> None:
     """Wavefront material library: materials (name, (r, g, b) in [0, 1], opacity ``d``).
 
     Written atomically (temporary name, then rename), so OBJ files never name a half-written
@@ -224,13 +233,16 @@ def write_mtl(path: Path, materials: list[tuple[str, tuple[float, float, float],
     lines = ["# mfsim interface materials" + (f": {comment}" if comment else "")]
     for name, rgb, opacity in materials:
         r, g, b = (min(max(float(c), 0.0), 1.0) for c in rgb)
-        lines += ["", f"newmtl {name}",
-                  "Ka 0 0 0",
-                  f"Kd {r:.6g} {g:.6g} {b:.6g}",
-                  "Ks 0.25 0.25 0.25",
-                  "Ns 100",
-                  f"d {float(opacity):.6g}",
-                  "illum 2"]
+        lines += [
+            "",
+            f"newmtl {name}",
+            "Ka 0 0 0",
+            f"Kd {r:.6g} {g:.6g} {b:.6g}",
+            "Ks 0.25 0.25 0.25",
+            "Ns 100",
+            f"d {float(opacity):.6g}",
+            "illum 2",
+        ]
     tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.part")
     tmp.write_text("\n".join(lines) + "\n")
     os.replace(tmp, path)
@@ -258,10 +270,13 @@ def _mesh(points, cells, pair, kind):
     ctype = "triangle" if cells.shape[1] == 3 else "line"
     n = cells.shape[0]
     return meshio.Mesh(
-        pts, [(ctype, np.asarray(cells, np.int64))],
+        pts,
+        [(ctype, np.asarray(cells, np.int64))],
         point_data={"kind": np.asarray(kind, np.int32)},
-        cell_data={"label_a": [np.full(n, pair[0], np.int32)],
-                   "label_b": [np.full(n, pair[1], np.int32)]},
+        cell_data={
+            "label_a": [np.full(n, pair[0], np.int32)],
+            "label_b": [np.full(n, pair[1], np.int32)],
+        },
     )
 
 
@@ -269,8 +284,14 @@ def _mesh(points, cells, pair, kind):
 VTK_LINE, VTK_TRIANGLE = 3, 5
 
 
-def _write_legacy(path: Path, title: str, points: np.ndarray, cells: np.ndarray,
-                  cell_fields: dict, point_fields: dict) -> None:
+def _write_legacy(
+    path: Path,
+    title: str,
+    points: np.ndarray,
+    cells: np.ndarray,
+    cell_fields: dict,
+    point_fields: dict,
+) -> None:
     """Legacy binary VTK UNSTRUCTURED_GRID (version 4.2: CELLS and CELL_TYPES) of one cell
     kind, triangles (C, 3) or line segments (C, 2); points (P, 3) float32.
 
@@ -286,15 +307,19 @@ def _write_legacy(path: Path, title: str, points: np.ndarray, cells: np.ndarray,
     conn[:, 1:] = cells
     ctype = VTK_TRIANGLE if k == 3 else VTK_LINE
     with open(path, "wb") as f:
-        f.write(f"# vtk DataFile Version 4.2\n{title}\nBINARY\nDATASET UNSTRUCTURED_GRID\n"
-                f"POINTS {pts.shape[0]} float\n".encode())
+        f.write(
+            f"# vtk DataFile Version 4.2\n{title}\nBINARY\nDATASET UNSTRUCTURED_GRID\n"
+            f"POINTS {pts.shape[0]} float\n".encode()
+        )
         f.write(pts.tobytes())
         f.write(f"\nCELLS {c} {c * (k + 1)}\n".encode())
         f.write(conn.tobytes())
         f.write(f"\nCELL_TYPES {c}\n".encode())
         f.write(np.full(c, ctype, ">i4").tobytes())
-        for section, count, fields in (("CELL_DATA", c, cell_fields),
-                                       ("POINT_DATA", pts.shape[0], point_fields)):
+        for section, count, fields in (
+            ("CELL_DATA", c, cell_fields),
+            ("POINT_DATA", pts.shape[0], point_fields),
+        ):
             f.write(f"\n{section} {count}\nFIELD FieldData {len(fields)}\n".encode())
             for i, (name, values) in enumerate(fields.items()):
                 f.write(f"{'' if i == 0 else chr(10)}{name} 1 {count} int\n".encode())
@@ -313,9 +338,14 @@ def write_vtk(path: Path, points, cells, pair, kind) -> None:
     """Legacy binary VTK unstructured grid of triangles (T, 3) or line segments (S, 2): cell
     data ``label_a``, ``label_b``, point data ``kind``, all 32-bit ``int``."""
     n = np.asarray(cells).shape[0]
-    _write_legacy(path, f"mfsim interface {pair[0]}-{pair[1]}", _xyz(points), cells,
-                  {"label_a": np.full(n, pair[0]), "label_b": np.full(n, pair[1])},
-                  {"kind": np.asarray(kind)})
+    _write_legacy(
+        path,
+        f"mfsim interface {pair[0]}-{pair[1]}",
+        _xyz(points),
+        cells,
+        {"label_a": np.full(n, pair[0]), "label_b": np.full(n, pair[1])},
+        {"kind": np.asarray(kind)},
+    )
 
 
 def write_vtu(path: Path, points, cells, pair, kind) -> None:
@@ -343,21 +373,35 @@ def write_vtu(path: Path, points, cells, pair, kind) -> None:
     offset = 0
     tags = []
     for name, vtype, arr, extra in arrays:
-        tags.append(f'<DataArray type="{vtype}" Name="{name}"{extra} format="appended" '
-                    f'offset="{offset}"/>')
+        tags.append(
+            f'<DataArray type="{vtype}" Name="{name}"{extra} format="appended" offset="{offset}"/>'
+        )
         offset += 8 + arr.nbytes
-    head = "\n".join([
-        '<?xml version="1.0"?>',
-        '<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian" '
-        'header_type="UInt64">',
-        "<UnstructuredGrid>",
-        f'<Piece NumberOfPoints="{pts.shape[0]}" NumberOfCells="{n}">',
-        "<Points>", tags[0], "</Points>",
-        "<Cells>", *tags[1:4], "</Cells>",
-        "<PointData>", tags[4], "</PointData>",
-        "<CellData>", *tags[5:], "</CellData>",
-        "</Piece>", "</UnstructuredGrid>",
-        '<AppendedData encoding="raw">', "_"])
+    head = "\n".join(
+        [
+            '<?xml version="1.0"?>',
+            '<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian" '
+            'header_type="UInt64">',
+            "<UnstructuredGrid>",
+            f'<Piece NumberOfPoints="{pts.shape[0]}" NumberOfCells="{n}">',
+            "<Points>",
+            tags[0],
+            "</Points>",
+            "<Cells>",
+            *tags[1:4],
+            "</Cells>",
+            "<PointData>",
+            tags[4],
+            "</PointData>",
+            "<CellData>",
+            *tags[5:],
+            "</CellData>",
+            "</Piece>",
+            "</UnstructuredGrid>",
+            '<AppendedData encoding="raw">',
+            "_",
+        ]
+    )
     with open(path, "wb") as f:
         f.write(head.encode())
         for _, _, arr, _ in arrays:
@@ -366,8 +410,9 @@ def write_vtu(path: Path, points, cells, pair, kind) -> None:
         f.write(b"\n</AppendedData>\n</VTKFile>\n")
 
 
-def write_vtk_polylines(path: Path, points: np.ndarray, polylines: list[np.ndarray], pair,
-                        kind) -> None:
+def write_vtk_polylines(
+    path: Path, points: np.ndarray, polylines: list[np.ndarray], pair, kind
+) -> None:
     """Legacy binary VTK of 2D interfaces: one line segment per cell, in order along each
     curve, with cell data ``curve`` (the curve's index) beside ``label_a`` and ``label_b``.
 
@@ -377,13 +422,20 @@ def write_vtk_polylines(path: Path, points: np.ndarray, polylines: list[np.ndarr
     """
     segs = [np.stack([p[:-1], p[1:]], axis=1) for p in polylines if len(p) > 1]
     cells = np.concatenate(segs).astype(np.int64) if segs else np.zeros((0, 2), np.int64)
-    curve = np.concatenate([np.full(len(sg), i) for i, sg in enumerate(segs)]) if segs \
+    curve = (
+        np.concatenate([np.full(len(sg), i) for i, sg in enumerate(segs)])
+        if segs
         else np.zeros(0, np.int64)
+    )
     n = cells.shape[0]
-    _write_legacy(path, f"mfsim interface {pair[0]}-{pair[1]}", _xyz(points), cells,
-                  {"label_a": np.full(n, pair[0]), "label_b": np.full(n, pair[1]),
-                   "curve": curve},
-                  {"kind": np.asarray(kind)})
+    _write_legacy(
+        path,
+        f"mfsim interface {pair[0]}-{pair[1]}",
+        _xyz(points),
+        cells,
+        {"label_a": np.full(n, pair[0]), "label_b": np.full(n, pair[1]), "curve": curve},
+        {"kind": np.asarray(kind)},
+    )
 
 
 def read_vtk_polylines(path: Path):
@@ -400,12 +452,16 @@ def read_vtk_polylines(path: Path):
 
 def write_pvd(path: Path, entries: list[tuple[float, int, str, str]]) -> None:
     """ParaView collection: entries (time, part, name, file relative to the .pvd)."""
-    lines = ['<?xml version="1.0"?>',
-             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
-             "  <Collection>"]
+    lines = [
+        '<?xml version="1.0"?>',
+        '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+        "  <Collection>",
+    ]
     for time, part, name, file in entries:
-        lines.append(f'    <DataSet timestep="{time!r}" group="" part="{part}" '
-                     f'name={quoteattr(name)} file={quoteattr(file)}/>')
+        lines.append(
+            f'    <DataSet timestep="{time!r}" group="" part="{part}" '
+            f"name={quoteattr(name)} file={quoteattr(file)}/>"
+        )
     lines += ["  </Collection>", "</VTKFile>", ""]
     tmp = Path(str(path) + ".tmp")
     tmp.write_text("\n".join(lines))

@@ -38,8 +38,9 @@ SLOTS = 2
 META_BYTES = 8192
 
 
-def contiguous_dataset(group: h5py.Group, name: str, shape: tuple, dtype,
-                       fill: Any = None) -> h5py.Dataset:
+def contiguous_dataset(
+    group: h5py.Group, name: str, shape: tuple, dtype, fill: Any = None
+) -> h5py.Dataset:
     """A dataset whose storage is allocated now, in one contiguous block of the file.
 
     Later writes go straight to that block (no HDF5 metadata changes). Without ``fill`` the
@@ -73,12 +74,16 @@ def _split_state(state: dict) -> tuple[list[tuple[str, np.ndarray]], dict]:
         val = state[key]
         if isinstance(val, np.ndarray):
             arrays.append((key, np.ascontiguousarray(val)))
-        elif isinstance(val, (bool, int, float, str, np.integer, np.floating, np.bool_)) \
-                or val is None:
+        elif (
+            isinstance(val, (bool, int, float, str, np.integer, np.floating, np.bool_))
+            or val is None
+        ):
             scalars[key] = val.item() if isinstance(val, np.generic) else val
         else:
-            raise TypeError(f"solver state {key!r}: {type(val).__name__} cannot be checkpointed "
-                            "(arrays and JSON scalars only)")
+            raise TypeError(
+                f"solver state {key!r}: {type(val).__name__} cannot be checkpointed "
+                "(arrays and JSON scalars only)"
+            )
     return arrays, scalars
 
 
@@ -135,13 +140,16 @@ class CheckpointSlots:
             layout.append([key, a.dtype.str, list(a.shape), offset])
             offset += a.nbytes
         if offset > self.capacity:
-            raise ValueError(f"solver state needs {offset} bytes, checkpoint slots hold "
-                             f"{self.capacity}")
+            raise ValueError(
+                f"solver state needs {offset} bytes, checkpoint slots hold {self.capacity}"
+            )
         body = {"arrays": layout, "scalars": scalars, "extra": extra or {}}
         body_json = json.dumps(body, sort_keys=True).encode()
         seq, slot = self.seq + 1, (self.slot + 1) % SLOTS
-        record = json.dumps({"seq": seq, "crc": _crc(body_json, [a for _, a in arrays]),
-                             "body": body}, sort_keys=True).encode()
+        record = json.dumps(
+            {"seq": seq, "crc": _crc(body_json, [a for _, a in arrays]), "body": body},
+            sort_keys=True,
+        ).encode()
         if len(record) > META_BYTES:
             raise ValueError(f"checkpoint record of {len(record)} bytes exceeds {META_BYTES}")
         # 1. invalidate the slot
@@ -150,7 +158,7 @@ class CheckpointSlots:
         # 2. the arrays (whole slot in one write, padding zeroed)
         buf = np.zeros(offset, dtype=np.uint8)
         for (key, a), (_, _, _, off) in zip(arrays, layout):
-            buf[off:off + a.nbytes] = np.frombuffer(_raw(a), dtype=np.uint8)
+            buf[off : off + a.nbytes] = np.frombuffer(_raw(a), dtype=np.uint8)
         if offset:
             self.data[slot, :offset] = buf
         fsync_file(self.file)
@@ -176,7 +184,7 @@ class CheckpointSlots:
                 nbytes = dt.itemsize * int(np.prod(shape, dtype=np.int64))
                 if off < 0 or off + nbytes > self.capacity:
                     return None
-                raw_a = self.data[slot, off:off + nbytes] if nbytes else np.zeros(0, np.uint8)
+                raw_a = self.data[slot, off : off + nbytes] if nbytes else np.zeros(0, np.uint8)
                 a = np.frombuffer(raw_a.tobytes(), dtype=dt).reshape(shape).copy()
                 arrays.append(a)
                 state[key] = a

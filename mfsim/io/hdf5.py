@@ -94,8 +94,9 @@ def frame_index(step: int, steps: int, every: int) -> int | None:
     return None
 
 
-def _fluid_table(names, rest_density, tension, viscosity, quadratic_viscosity, colors,
-                 density=None):
+def _fluid_table(
+    names, rest_density, tension, viscosity, quadratic_viscosity, colors, density=None
+):
     """The /fluids rows; ``density`` (f,) the mass densities (default: rest_density, the
     default of ``[[fluids]] density``)."""
     dt = np.dtype(
@@ -113,24 +114,42 @@ def _fluid_table(names, rest_density, tension, viscosity, quadratic_viscosity, c
         density = rest_density
     table = np.zeros(len(names), dtype=dt)
     for i, name in enumerate(names):
-        table[i] = (name, rest_density[i], tension[i], viscosity[i], quadratic_viscosity[i],
-                    colors[i], density[i])
+        table[i] = (
+            name,
+            rest_density[i],
+            tension[i],
+            viscosity[i],
+            quadratic_viscosity[i],
+            colors[i],
+            density[i],
+        )
     return table
 
 
 #: attributes of the datasets (written at creation, with the rest of the file's metadata)
 DATASET_ATTRS = {
-    "frames/positions": {"units": "scene length", "axes": "frame, particle, axis (x, y[, z])",
-                         "order": "particles in seeding order in every frame"},
-    "frames/velocities": {"units": "scene length / scene time",
-                          "axes": "frame, particle, axis (x, y[, z])"},
-    "frames/labels": {"fluids": "/fluids",
-                      "description": "row of /fluids (the fluid) of each particle"},
-    "frames/active": {"description": "1: in the simulation; 0: left through an open side "
-                                     "(position and velocity frozen where it left)"},
+    "frames/positions": {
+        "units": "scene length",
+        "axes": "frame, particle, axis (x, y[, z])",
+        "order": "particles in seeding order in every frame",
+    },
+    "frames/velocities": {
+        "units": "scene length / scene time",
+        "axes": "frame, particle, axis (x, y[, z])",
+    },
+    "frames/labels": {
+        "fluids": "/fluids",
+        "description": "row of /fluids (the fluid) of each particle",
+    },
+    "frames/active": {
+        "description": "1: in the simulation; 0: left through an open side "
+        "(position and velocity frozen where it left)"
+    },
     "frames/time": {"units": "scene time"},
-    "frames/step": {"description": "step of each frame; -1: the frame is not complete (not "
-                                   "written yet, or discarded by a resume)"},
+    "frames/step": {
+        "description": "step of each frame; -1: the frame is not complete (not "
+        "written yet, or discarded by a resume)"
+    },
     "fluids": {"description": "one row per fluid; row k is label k of /frames/labels"},
     "status": {"description": "running, complete, failed: ..., interrupted: ..."},
 }
@@ -153,7 +172,7 @@ def _remove_stale_parts(path: Path) -> None:
     """Delete ``.NAME.PID.part`` files left by runs killed while creating ``path``."""
     parent = path.parent if str(path.parent) else Path(".")
     for part in parent.glob(f".{path.name}.*.part"):
-        pid = part.name[len(path.name) + 2:-len(".part")]
+        pid = part.name[len(path.name) + 2 : -len(".part")]
         if not pid.isdigit():
             continue
         try:
@@ -183,7 +202,7 @@ def _superblock(path: Path) -> tuple[int, int] | None:
                         so, at = head[13], 24 + (4 if v == 1 else 0)
                     else:  # versions 2, 3: sizes at 9, addresses from 12
                         so, at = head[9], 12
-                    eof = int.from_bytes(head[at + 2 * so:at + 3 * so], "little")
+                    eof = int.from_bytes(head[at + 2 * so : at + 3 * so], "little")
                     return off, eof
                 off = 512 if off == 0 else 2 * off
     except (OSError, IndexError):
@@ -218,7 +237,7 @@ class _Padded:
 
     def readinto(self, b) -> int:
         data = self.read(len(b))
-        b[:len(data)] = data
+        b[: len(data)] = data
         return len(data)
 
     def close(self) -> None:
@@ -247,8 +266,11 @@ def recoverable_frames(path: str | Path) -> list[int] | None:
 
             steps = g["step"]
             out = []
-            parts = [g[name] for name in ("positions", "velocities", "labels", "active", "time")
-                     if name in g]
+            parts = [
+                g[name]
+                for name in ("positions", "velocities", "labels", "active", "time")
+                if name in g
+            ]
             for k in range(int(steps.shape[0])):
                 if not within(steps, k) or int(steps[k]) < 0:
                     break
@@ -279,19 +301,24 @@ def diagnose(path: Path, exc: BaseException) -> str:
     pid = writer_pid(path)
     if pid is not None and pid != os.getpid():
         who = f"process {pid}" if pid else "another process"
-        return (f"{path}: {who} is writing this run file (mfsim run or resume); wait for it to "
-                "finish")
+        return (
+            f"{path}: {who} is writing this run file (mfsim run or resume); wait for it to finish"
+        )
     text = str(exc)
     if "unable to lock file" in text.lower():
-        return (f"{path}: another program holds it open for writing (HDF5 file lock); close it "
-                "there first")
+        return (
+            f"{path}: another program holds it open for writing (HDF5 file lock); close it "
+            "there first"
+        )
     sb = _superblock(path)
     if sb is None:
         return f"{path}: not an HDF5 file (expected the output of mfsim run)"
     size = path.stat().st_size
     if size < sb[0] + sb[1]:
-        return (f"{path}: truncated HDF5 file ({size} of its {sb[0] + sb[1]} bytes); "
-                f"{_frames_text(recoverable_frames(path))}")
+        return (
+            f"{path}: truncated HDF5 file ({size} of its {sb[0] + sb[1]} bytes); "
+            f"{_frames_text(recoverable_frames(path))}"
+        )
     return f"{path}: corrupt HDF5 file (HDF5 cannot read its structure); it cannot be read"
 
 
@@ -341,10 +368,20 @@ class FrameWriter:
 
     # -- construction ---------------------------------------------------------------------
     @classmethod
-    def create(cls, path: str | Path, meta: dict, fluids: dict, *, n_particles: int,
-               dimensions: int, frames: int, precision: str = "float32",
-               store_velocities: bool = True, store_active: bool = False,
-               state_template: dict | None = None) -> "FrameWriter":
+    def create(
+        cls,
+        path: str | Path,
+        meta: dict,
+        fluids: dict,
+        *,
+        n_particles: int,
+        dimensions: int,
+        frames: int,
+        precision: str = "float32",
+        store_velocities: bool = True,
+        store_active: bool = False,
+        state_template: dict | None = None,
+    ) -> "FrameWriter":
         """A new file for ``frames`` frames of ``n_particles`` (written to a temporary name).
 
         ``store_active``: add ``/frames/active`` (for scenes whose particles can leave).
@@ -411,7 +448,9 @@ class FrameWriter:
         f = _open_h5(path, "r+")
         try:
             if f.attrs.get("format") != FORMAT:
-                raise InputError(f"{path}: not an mfsim frame file (no format = \"{FORMAT}\" attribute)")
+                raise InputError(
+                    f'{path}: not an mfsim frame file (no format = "{FORMAT}" attribute)'
+                )
             version = int(f.attrs.get("format_version", 0))
             if version != FORMAT_VERSION:
                 raise InputError(
@@ -421,15 +460,23 @@ class FrameWriter:
             try:
                 return cls(f, path, None)
             except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
-                raise InputError(f"{path}: damaged mfsim frame file ({_short_error(exc)})") \
-                    from None
+                raise InputError(
+                    f"{path}: damaged mfsim frame file ({_short_error(exc)})"
+                ) from None
         except BaseException:
             f.close()
             raise
 
     # -- writing --------------------------------------------------------------------------
-    def write_frame(self, step: int, time: float, x: np.ndarray, v: np.ndarray | None,
-                    labels: np.ndarray, active: np.ndarray | None = None) -> None:
+    def write_frame(
+        self,
+        step: int,
+        time: float,
+        x: np.ndarray,
+        v: np.ndarray | None,
+        labels: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> None:
         """Store frame ``self.n_frames``: positions x (n, d), velocities v, labels (n,), and
         (files with ``/frames/active``) ``active`` (n,) bool, None meaning all active."""
         k = self.n_frames
@@ -440,8 +487,11 @@ class FrameWriter:
             self.velocities[k] = v.astype(self.dtype, copy=False)
         self.labels[k] = labels.astype(np.uint8, copy=False)
         if self.active is not None:
-            self.active[k] = (np.ones(labels.shape[0], np.uint8) if active is None
-                              else np.asarray(active).astype(np.uint8, copy=False))
+            self.active[k] = (
+                np.ones(labels.shape[0], np.uint8)
+                if active is None
+                else np.asarray(active).astype(np.uint8, copy=False)
+            )
         self.file.flush()
         self.time[k] = float(time)
         self.file.flush()
@@ -516,8 +566,9 @@ def _short_error(exc: BaseException) -> str:
 ROOT_ATTRS = ("dimensions", "kernel_radius", "domain_min", "domain_max", "scene_json")
 
 
-def _missing_items(f: h5py.File, version: int, attrs: tuple = ROOT_ATTRS,
-                   tables: bool = True) -> str | None:
+def _missing_items(
+    f: h5py.File, version: int, attrs: tuple = ROOT_ATTRS, tables: bool = True
+) -> str | None:
     """The first attribute or dataset a readable frame file of ``version`` lacks, or None.
     ``tables``: also ask for /fluids and /status (the XDMF index needs neither)."""
     for key in attrs:
@@ -558,14 +609,16 @@ class RunFile:
             raise
         except (KeyError, ValueError, TypeError, OSError, RuntimeError, IndexError) as exc:
             self.file.close()
-            raise InputError(f"{self.path}: damaged mfsim frame file ({_short_error(exc)})") \
-                from None
+            raise InputError(
+                f"{self.path}: damaged mfsim frame file ({_short_error(exc)})"
+            ) from None
 
     def _read_layout(self) -> None:
         f = self.file
         if _decode(f.attrs.get("format", "")) != FORMAT:
-            raise InputError(f"{self.path}: not an mfsim frame file (no format = \"{FORMAT}\" "
-                             "attribute)")
+            raise InputError(
+                f'{self.path}: not an mfsim frame file (no format = "{FORMAT}" attribute)'
+            )
         self.format_version = int(f.attrs.get("format_version", 0))
         if self.format_version > FORMAT_VERSION:
             raise InputError(
@@ -577,18 +630,24 @@ class RunFile:
             raise InputError(f"{self.path}: damaged mfsim frame file: {missing} is missing")
         self.dimensions = int(f.attrs["dimensions"])
         if self.dimensions not in (2, 3):
-            raise InputError(f"{self.path}: damaged mfsim frame file: attribute dimensions is "
-                             f"{self.dimensions}, not 2 or 3")
+            raise InputError(
+                f"{self.path}: damaged mfsim frame file: attribute dimensions is "
+                f"{self.dimensions}, not 2 or 3"
+            )
         self.kernel_radius = float(f.attrs["kernel_radius"])
         self.domain_min = np.asarray(f.attrs["domain_min"], dtype=np.float64)
         self.domain_max = np.asarray(f.attrs["domain_max"], dtype=np.float64)
-        if self.domain_min.shape != (self.dimensions,) or \
-                self.domain_max.shape != (self.dimensions,) or \
-                not np.all(np.isfinite(self.domain_min)) or \
-                not np.all(self.domain_max > self.domain_min) or \
-                not (math.isfinite(self.kernel_radius) and self.kernel_radius > 0):
-            raise InputError(f"{self.path}: damaged mfsim frame file: domain_min, domain_max or "
-                             "kernel_radius is not a valid box and radius")
+        if (
+            self.domain_min.shape != (self.dimensions,)
+            or self.domain_max.shape != (self.dimensions,)
+            or not np.all(np.isfinite(self.domain_min))
+            or not np.all(self.domain_max > self.domain_min)
+            or not (math.isfinite(self.kernel_radius) and self.kernel_radius > 0)
+        ):
+            raise InputError(
+                f"{self.path}: damaged mfsim frame file: domain_min, domain_max or "
+                "kernel_radius is not a valid box and radius"
+            )
         table = f["fluids"][()]
         self.fluid_names = [n.decode() if isinstance(n, bytes) else str(n) for n in table["name"]]
         self.fluid_colors = np.asarray(table["color"], dtype=np.float64)
@@ -599,16 +658,23 @@ class RunFile:
             nf = int(g["step"].shape[0])
             for name in ("positions", "velocities", "labels", "active", "time"):
                 if name in g and (g[name].ndim < 1 or int(g[name].shape[0]) != nf):
-                    raise InputError(f"{self.path}: damaged mfsim frame file: /frames/{name} "
-                                     f"holds {g[name].shape[0] if g[name].ndim else 0} frames, "
-                                     f"/frames/step {nf}")
+                    raise InputError(
+                        f"{self.path}: damaged mfsim frame file: /frames/{name} "
+                        f"holds {g[name].shape[0] if g[name].ndim else 0} frames, "
+                        f"/frames/step {nf}"
+                    )
             pos = g["positions"]
-            if pos.ndim != 3 or int(pos.shape[2]) != self.dimensions or \
-                    g["labels"].shape != pos.shape[:2]:
-                raise InputError(f"{self.path}: damaged mfsim frame file: /frames/positions "
-                                 f"{tuple(pos.shape)} and /frames/labels "
-                                 f"{tuple(g['labels'].shape)} do not fit {self.dimensions}D "
-                                 "frames")
+            if (
+                pos.ndim != 3
+                or int(pos.shape[2]) != self.dimensions
+                or g["labels"].shape != pos.shape[:2]
+            ):
+                raise InputError(
+                    f"{self.path}: damaged mfsim frame file: /frames/positions "
+                    f"{tuple(pos.shape)} and /frames/labels "
+                    f"{tuple(g['labels'].shape)} do not fit {self.dimensions}D "
+                    "frames"
+                )
             steps = g["step"][()]
             self._n = int(np.argmin(steps >= 0)) if np.any(steps < 0) else len(steps)
             self._names: list[str] = []
@@ -625,11 +691,15 @@ class RunFile:
         try:
             data = json.loads(_decode(self.file.attrs["scene_json"]))
         except (KeyError, ValueError) as exc:
-            raise InputError(f"{self.path}: damaged mfsim frame file: its stored scene "
-                             f"(attribute scene_json) is not JSON ({_short_error(exc)})") from None
+            raise InputError(
+                f"{self.path}: damaged mfsim frame file: its stored scene "
+                f"(attribute scene_json) is not JSON ({_short_error(exc)})"
+            ) from None
         if not isinstance(data, dict):
-            raise InputError(f"{self.path}: damaged mfsim frame file: its stored scene "
-                             "(attribute scene_json) is not a table")
+            raise InputError(
+                f"{self.path}: damaged mfsim frame file: its stored scene "
+                "(attribute scene_json) is not a table"
+            )
         return data
 
     @property
@@ -666,13 +736,16 @@ class RunFile:
         try:
             fr = self._read_frame(k)
         except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
-            raise InputError(f"{self.path}: frame {k} cannot be read (damaged file: "
-                             f"{_short_error(exc)})") from None
+            raise InputError(
+                f"{self.path}: frame {k} cannot be read (damaged file: {_short_error(exc)})"
+            ) from None
         nf = len(self.fluid_names)
         if fr.labels.size and (int(fr.labels.max()) >= nf or int(fr.labels.min()) < 0):
-            raise InputError(f"{self.path}: frame {k} has fluid labels up to "
-                             f"{int(fr.labels.max())}, but the /fluids table has {nf} row"
-                             f"{'s' if nf != 1 else ''} (a damaged file)")
+            raise InputError(
+                f"{self.path}: frame {k} has fluid labels up to "
+                f"{int(fr.labels.max())}, but the /fluids table has {nf} row"
+                f"{'s' if nf != 1 else ''} (a damaged file)"
+            )
         return fr
 
     def check_labels(self, frames: list[int]) -> None:
@@ -683,15 +756,21 @@ class RunFile:
             if not 0 <= k < self._n:
                 continue
             try:
-                lab = (self.file["frames"]["labels"][k] if self.format_version >= 2
-                       else self.file["frames"][self._names[k]]["labels"][()])
+                lab = (
+                    self.file["frames"]["labels"][k]
+                    if self.format_version >= 2
+                    else self.file["frames"][self._names[k]]["labels"][()]
+                )
             except (KeyError, ValueError, TypeError, OSError, RuntimeError) as exc:
-                raise InputError(f"{self.path}: frame {k} cannot be read (damaged file: "
-                                 f"{_short_error(exc)})") from None
+                raise InputError(
+                    f"{self.path}: frame {k} cannot be read (damaged file: {_short_error(exc)})"
+                ) from None
             if lab.size and int(lab.max()) >= nf:
-                raise InputError(f"{self.path}: frame {k} has fluid labels up to "
-                                 f"{int(lab.max())}, but the /fluids table has {nf} row"
-                                 f"{'s' if nf != 1 else ''} (a damaged file)")
+                raise InputError(
+                    f"{self.path}: frame {k} has fluid labels up to "
+                    f"{int(lab.max())}, but the /fluids table has {nf} row"
+                    f"{'s' if nf != 1 else ''} (a damaged file)"
+                )
 
     def _read_frame(self, k: int) -> Frame:
         if self.format_version >= 2:
@@ -731,5 +810,14 @@ def open_run(path: str | Path) -> RunFile:
     return RunFile(path)
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "Frame", "FrameWriter", "RunFile", "frame_index",
-           "frames_planned", "open_run", "versions"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "Frame",
+    "FrameWriter",
+    "RunFile",
+    "frame_index",
+    "frames_planned",
+    "open_run",
+    "versions",
+]

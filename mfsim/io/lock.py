@@ -56,8 +56,10 @@ class RunLock:
             try:
                 fd = os.open(self.file, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
-                raise InputError(f"{self.path}: cannot create the lock file {self.file.name} "
-                                 f"beside it ({exc.strerror or exc})") from None
+                raise InputError(
+                    f"{self.path}: cannot create the lock file {self.file.name} "
+                    f"beside it ({exc.strerror or exc})"
+                ) from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -66,7 +68,8 @@ class RunLock:
                 who = f"process {pid}" if pid else "another process"
                 raise InputError(
                     f"{self.path}: {who} is writing this run file (mfsim run or resume); wait "
-                    "for it to finish or stop it, or write to another file") from None
+                    "for it to finish or stop it, or write to another file"
+                ) from None
             try:  # the holder before us may have removed the name: lock what it names now
                 same = os.fstat(fd).st_ino == os.stat(self.file).st_ino
             except FileNotFoundError:

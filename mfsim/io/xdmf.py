@@ -68,8 +68,10 @@ def _dims(shape) -> str:
 def _heavy(ref: str, ds: h5py.Dataset) -> str:
     """A Format="HDF" DataItem for the whole dataset ``ds`` (``ref`` = "file:/path")."""
     nt, prec = _number(ds.dtype)
-    return (f'<DataItem Dimensions="{_dims(ds.shape)}" NumberType="{nt}" Precision="{prec}" '
-            f'Format="HDF">{escape(ref)}</DataItem>')
+    return (
+        f'<DataItem Dimensions="{_dims(ds.shape)}" NumberType="{nt}" Precision="{prec}" '
+        f'Format="HDF">{escape(ref)}</DataItem>'
+    )
 
 
 def _slab(ref: str, ds: h5py.Dataset):
@@ -81,27 +83,41 @@ def _slab(ref: str, ds: h5py.Dataset):
     nt, prec = _number(ds.dtype)
     rest = " ".join(["0"] * (rank - 1) + ["1"] * rank + ["1"] + [str(x) for x in shape[1:]])
     # the number type is repeated on the outer item, as some readers take it from there
-    head = (f'<DataItem ItemType="HyperSlab" Dimensions="{_dims(shape[1:])}" '
-            f'NumberType="{nt}" Precision="{prec}">'
-            f'<DataItem Dimensions="3 {rank}" NumberType="UInt" Format="XML">')
+    head = (
+        f'<DataItem ItemType="HyperSlab" Dimensions="{_dims(shape[1:])}" '
+        f'NumberType="{nt}" Precision="{prec}">'
+        f'<DataItem Dimensions="3 {rank}" NumberType="UInt" Format="XML">'
+    )
     tail = f" {rest}</DataItem>{_heavy(ref, ds)}</DataItem>"
     return lambda k: f"{head}{k}{tail}"
 
 
-def _grid(name: str, time: float, n: int, d: int, pos: str, vel: str | None, lab: str,
-          act: str | None = None) -> str:
+def _grid(
+    name: str,
+    time: float,
+    n: int,
+    d: int,
+    pos: str,
+    vel: str | None,
+    lab: str,
+    act: str | None = None,
+) -> str:
     geo = "XYZ" if d == 3 else "XY"
-    out = [f'<Grid Name="{name}" GridType="Uniform">',
-           f'<Time Value="{float(time)!r}"/>',
-           f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>',
-           f'<Geometry GeometryType="{geo}">{pos}</Geometry>']
+    out = [
+        f'<Grid Name="{name}" GridType="Uniform">',
+        f'<Time Value="{float(time)!r}"/>',
+        f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1"/>',
+        f'<Geometry GeometryType="{geo}">{pos}</Geometry>',
+    ]
     if vel is not None:
-        out.append(f'<Attribute Name="velocity" AttributeType="Vector" Center="Node">{vel}'
-                   f'</Attribute>')
+        out.append(
+            f'<Attribute Name="velocity" AttributeType="Vector" Center="Node">{vel}</Attribute>'
+        )
     out.append(f'<Attribute Name="label" AttributeType="Scalar" Center="Node">{lab}</Attribute>')
     if act is not None:
-        out.append(f'<Attribute Name="active" AttributeType="Scalar" Center="Node">{act}'
-                   f'</Attribute>')
+        out.append(
+            f'<Attribute Name="active" AttributeType="Scalar" Center="Node">{act}</Attribute>'
+        )
     out.append("</Grid>")
     return "".join(out)
 
@@ -116,25 +132,29 @@ def xdmf_text(f: h5py.File, h5_name: str, ref: str | None = None) -> str:
     try:
         return _xdmf_text(f, h5_name, h5_name if ref is None else ref)
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-        what = f"no {exc.args[0]}" if isinstance(exc, KeyError) and exc.args else \
-            str(exc).split("(")[0].strip()[:80]
+        what = (
+            f"no {exc.args[0]}"
+            if isinstance(exc, KeyError) and exc.args
+            else str(exc).split("(")[0].strip()[:80]
+        )
         raise InputError(f"{h5_name}: damaged mfsim frame file ({what})") from None
 
 
 def _xdmf_text(f: h5py.File, h5_name: str, ref: str) -> str:
     if _decode(f.attrs.get("format", "")) != "mfsim-frames":
-        raise InputError(f"{h5_name}: not an mfsim frame file (no format = \"mfsim-frames\" "
-                         "attribute)")
+        raise InputError(
+            f'{h5_name}: not an mfsim frame file (no format = "mfsim-frames" attribute)'
+        )
     from mfsim.io.hdf5 import _missing_items
 
-    missing = _missing_items(f, int(f.attrs.get("format_version", 0)), ("dimensions",),
-                             tables=False)
+    missing = _missing_items(
+        f, int(f.attrs.get("format_version", 0)), ("dimensions",), tables=False
+    )
     if missing:
         raise InputError(f"{h5_name}: damaged mfsim frame file: {missing} is missing")
     if ":" in ref:
         # XDMF splits "file:/dataset" at the first colon
-        raise InputError(f"{h5_name}: XDMF cannot name an HDF5 file whose path contains a "
-                         "colon")
+        raise InputError(f"{h5_name}: XDMF cannot name an HDF5 file whose path contains a colon")
     version = int(f.attrs.get("format_version", 0))
     d = int(f.attrs["dimensions"])
     grids = []
@@ -150,26 +170,46 @@ def _xdmf_text(f: h5py.File, h5_name: str, ref: str) -> str:
         act = g.get("active")
         act_k = None if act is None else _slab(f"{ref}:/frames/active", act)
         for k in np.flatnonzero(steps >= 0).tolist():
-            grids.append(_grid(f"frame_{k:06d}", times[k], n, d, pos_k(k),
-                               None if vel_k is None else vel_k(k), lab_k(k),
-                               None if act_k is None else act_k(k)))
+            grids.append(
+                _grid(
+                    f"frame_{k:06d}",
+                    times[k],
+                    n,
+                    d,
+                    pos_k(k),
+                    None if vel_k is None else vel_k(k),
+                    lab_k(k),
+                    None if act_k is None else act_k(k),
+                )
+            )
     else:
-        names = sorted(k for k, grp in f["frames"].items()
-                       if "step" in grp.attrs and "positions" in grp)
+        names = sorted(
+            k for k, grp in f["frames"].items() if "step" in grp.attrs and "positions" in grp
+        )
         for k, name in enumerate(names):
             grp = f["frames"][name]
             base = f"{ref}:/frames/{name}"
             n = int(grp["positions"].shape[0])
-            grids.append(_grid(
-                f"frame_{k:06d}", float(grp.attrs["time"]), n, d,
-                _heavy(f"{base}/positions", grp["positions"]),
-                _heavy(f"{base}/velocities", grp["velocities"]) if "velocities" in grp else None,
-                _heavy(f"{base}/labels", grp["labels"])))
-    head = ('<?xml version="1.0" encoding="utf-8"?>\n'
-            f'<Xdmf Version="{XDMF_VERSION}">\n'
-            '<Domain>\n'
-            '<Grid Name="particles" GridType="Collection" '
-            'CollectionType="Temporal">\n')
+            grids.append(
+                _grid(
+                    f"frame_{k:06d}",
+                    float(grp.attrs["time"]),
+                    n,
+                    d,
+                    _heavy(f"{base}/positions", grp["positions"]),
+                    _heavy(f"{base}/velocities", grp["velocities"])
+                    if "velocities" in grp
+                    else None,
+                    _heavy(f"{base}/labels", grp["labels"]),
+                )
+            )
+    head = (
+        '<?xml version="1.0" encoding="utf-8"?>\n'
+        f'<Xdmf Version="{XDMF_VERSION}">\n'
+        "<Domain>\n"
+        '<Grid Name="particles" GridType="Collection" '
+        'CollectionType="Temporal">\n'
+    )
     tail = "</Grid>\n</Domain>\n</Xdmf>\n"
     return head + "".join(s + "\n" for s in grids) + tail
 
@@ -183,8 +223,9 @@ def _looks_like_xdmf(path: Path) -> bool:
     return head.lstrip().startswith(b"<?xml") and b"<Xdmf" in head
 
 
-def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None, *,
-               h5file: h5py.File | None = None) -> Path:
+def write_xdmf(
+    h5_path: str | Path, xdmf_path: str | Path | None = None, *, h5file: h5py.File | None = None
+) -> Path:
     """Write (atomically) the XDMF index of the frame file ``h5_path``; returns its path.
 
     ``xdmf_path`` defaults to ``h5_path`` with suffix ``.xdmf``. The HDF5 file is named relative
@@ -210,8 +251,9 @@ def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None, *,
         if xdmf.suffix.lower() not in (".xdmf", ".xmf"):
             raise InputError(f"{xdmf}: an XDMF index is named .xdmf (or .xmf); give such a name")
         if xdmf.exists() and not _looks_like_xdmf(xdmf):
-            raise InputError(f"{xdmf}: exists and is not an XDMF file; move it or give "
-                             "another name")
+            raise InputError(
+                f"{xdmf}: exists and is not an XDMF file; move it or give another name"
+            )
         with _open_h5(h5_path, "r") as f:
             text = xdmf_text(f, str(h5_path), rel)
     tmp = folder / f".{xdmf.name}.{os.getpid()}.tmp"
@@ -223,15 +265,19 @@ def write_xdmf(h5_path: str | Path, xdmf_path: str | Path | None = None, *,
             tmp.unlink(missing_ok=True)
         except OSError:
             pass
-        raise InputError(f"{xdmf}: cannot write the XDMF file ({exc.strerror or exc})") \
-            from None
+        raise InputError(f"{xdmf}: cannot write the XDMF file ({exc.strerror or exc})") from None
     return xdmf
 
 
 @click.command("xdmf")
 @click.argument("run_file", type=click.Path(path_type=str))
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=str), default=None,
-              help="XDMF file to write [default: RUN_FILE with suffix .xdmf].")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=str),
+    default=None,
+    help="XDMF file to write [default: RUN_FILE with suffix .xdmf].",
+)
 def xdmf_command(run_file: str, output: str | None) -> None:
     """Write the XDMF index of RUN_FILE so ParaView opens its frames as a time series.
 

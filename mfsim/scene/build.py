@@ -82,8 +82,10 @@ class SceneArrays:
     @property
     def has_open_sides(self) -> bool:
         """Whether some side of the box is open (outflow)."""
-        return bool((self.open_lo is not None and self.open_lo.any())
-                    or (self.open_hi is not None and self.open_hi.any()))
+        return bool(
+            (self.open_lo is not None and self.open_lo.any())
+            or (self.open_hi is not None and self.open_hi.any())
+        )
 
     def open_side_names(self) -> list[str]:
         """The open sides as named in the scene (``x_max``, ...), axis by axis."""
@@ -97,8 +99,14 @@ class SceneArrays:
 
 # Tableau-like colours for fluids without a colour of their own.
 _PALETTE = [
-    (0.12, 0.47, 0.71), (1.00, 0.50, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16),
-    (0.58, 0.40, 0.74), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.50, 0.50, 0.50),
+    (0.12, 0.47, 0.71),
+    (1.00, 0.50, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.40, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.50, 0.50, 0.50),
 ]
 
 
@@ -133,17 +141,21 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         kint[a, b] = kint[b, a] = pair.strength
 
     colors = np.array(
-        [f.color if f.color is not None else _PALETTE[i % len(_PALETTE)]
-         for i, f in enumerate(scene.fluids)],
+        [
+            f.color if f.color is not None else _PALETTE[i % len(_PALETTE)]
+            for i, f in enumerate(scene.fluids)
+        ],
         dtype=np.float64,
     )
     pos, vel, lab, spc = seed_blocks_with_spacing(scene, progress=progress)
-    dens = np.array([f.density if f.density is not None else f.rest_density
-                     for f in scene.fluids], dtype=np.float64)
+    dens = np.array(
+        [f.density if f.density is not None else f.rest_density for f in scene.fluids],
+        dtype=np.float64,
+    )
     mass = None
     if ddr.particle_mass == "density":
         # a particle stands for its lattice cell: m = density * spacing^d (docs/mass_model.md)
-        mass = np.ascontiguousarray(dens[lab] * spc ** d)
+        mass = np.ascontiguousarray(dens[lab] * spc**d)
     kinds = {"sphere": 0, "box": 1, "plane": 2}
     m = len(scene.obstacles)
     oa, ob = np.zeros((m, d)), np.zeros((m, d))
@@ -188,8 +200,7 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         obstacle_b=ob,
         obstacle_radius=orad,
         obstacle_friction=np.array([o.friction for o in scene.obstacles], dtype=np.float64),
-        obstacle_restitution=np.array([o.restitution for o in scene.obstacles],
-                                      dtype=np.float64),
+        obstacle_restitution=np.array([o.restitution for o in scene.obstacles], dtype=np.float64),
         colors=colors,
         open_lo=open_lo,
         open_hi=open_hi,

@@ -52,12 +52,17 @@ def lattice_sums(spacing: float, h: float, d: int) -> dict[str, float]:
     q = np.sqrt(np.einsum("ij,ij->i", pts, pts)) / h
     q = q[(q > 0.0) & (q < 1.0)]
     w = 1.0 - q
-    return {"rho": float(np.sum(w * w)), "near": float(np.sum(w ** 3)),
-            "s1": float(np.sum(q * w)), "s2": float(np.sum(q * w * w))}
+    return {
+        "rho": float(np.sum(w * w)),
+        "near": float(np.sum(w**3)),
+        "s1": float(np.sum(q * w)),
+        "s2": float(np.sum(q * w * w)),
+    }
 
 
-def rest_density_at_rest(spacing: float, h: float, d: int, stiffness: float,
-                         near_stiffness: float) -> float:
+def rest_density_at_rest(
+    spacing: float, h: float, d: int, stiffness: float, near_stiffness: float
+) -> float:
     """The rest_density at which a lattice of this spacing has zero bulk pressure (virial)."""
     s = lattice_sums(spacing, h, d)
     if s["s1"] == 0.0:
@@ -65,8 +70,9 @@ def rest_density_at_rest(spacing: float, h: float, d: int, stiffness: float,
     return s["rho"] + (near_stiffness / stiffness) * s["near"] * s["s2"] / s["s1"]
 
 
-def spacing_at_rest(rest_density: float, h: float, d: int, stiffness: float,
-                    near_stiffness: float) -> float:
+def spacing_at_rest(
+    rest_density: float, h: float, d: int, stiffness: float, near_stiffness: float
+) -> float:
     """The lattice spacing that is at rest for ``rest_density`` (inverse of
     :func:`rest_density_at_rest`; scan of 0.15 h .. 0.95 h, then bisection)."""
     grid = np.linspace(0.15 * h, 0.95 * h, 161)
@@ -74,8 +80,10 @@ def spacing_at_rest(rest_density: float, h: float, d: int, stiffness: float,
     # rest density decreases with spacing; find the bracket
     idx = np.nonzero((vals[:-1] - rest_density) * (vals[1:] - rest_density) <= 0.0)[0]
     if len(idx) == 0:
-        raise ValueError(f"rest_density {rest_density} is outside the range "
-                         f"{vals.min():.3g}..{vals.max():.3g} for spacings 0.15h..0.95h")
+        raise ValueError(
+            f"rest_density {rest_density} is outside the range "
+            f"{vals.min():.3g}..{vals.max():.3g} for spacings 0.15h..0.95h"
+        )
     lo, hi = grid[idx[0]], grid[idx[0] + 1]
     for _ in range(50):
         mid = 0.5 * (lo + hi)

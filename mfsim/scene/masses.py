@@ -21,26 +21,39 @@ def mass_hints(scene: Scene) -> list[str]:
     if scene.simulation.solver == "ddr":
         ddr = scene.ddr
         if ddr.particle_mass == "unit":
-            keys = [f"fluids[{k}].density" for k, f in enumerate(scene.fluids)
-                    if f.density is not None]
+            keys = [
+                f"fluids[{k}].density" for k, f in enumerate(scene.fluids) if f.density is not None
+            ]
             if keys:
-                out.append(f"warning: {', '.join(keys)}: ignored with ddr.particle_mass = "
-                           '"unit" (every particle has the same mass); set particle_mass = '
-                           '"density" to use it')
+                out.append(
+                    f"warning: {', '.join(keys)}: ignored with ddr.particle_mass = "
+                    '"unit" (every particle has the same mass); set particle_mass = '
+                    '"density" to use it'
+                )
         else:
             if ddr.reference_density is not None:
-                out.append("warning: ddr.reference_density: ignored with ddr.particle_mass = "
-                           '"density" (gravity is the same for every fluid)')
+                out.append(
+                    "warning: ddr.reference_density: ignored with ddr.particle_mass = "
+                    '"density" (gravity is the same for every fluid)'
+                )
             for k, f in enumerate(scene.fluids):
-                spacings = sorted({b.spacing if b.spacing is not None else 0.5 * h
-                                   for b in scene.blocks if b.fluid == f.name})
+                spacings = sorted(
+                    {
+                        b.spacing if b.spacing is not None else 0.5 * h
+                        for b in scene.blocks
+                        if b.fluid == f.name
+                    }
+                )
                 if len(spacings) > 1:
                     out.append(
                         f"warning: fluids[{k}]: blocks of {f.name!r} have spacings "
                         f"{', '.join(f'{s:g}' for s in spacings)}: its particles get different "
                         "masses (density * spacing^d) but relax to one number density, so its "
-                        "mass density will not stay uniform; seed it at one spacing")
+                        "mass density will not stay uniform; seed it at one spacing"
+                    )
     elif scene.sph.rest_density:
-        out.append("warning: sph.rest_density: deprecated; set [[fluids]] density instead "
-                   "(it still overrides density for the fluids it names)")
+        out.append(
+            "warning: sph.rest_density: deprecated; set [[fluids]] density instead "
+            "(it still overrides density for the fluids it names)"
+        )
     return out

@@ -114,8 +114,9 @@ def seed_blocks(scene: Scene, progress: bool = False) -> tuple[np.ndarray, np.nd
     return seed_blocks_with_spacing(scene, progress=progress)[:3]
 
 
-def seed_blocks_with_spacing(scene: Scene, progress: bool = False
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def seed_blocks_with_spacing(
+    scene: Scene, progress: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`seed_blocks` and, fourth, each particle's lattice spacing (n,) float64: the
     spacing of the block that seeded it (the particle masses of ``particle_mass = "density"``).
     """
@@ -130,8 +131,9 @@ def seed_blocks_with_spacing(scene: Scene, progress: bool = False
     vs: list[np.ndarray] = []
     ls: list[np.ndarray] = []
     ss: list[np.ndarray] = []
-    bar = progress_bar(2 * len(blocks) - 1, enabled=progress, unit="block", desc="seeding",
-                       delay=1.0)
+    bar = progress_bar(
+        2 * len(blocks) - 1, enabled=progress, unit="block", desc="seeding", delay=1.0
+    )
     try:
         for blk in blocks:
             spacing = blk.spacing if blk.spacing is not None else 0.5 * h

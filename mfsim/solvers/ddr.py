@@ -133,9 +133,18 @@ class DDRSolver(PlanSolver):
         if isinstance(nb, SortedNeighbourList):
             perm = nb.refresh(self.x[:na], patch=patch)  # permutes x itself
             if perm is not None:
-                permute_state(perm, self.v[:na], self.x_prev[:na], self.labels[:na],
-                              self.ids[:na], self._tmp_rows[:na], self._tmp_rows2[:na],
-                              self._tmp_labels[:na], self._tmp_ints[:na], v_live)
+                permute_state(
+                    perm,
+                    self.v[:na],
+                    self.x_prev[:na],
+                    self.labels[:na],
+                    self.ids[:na],
+                    self._tmp_rows[:na],
+                    self._tmp_rows2[:na],
+                    self._tmp_labels[:na],
+                    self._tmp_ints[:na],
+                    v_live,
+                )
                 self._sync_mass()
         else:
             nb.refresh(self.x[:na])
@@ -154,15 +163,24 @@ class DDRSolver(PlanSolver):
             if upper:  # the listed pairs (cut to h) by slabs, then (in order, one thread) the
                 # patched ones
                 def run():
-                    slab_kernel(*args, nb.near_ends, nb.near_indices, nb.upper, nb.slabs,
-                                nb.tasks)
+                    slab_kernel(*args, nb.near_ends, nb.near_indices, nb.upper, nb.slabs, nb.tasks)
                     if nb.n_extra:
-                        kernel(*args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets,
-                               *nb.extra_rows)
+                        kernel(
+                            *args,
+                            nb.extra_offsets,
+                            nb.extra_indices,
+                            nb.extra_offsets,
+                            *nb.extra_rows,
+                        )
+
                 # warm_up compiles the patched pairs' kernel too (over no particle)
-                self._warm.append(lambda: kernel(*args, nb.extra_offsets, nb.extra_indices,
-                                                 nb.extra_offsets, 0, 0))
+                self._warm.append(
+                    lambda: kernel(
+                        *args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, 0
+                    )
+                )
             else:
+
                 def run():
                     slab_kernel(*args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         elif upper:
@@ -186,8 +204,7 @@ class DDRSolver(PlanSolver):
         # before relaxation v is dead (step 6 sets it from x and x_prev): not re-sorted. A pass
         # between this refresh and the velocity pass must not read v (test_parallel checks
         # that frames are the same as with v re-sorted)
-        refresh = Pass("neighbours", "refresh lists (skin)",
-                       lambda: self._refresh(v_live=False))
+        refresh = Pass("neighbours", "refresh lists (skin)", lambda: self._refresh(v_live=False))
 
         # 1. gravity
         if np.any(a.gravity != 0.0):
@@ -196,8 +213,13 @@ class DDRSolver(PlanSolver):
                 plan.append(Pass("gravity", "uniform", lambda: K.apply_gravity_uniform(v, g, dt)))
             else:
                 grav = a.gravity
-                plan.append(Pass("gravity", "per fluid (rest-density scaling)",
-                                 lambda: K.apply_gravity(v, lab, grav, dt)))
+                plan.append(
+                    Pass(
+                        "gravity",
+                        "per fluid (rest-density scaling)",
+                        lambda: K.apply_gravity(v, lab, grav, dt),
+                    )
+                )
 
         # 2. pair impulses on the velocities of the start of the step
         # the mass model with unequal masses: the mass-split kernels (multi-fluid forms, which
@@ -207,44 +229,88 @@ class DDRSolver(PlanSolver):
         use_interface = bool(np.any(kint > 0.0))
         use_viscosity = bool(np.any(a.viscosity > 0.0) or np.any(a.quadratic_viscosity > 0.0))
         if use_interface or use_viscosity:
-            detail = "refresh lists (skin, patched for movers)" if self.order == "parallel" \
+            detail = (
+                "refresh lists (skin, patched for movers)"
+                if self.order == "parallel"
                 else "refresh lists (skin)"
-            plan.append(Pass("neighbours", detail + "; rows cut to h",
-                             lambda: self._refresh(patch=True, near=True)))
+            )
+            plan.append(
+                Pass(
+                    "neighbours",
+                    detail + "; rows cut to h",
+                    lambda: self._refresh(patch=True, near=True),
+                )
+            )
         if use_interface:
             if mass is not None:
-                plan.append(self._pairs("interface", "eqs. (5)-(6), split by mass",
-                                        P.interface_impulses_mass,
-                                        P.interface_impulses_mass_slabs,
-                                        (x, v, lab, mass, kint, h, dt), upper=True))
+                plan.append(
+                    self._pairs(
+                        "interface",
+                        "eqs. (5)-(6), split by mass",
+                        P.interface_impulses_mass,
+                        P.interface_impulses_mass_slabs,
+                        (x, v, lab, mass, kint, h, dt),
+                        upper=True,
+                    )
+                )
             elif one:
                 k0 = float(kint[0, 0])
-                plan.append(self._pairs("interface", f"cohesion, eq. (5), k={k0:g}",
-                                        P.cohesion_impulses, P.cohesion_impulses_slabs,
-                                        (x, v, k0, h, dt), upper=True))
+                plan.append(
+                    self._pairs(
+                        "interface",
+                        f"cohesion, eq. (5), k={k0:g}",
+                        P.cohesion_impulses,
+                        P.cohesion_impulses_slabs,
+                        (x, v, k0, h, dt),
+                        upper=True,
+                    )
+                )
             else:
-                plan.append(self._pairs("interface", "attract like / repel unlike, eqs. (5)-(6)",
-                                        P.interface_impulses, P.interface_impulses_slabs,
-                                        (x, v, lab, kint, h, dt), upper=True))
+                plan.append(
+                    self._pairs(
+                        "interface",
+                        "attract like / repel unlike, eqs. (5)-(6)",
+                        P.interface_impulses,
+                        P.interface_impulses_slabs,
+                        (x, v, lab, kint, h, dt),
+                        upper=True,
+                    )
+                )
         if use_viscosity:
             if mass is not None:
-                plan.append(self._pairs("viscosity", "per-fluid alpha, beta, eqs. (7)-(8), "
-                                        "split by mass",
-                                        P.viscosity_impulses_mass,
-                                        P.viscosity_impulses_mass_slabs,
-                                        (x, v, lab, mass, a.viscosity, a.quadratic_viscosity,
-                                         h, dt), upper=True))
+                plan.append(
+                    self._pairs(
+                        "viscosity",
+                        "per-fluid alpha, beta, eqs. (7)-(8), split by mass",
+                        P.viscosity_impulses_mass,
+                        P.viscosity_impulses_mass_slabs,
+                        (x, v, lab, mass, a.viscosity, a.quadratic_viscosity, h, dt),
+                        upper=True,
+                    )
+                )
             elif one:
                 al, be = float(a.viscosity[0]), float(a.quadratic_viscosity[0])
-                plan.append(self._pairs("viscosity", f"eqs. (7)-(8), alpha={al:g} beta={be:g}",
-                                        P.viscosity_impulses_single,
-                                        P.viscosity_impulses_single_slabs,
-                                        (x, v, al, be, h, dt), upper=True))
+                plan.append(
+                    self._pairs(
+                        "viscosity",
+                        f"eqs. (7)-(8), alpha={al:g} beta={be:g}",
+                        P.viscosity_impulses_single,
+                        P.viscosity_impulses_single_slabs,
+                        (x, v, al, be, h, dt),
+                        upper=True,
+                    )
+                )
             else:
-                plan.append(self._pairs("viscosity", "per-fluid alpha, beta, eqs. (7)-(8)",
-                                        P.viscosity_impulses, P.viscosity_impulses_slabs,
-                                        (x, v, lab, a.viscosity, a.quadratic_viscosity, h, dt),
-                                        upper=True))
+                plan.append(
+                    self._pairs(
+                        "viscosity",
+                        "per-fluid alpha, beta, eqs. (7)-(8)",
+                        P.viscosity_impulses,
+                        P.viscosity_impulses_slabs,
+                        (x, v, lab, a.viscosity, a.quadratic_viscosity, h, dt),
+                        upper=True,
+                    )
+                )
 
         # 3. prediction
         xp = self.x_prev[:na]
@@ -254,34 +320,66 @@ class DDRSolver(PlanSolver):
         plan.append(refresh)
         k, kn = a.stiffness, a.near_stiffness
         if mass is not None:
-            plan.append(self._pairs("relax", f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} "
-                                    "fluid(s), displacements split by mass",
-                                    P.relax_multi_mass, P.relax_multi_mass_slabs,
-                                    (x, lab, mass, a.rest_density, a.tension, k, kn, h, dt),
-                                    upper=False))
+            plan.append(
+                self._pairs(
+                    "relax",
+                    f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} "
+                    "fluid(s), displacements split by mass",
+                    P.relax_multi_mass,
+                    P.relax_multi_mass_slabs,
+                    (x, lab, mass, a.rest_density, a.tension, k, kn, h, dt),
+                    upper=False,
+                )
+            )
         elif one:
             kt = float(a.tension[0])
-            plan.append(self._pairs("relax", "Clavet double density relaxation (one fluid)",
-                                    P.relax_single, P.relax_single_slabs,
-                                    (x, float(a.rest_density[0]), kt * k, kt * kn, h, dt),
-                                    upper=False))
+            plan.append(
+                self._pairs(
+                    "relax",
+                    "Clavet double density relaxation (one fluid)",
+                    P.relax_single,
+                    P.relax_single_slabs,
+                    (x, float(a.rest_density[0]), kt * k, kt * kn, h, dt),
+                    upper=False,
+                )
+            )
         else:
-            plan.append(self._pairs("relax", f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} fluids",
-                                    P.relax_multi, P.relax_multi_slabs,
-                                    (x, lab, a.rest_density, a.tension, k, kn, h, dt),
-                                    upper=False))
+            plan.append(
+                self._pairs(
+                    "relax",
+                    f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} fluids",
+                    P.relax_multi,
+                    P.relax_multi_slabs,
+                    (x, lab, a.rest_density, a.tension, k, kn, h, dt),
+                    upper=False,
+                )
+            )
 
         # 5. walls, 6. velocities
         lo, hi = a.domain_min, a.domain_max
         if a.obstacle_kind.shape[0] > 0:
-            ob = (a.obstacle_kind, a.obstacle_a, a.obstacle_b, a.obstacle_radius,
-                  a.obstacle_friction, a.obstacle_restitution)
-            plan.append(Pass("obstacles", f"{ob[0].shape[0]} solid(s), friction, restitution",
-                             lambda: K.obstacle_collisions(x, xp, dt, *ob)))
+            ob = (
+                a.obstacle_kind,
+                a.obstacle_a,
+                a.obstacle_b,
+                a.obstacle_radius,
+                a.obstacle_friction,
+                a.obstacle_restitution,
+            )
+            plan.append(
+                Pass(
+                    "obstacles",
+                    f"{ob[0].shape[0]} solid(s), friction, restitution",
+                    lambda: K.obstacle_collisions(x, xp, dt, *ob),
+                )
+            )
         if a.has_open_sides:
             olo, ohi, sides = a.open_lo, a.open_hi, ", ".join(a.open_side_names())
-            plan.append(Pass("walls", f"box open at {sides}",
-                             lambda: O.box_walls_open(x, lo, hi, olo, ohi)))
+            plan.append(
+                Pass(
+                    "walls", f"box open at {sides}", lambda: O.box_walls_open(x, lo, hi, olo, ohi)
+                )
+            )
         else:
             plan.append(Pass("walls", "closed box", lambda: K.box_walls(x, lo, hi)))
         plan.append(
@@ -295,9 +393,15 @@ class DDRSolver(PlanSolver):
         """Move the active particles beyond an open side to the tail; re-make the plan."""
         a, na = self.arrays, self.n_active
         keep = O.remove_outflow(
-            na, a.domain_min, a.domain_max, a.open_lo, a.open_hi, self._perm,
+            na,
+            a.domain_min,
+            a.domain_max,
+            a.open_lo,
+            a.open_hi,
+            self._perm,
             ((self.x, self._tmp_rows), (self.v, self._tmp_rows), (self.x_prev, self._tmp_rows)),
-            ((self.labels, self._tmp_labels), (self.ids, self._tmp_ints)))
+            ((self.labels, self._tmp_labels), (self.ids, self._tmp_ints)),
+        )
         if keep != na:
             self._sync_mass()
             self._set_active(keep)
@@ -306,8 +410,11 @@ class DDRSolver(PlanSolver):
         kernels = "3D pair kernels" if self.arrays.d == 3 else "generic pair kernels"
         a = self.arrays
         if a.particle_mass == "density":
-            masses = ("masses split the pairs" if self.mass is not None
-                      else "equal masses: unit-mass kernels")
+            masses = (
+                "masses split the pairs"
+                if self.mass is not None
+                else "equal masses: unit-mass kernels"
+            )
             mass = f", particle_mass density ({masses})"
         else:
             mass = ""
@@ -332,9 +439,17 @@ class DDRSolver(PlanSolver):
         nb = self.neighbours
         built = nb._x_ref is not None
         x_ref = nb._x_ref.copy() if built else self.x.copy()
-        return {"x": self.x.copy(), "v": self.v.copy(), "labels": self.labels.copy(),
-                "ids": self.ids.copy(), "x_ref": x_ref, "lists_built": int(built),
-                "n_active": self.n_active, "step": self.step_index, "time": self.time}
+        return {
+            "x": self.x.copy(),
+            "v": self.v.copy(),
+            "labels": self.labels.copy(),
+            "ids": self.ids.copy(),
+            "x_ref": x_ref,
+            "lists_built": int(built),
+            "n_active": self.n_active,
+            "step": self.step_index,
+            "time": self.time,
+        }
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`: the same order, lists rebuilt from the same positions."""

@@ -402,8 +402,18 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
                 w = 1.0 - rbuf[p] * inv_h
                 mix += w * w * rho0[labels[indices[o + p]]]
         kt = ktension[labels[i]]
-        _displace(x, i, kt * k * (rho - mix / rho), kt * k_near * rho_near, h, dt, offsets,
-                  indices, rbuf, dx)
+        _displace(
+            x,
+            i,
+            kt * k * (rho - mix / rho),
+            kt * k_near * rho_near,
+            h,
+            dt,
+            offsets,
+            indices,
+            rbuf,
+            dx,
+        )
 
 
 @kernel
@@ -434,8 +444,9 @@ def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper,
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s],
-                                   slabs[s + 1])
+                interface_impulses(
+                    x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1]
+                )
 
 
 @kernel(parallel=True)
@@ -450,29 +461,44 @@ def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, task
 
 
 @kernel(parallel=True)
-def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs,
-                             tasks):
+def viscosity_impulses_slabs(
+    x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper,
-                                   slabs[s], slabs[s + 1])
+                viscosity_impulses(
+                    x,
+                    v,
+                    labels,
+                    alpha,
+                    beta,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    upper,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
-def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs,
-                                    tasks):
+def viscosity_impulses_single_slabs(
+    x, v, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
-                                          slabs[s], slabs[s + 1])
+                viscosity_impulses_single(
+                    x, v, alpha, beta, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1]
+                )
 
 
 @kernel(parallel=True)
@@ -483,8 +509,20 @@ def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indi
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs[s],
-                            slabs[s + 1])
+                relax_multi(
+                    x,
+                    labels,
+                    rho0,
+                    ktension,
+                    k,
+                    k_near,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
@@ -608,8 +646,9 @@ def interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices, u
 
 
 @kernel
-def viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper,
-                            i0, i1):
+def viscosity_impulses_mass(
+    x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper, i0, i1
+):
     """Sakamoto eqs. (7)-(8) split by mass: I as in :func:`viscosity_impulses` (u > 0 only);
     v_i -= I m_j / (m_i + m_j), v_j += I m_i / (m_i + m_j)."""
     d = x.shape[1]
@@ -688,8 +727,7 @@ def _displace_mass(x, i, mass, pressure, pressure_near, h, dt, offsets, indices,
 
 
 @kernel
-def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, i0,
-                     i1):
+def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, i0, i1):
     """:func:`relax_multi` with the displacements split by mass (:func:`_displace_mass`).
 
     The densities stay number densities, kernel sums over the neighbours (eqs. (1)-(2)) with
@@ -713,44 +751,96 @@ def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
                 w = 1.0 - rbuf[p] * inv_h
                 mix += w * w * rho0[labels[indices[o + p]]]
         kt = ktension[labels[i]]
-        _displace_mass(x, i, mass, kt * k * (rho - mix / rho), kt * k_near * rho_near, h, dt,
-                       offsets, indices, rbuf, dx)
+        _displace_mass(
+            x,
+            i,
+            mass,
+            kt * k * (rho - mix / rho),
+            kt * k_near * rho_near,
+            h,
+            dt,
+            offsets,
+            indices,
+            rbuf,
+            dx,
+        )
 
 
 @kernel(parallel=True)
-def interface_impulses_mass_slabs(x, v, labels, mass, kint, h, dt, offsets, indices, upper,
-                                  slabs, tasks):
+def interface_impulses_mass_slabs(
+    x, v, labels, mass, kint, h, dt, offsets, indices, upper, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices,
-                                        upper, slabs[s], slabs[s + 1])
+                interface_impulses_mass(
+                    x,
+                    v,
+                    labels,
+                    mass,
+                    kint,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    upper,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
-def viscosity_impulses_mass_slabs(x, v, labels, mass, alpha, beta, h, dt, offsets, indices,
-                                  upper, slabs, tasks):
+def viscosity_impulses_mass_slabs(
+    x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets,
-                                        indices, upper, slabs[s], slabs[s + 1])
+                viscosity_impulses_mass(
+                    x,
+                    v,
+                    labels,
+                    mass,
+                    alpha,
+                    beta,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    upper,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
-def relax_multi_mass_slabs(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices,
-                           slabs, tasks):
+def relax_multi_mass_slabs(
+    x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
-                                 indices, slabs[s], slabs[s + 1])
+                relax_multi_mass(
+                    x,
+                    labels,
+                    mass,
+                    rho0,
+                    ktension,
+                    k,
+                    k_near,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    slabs[s],
+                    slabs[s + 1],
+                )

@@ -113,8 +113,9 @@ def cohesion_impulses(x, v, k, h, dt, offsets, indices, upper, i0, i1):
 # The interface pass and relaxation have no such chain (their sums do not feed back into a
 # pair) and gain nothing from pairing rows.
 @kernel(inline="always")
-def _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt, j, li, xi0, xi1, xi2, vi0,
-                    vi1, vi2):
+def _viscosity_pair(
+    x, v, labels, alpha, beta, h, h2, rmin, dt, j, li, xi0, xi1, xi2, vi0, vi1, vi2
+):
     """One pair (i, j) of eqs. (7)-(8) (i < j): v_j changes in memory, v_i's new components
     are returned. j unsigned; a pair beyond h or coincident changes nothing."""
     t0 = x[j, 0] - xi0
@@ -142,8 +143,7 @@ def _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt, j, li, xi0, xi1,
 
 
 @kernel(inline="always")
-def _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt, j, xi0, xi1, xi2, vi0, vi1,
-                           vi2):
+def _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt, j, xi0, xi1, xi2, vi0, vi1, vi2):
     """:func:`_viscosity_pair` with one fluid's alpha and beta (Clavet 2005 Algorithm 5)."""
     t0 = x[j, 0] - xi0
     t1 = x[j, 1] - xi1
@@ -175,14 +175,32 @@ def viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
         for p in range(upper[i], offsets[i + 1]):
-            vi0, vi1, vi2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[p]), li, xi0, xi1, xi2, vi0, vi1, vi2)
+            vi0, vi1, vi2 = _viscosity_pair(
+                x,
+                v,
+                labels,
+                alpha,
+                beta,
+                h,
+                h2,
+                rmin,
+                dt,
+                _U(indices[p]),
+                li,
+                xi0,
+                xi1,
+                xi2,
+                vi0,
+                vi1,
+                vi2,
+            )
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
 @kernel
-def viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, a0, a1,
-                           b0, b1):
+def viscosity_impulses_two(
+    x, v, labels, alpha, beta, h, dt, offsets, indices, upper, a0, a1, b0, b1
+):
     """:func:`viscosity_impulses` over rows [a0, a1) and [b0, b1), which must share no
     particle and no neighbour (two slabs of one parity), interleaved: two streams, each
     walking its own rows in order, one pair of each per turn (a stream at the end of a row
@@ -204,8 +222,25 @@ def viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices, u
     pb, eb = upper[ib], offsets[ib + 1]
     while True:
         if pa < ea:
-            va0, va1, va2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[pa]), la, xa0, xa1, xa2, va0, va1, va2)
+            va0, va1, va2 = _viscosity_pair(
+                x,
+                v,
+                labels,
+                alpha,
+                beta,
+                h,
+                h2,
+                rmin,
+                dt,
+                _U(indices[pa]),
+                la,
+                xa0,
+                xa1,
+                xa2,
+                va0,
+                va1,
+                va2,
+            )
             pa += 1
         else:  # row ia done: its v_i, then the next row (v_i read after the row's writes)
             v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
@@ -217,8 +252,25 @@ def viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices, u
             va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
             pa, ea = upper[ia], offsets[ia + 1]
         if pb < eb:
-            vb0, vb1, vb2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[pb]), lb, xb0, xb1, xb2, vb0, vb1, vb2)
+            vb0, vb1, vb2 = _viscosity_pair(
+                x,
+                v,
+                labels,
+                alpha,
+                beta,
+                h,
+                h2,
+                rmin,
+                dt,
+                _U(indices[pb]),
+                lb,
+                xb0,
+                xb1,
+                xb2,
+                vb0,
+                vb1,
+                vb2,
+            )
             pb += 1
         else:
             v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
@@ -231,18 +283,50 @@ def viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices, u
             pb, eb = upper[ib], offsets[ib + 1]
     if ia < a1:  # range b ended: the rest of row ia, then a's other rows
         for p in range(pa, ea):
-            va0, va1, va2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[p]), la, xa0, xa1, xa2, va0, va1, va2)
+            va0, va1, va2 = _viscosity_pair(
+                x,
+                v,
+                labels,
+                alpha,
+                beta,
+                h,
+                h2,
+                rmin,
+                dt,
+                _U(indices[p]),
+                la,
+                xa0,
+                xa1,
+                xa2,
+                va0,
+                va1,
+                va2,
+            )
         v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
-        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ia + 1,
-                           a1)
+        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ia + 1, a1)
     else:  # range a ended (b may have a row in progress)
         for p in range(pb, eb):
-            vb0, vb1, vb2 = _viscosity_pair(x, v, labels, alpha, beta, h, h2, rmin, dt,
-                                            _U(indices[p]), lb, xb0, xb1, xb2, vb0, vb1, vb2)
+            vb0, vb1, vb2 = _viscosity_pair(
+                x,
+                v,
+                labels,
+                alpha,
+                beta,
+                h,
+                h2,
+                rmin,
+                dt,
+                _U(indices[p]),
+                lb,
+                xb0,
+                xb1,
+                xb2,
+                vb0,
+                vb1,
+                vb2,
+            )
         v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
-        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ib + 1,
-                           b1)
+        viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, ib + 1, b1)
 
 
 @kernel
@@ -254,15 +338,16 @@ def viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
         for p in range(upper[i], offsets[i + 1]):
-            vi0, vi1, vi2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[p]), xi0, xi1, xi2, vi0, vi1,
-                                                   vi2)
+            vi0, vi1, vi2 = _viscosity_pair_single(
+                x, v, alpha, beta, h, h2, rmin, dt, _U(indices[p]), xi0, xi1, xi2, vi0, vi1, vi2
+            )
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
 @kernel
-def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, upper, a0, a1,
-                                  b0, b1):
+def viscosity_impulses_single_two(
+    x, v, alpha, beta, h, dt, offsets, indices, upper, a0, a1, b0, b1
+):
     """:func:`viscosity_impulses_single` over two independent ranges, interleaved as in
     :func:`viscosity_impulses_two`: the same loop line for line with the one-fluid pair (keep
     the two in step; both are checked against the ranges run one after the other)."""
@@ -281,9 +366,9 @@ def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, up
     pb, eb = upper[ib], offsets[ib + 1]
     while True:
         if pa < ea:
-            va0, va1, va2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[pa]), xa0, xa1, xa2, va0, va1,
-                                                   va2)
+            va0, va1, va2 = _viscosity_pair_single(
+                x, v, alpha, beta, h, h2, rmin, dt, _U(indices[pa]), xa0, xa1, xa2, va0, va1, va2
+            )
             pa += 1
         else:
             v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
@@ -294,9 +379,9 @@ def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, up
             va0, va1, va2 = v[ia, 0], v[ia, 1], v[ia, 2]
             pa, ea = upper[ia], offsets[ia + 1]
         if pb < eb:
-            vb0, vb1, vb2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[pb]), xb0, xb1, xb2, vb0, vb1,
-                                                   vb2)
+            vb0, vb1, vb2 = _viscosity_pair_single(
+                x, v, alpha, beta, h, h2, rmin, dt, _U(indices[pb]), xb0, xb1, xb2, vb0, vb1, vb2
+            )
             pb += 1
         else:
             v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
@@ -308,26 +393,25 @@ def viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices, up
             pb, eb = upper[ib], offsets[ib + 1]
     if ia < a1:
         for p in range(pa, ea):
-            va0, va1, va2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[p]), xa0, xa1, xa2, va0, va1,
-                                                   va2)
+            va0, va1, va2 = _viscosity_pair_single(
+                x, v, alpha, beta, h, h2, rmin, dt, _U(indices[p]), xa0, xa1, xa2, va0, va1, va2
+            )
         v[ia, 0], v[ia, 1], v[ia, 2] = va0, va1, va2
-        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ia + 1,
-                                  a1)
+        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ia + 1, a1)
     else:
         for p in range(pb, eb):
-            vb0, vb1, vb2 = _viscosity_pair_single(x, v, alpha, beta, h, h2, rmin, dt,
-                                                   _U(indices[p]), xb0, xb1, xb2, vb0, vb1,
-                                                   vb2)
+            vb0, vb1, vb2 = _viscosity_pair_single(
+                x, v, alpha, beta, h, h2, rmin, dt, _U(indices[p]), xb0, xb1, xb2, vb0, vb1, vb2
+            )
         v[ib, 0], v[ib, 1], v[ib, 2] = vb0, vb1, vb2
-        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ib + 1,
-                                  b1)
+        viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper, ib + 1, b1)
 
 
 # ----------------------------------------------------------------- relaxation
 @kernel
-def _displace_row(x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf,
-                  wbuf, mbuf):
+def _displace_row(
+    x, i, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf, wbuf, mbuf
+):
     """Clavet's displacements over row [o, e) of i, branch-free (candidates beyond h have
     weight 0); x_j moves at once, x_i after the row (Clavet 2005 Algorithm 2). rbuf, wbuf:
     r and w = max(1 - r/h, 0) of each entry, from the density sweep; mbuf: scratch of as
@@ -418,8 +502,23 @@ def relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, i
         if rho == 0.0:
             continue
         kt = ktension[labels[i]]
-        _displace_row(x, i, xi0, xi1, xi2, kt * k * (rho - mix / rho), kt * k_near * rho_near,
-                      h, dt, o, e, indices, rbuf, wbuf, mbuf)
+        _displace_row(
+            x,
+            i,
+            xi0,
+            xi1,
+            xi2,
+            kt * k * (rho - mix / rho),
+            kt * k_near * rho_near,
+            h,
+            dt,
+            o,
+            e,
+            indices,
+            rbuf,
+            wbuf,
+            mbuf,
+        )
 
 
 @kernel
@@ -444,8 +543,23 @@ def relax_single(x, rho0, k, k_near, h, dt, offsets, indices, i0, i1):
             w = wbuf[_U(p - o)]
             rho += w * w
             rho_near += w * w * w
-        _displace_row(x, i, xi0, xi1, xi2, k * (rho - rho0), k_near * rho_near, h, dt, o, e,
-                      indices, rbuf, wbuf, mbuf)
+        _displace_row(
+            x,
+            i,
+            xi0,
+            xi1,
+            xi2,
+            k * (rho - rho0),
+            k_near * rho_near,
+            h,
+            dt,
+            o,
+            e,
+            indices,
+            rbuf,
+            wbuf,
+            mbuf,
+        )
 
 
 # ----------------------------------------------------------------- slab drivers (parallel)
@@ -458,8 +572,9 @@ def interface_impulses_slabs(x, v, labels, kint, h, dt, offsets, indices, upper,
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                interface_impulses(x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s],
-                                   slabs[s + 1])
+                interface_impulses(
+                    x, v, labels, kint, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1]
+                )
 
 
 @kernel(parallel=True)
@@ -476,8 +591,9 @@ def cohesion_impulses_slabs(x, v, k, h, dt, offsets, indices, upper, slabs, task
 # Viscosity: a task's slabs two at a time, interleaved (see viscosity_impulses_two); an odd
 # one alone.
 @kernel(parallel=True)
-def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs,
-                             tasks):
+def viscosity_impulses_slabs(
+    x, v, labels, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks
+):
     width = tasks.shape[2]
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -487,17 +603,43 @@ def viscosity_impulses_slabs(x, v, labels, alpha, beta, h, dt, offsets, indices,
                     break
                 s2 = tasks[parity, g, q + 1] if q + 1 < width else -1
                 if s2 < 0:
-                    viscosity_impulses(x, v, labels, alpha, beta, h, dt, offsets, indices,
-                                       upper, slabs[s], slabs[s + 1])
+                    viscosity_impulses(
+                        x,
+                        v,
+                        labels,
+                        alpha,
+                        beta,
+                        h,
+                        dt,
+                        offsets,
+                        indices,
+                        upper,
+                        slabs[s],
+                        slabs[s + 1],
+                    )
                 else:
-                    viscosity_impulses_two(x, v, labels, alpha, beta, h, dt, offsets, indices,
-                                           upper, slabs[s], slabs[s + 1], slabs[s2],
-                                           slabs[s2 + 1])
+                    viscosity_impulses_two(
+                        x,
+                        v,
+                        labels,
+                        alpha,
+                        beta,
+                        h,
+                        dt,
+                        offsets,
+                        indices,
+                        upper,
+                        slabs[s],
+                        slabs[s + 1],
+                        slabs[s2],
+                        slabs[s2 + 1],
+                    )
 
 
 @kernel(parallel=True)
-def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, upper, slabs,
-                                    tasks):
+def viscosity_impulses_single_slabs(
+    x, v, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks
+):
     width = tasks.shape[2]
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
@@ -507,12 +649,25 @@ def viscosity_impulses_single_slabs(x, v, alpha, beta, h, dt, offsets, indices, 
                     break
                 s2 = tasks[parity, g, q + 1] if q + 1 < width else -1
                 if s2 < 0:
-                    viscosity_impulses_single(x, v, alpha, beta, h, dt, offsets, indices, upper,
-                                              slabs[s], slabs[s + 1])
+                    viscosity_impulses_single(
+                        x, v, alpha, beta, h, dt, offsets, indices, upper, slabs[s], slabs[s + 1]
+                    )
                 else:
-                    viscosity_impulses_single_two(x, v, alpha, beta, h, dt, offsets, indices,
-                                                  upper, slabs[s], slabs[s + 1], slabs[s2],
-                                                  slabs[s2 + 1])
+                    viscosity_impulses_single_two(
+                        x,
+                        v,
+                        alpha,
+                        beta,
+                        h,
+                        dt,
+                        offsets,
+                        indices,
+                        upper,
+                        slabs[s],
+                        slabs[s + 1],
+                        slabs[s2],
+                        slabs[s2 + 1],
+                    )
 
 
 @kernel(parallel=True)
@@ -523,8 +678,20 @@ def relax_multi_slabs(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indi
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                relax_multi(x, labels, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs[s],
-                            slabs[s + 1])
+                relax_multi(
+                    x,
+                    labels,
+                    rho0,
+                    ktension,
+                    k,
+                    k_near,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
@@ -581,8 +748,9 @@ def interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices, u
 
 
 @kernel(inline="always")
-def _viscosity_pair_mass(x, v, labels, mass, alpha, beta, h, h2, rmin, dt, j, li, mi, xi0,
-                         xi1, xi2, vi0, vi1, vi2):
+def _viscosity_pair_mass(
+    x, v, labels, mass, alpha, beta, h, h2, rmin, dt, j, li, mi, xi0, xi1, xi2, vi0, vi1, vi2
+):
     """:func:`_viscosity_pair` split by mass: v_j changes in memory by I m_i / (m_i + m_j),
     v_i's new components (less I m_j / (m_i + m_j)) are returned."""
     t0 = x[j, 0] - xi0
@@ -612,8 +780,9 @@ def _viscosity_pair_mass(x, v, labels, mass, alpha, beta, h, h2, rmin, dt, j, li
 
 
 @kernel
-def viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper,
-                            i0, i1):
+def viscosity_impulses_mass(
+    x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper, i0, i1
+):
     """Sakamoto eqs. (7)-(8) split by mass, 3D; see
     :func:`mfsim.solvers.ddr_kernels.viscosity_impulses_mass`."""
     h2 = h * h
@@ -624,15 +793,34 @@ def viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets, ind
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
         vi0, vi1, vi2 = v[i, 0], v[i, 1], v[i, 2]
         for p in range(upper[i], offsets[i + 1]):
-            vi0, vi1, vi2 = _viscosity_pair_mass(x, v, labels, mass, alpha, beta, h, h2, rmin,
-                                                 dt, _U(indices[p]), li, mi, xi0, xi1, xi2,
-                                                 vi0, vi1, vi2)
+            vi0, vi1, vi2 = _viscosity_pair_mass(
+                x,
+                v,
+                labels,
+                mass,
+                alpha,
+                beta,
+                h,
+                h2,
+                rmin,
+                dt,
+                _U(indices[p]),
+                li,
+                mi,
+                xi0,
+                xi1,
+                xi2,
+                vi0,
+                vi1,
+                vi2,
+            )
         v[i, 0], v[i, 1], v[i, 2] = vi0, vi1, vi2
 
 
 @kernel
-def _displace_row_mass(x, i, mass, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e,
-                       indices, rbuf, wbuf, mbuf):
+def _displace_row_mass(
+    x, i, mass, xi0, xi1, xi2, pressure, pressure_near, h, dt, o, e, indices, rbuf, wbuf, mbuf
+):
     """:func:`_displace_row` split by mass: x_j += D m_i / (m_i + m_j) at once,
     x_i -= D m_j / (m_i + m_j) after the row."""
     rmin = _COINCIDENT * h
@@ -676,8 +864,7 @@ def _displace_row_mass(x, i, mass, xi0, xi1, xi2, pressure, pressure_near, h, dt
 
 
 @kernel
-def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, i0,
-                     i1):
+def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, i0, i1):
     """Multi-fluid double density relaxation split by mass, 3D; see
     :func:`mfsim.solvers.ddr_kernels.relax_multi_mass` (number densities, as
     :func:`relax_multi`)."""
@@ -705,44 +892,101 @@ def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
         if rho == 0.0:
             continue
         kt = ktension[labels[i]]
-        _displace_row_mass(x, i, mass, xi0, xi1, xi2, kt * k * (rho - mix / rho),
-                           kt * k_near * rho_near, h, dt, o, e, indices, rbuf, wbuf, mbuf)
+        _displace_row_mass(
+            x,
+            i,
+            mass,
+            xi0,
+            xi1,
+            xi2,
+            kt * k * (rho - mix / rho),
+            kt * k_near * rho_near,
+            h,
+            dt,
+            o,
+            e,
+            indices,
+            rbuf,
+            wbuf,
+            mbuf,
+        )
 
 
 @kernel(parallel=True)
-def interface_impulses_mass_slabs(x, v, labels, mass, kint, h, dt, offsets, indices, upper,
-                                  slabs, tasks):
+def interface_impulses_mass_slabs(
+    x, v, labels, mass, kint, h, dt, offsets, indices, upper, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                interface_impulses_mass(x, v, labels, mass, kint, h, dt, offsets, indices,
-                                        upper, slabs[s], slabs[s + 1])
+                interface_impulses_mass(
+                    x,
+                    v,
+                    labels,
+                    mass,
+                    kint,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    upper,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
-def viscosity_impulses_mass_slabs(x, v, labels, mass, alpha, beta, h, dt, offsets, indices,
-                                  upper, slabs, tasks):
+def viscosity_impulses_mass_slabs(
+    x, v, labels, mass, alpha, beta, h, dt, offsets, indices, upper, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                viscosity_impulses_mass(x, v, labels, mass, alpha, beta, h, dt, offsets,
-                                        indices, upper, slabs[s], slabs[s + 1])
+                viscosity_impulses_mass(
+                    x,
+                    v,
+                    labels,
+                    mass,
+                    alpha,
+                    beta,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    upper,
+                    slabs[s],
+                    slabs[s + 1],
+                )
 
 
 @kernel(parallel=True)
-def relax_multi_mass_slabs(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices,
-                           slabs, tasks):
+def relax_multi_mass_slabs(
+    x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets, indices, slabs, tasks
+):
     for parity in range(2):
         for g in numba.prange(tasks.shape[1]):
             for q in range(tasks.shape[2]):
                 s = tasks[parity, g, q]
                 if s < 0:
                     break
-                relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
-                                 indices, slabs[s], slabs[s + 1])
+                relax_multi_mass(
+                    x,
+                    labels,
+                    mass,
+                    rho0,
+                    ktension,
+                    k,
+                    k_near,
+                    h,
+                    dt,
+                    offsets,
+                    indices,
+                    slabs[s],
+                    slabs[s + 1],
+                )

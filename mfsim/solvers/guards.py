@@ -56,8 +56,9 @@ class Guard:
         self.limit += 0.5 * n * (h / dt) ** 2
         self.last_kinetic_energy = kinetic_energy(v)
 
-    def check(self, x: np.ndarray, v: np.ndarray, step: int,
-              names: np.ndarray | None = None) -> None:
+    def check(
+        self, x: np.ndarray, v: np.ndarray, step: int, names: np.ndarray | None = None
+    ) -> None:
         """Raise :class:`BlowUpError` if the state after ``step`` is not sane.
 
         x, v (m, d): the particles to check (the active ones); ``names`` (m,) the index each

@@ -182,8 +182,7 @@ def cell_sort(x, lo, cell, dims, axes, perm, key, counts, key_of):
 
 
 @kernel(parallel=True)
-def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart,
-                    need):
+def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart, need):
     """The upper halves (j > i) of the Verlet lists of cell-sorted 3D particles, one sweep.
 
     dims (3,): cells per sorted axis (axis 2 fastest); reach (2r+1, 2r+1): how many cells
@@ -257,8 +256,7 @@ def sorted_upper_3d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, coun
 
 
 @kernel(parallel=True)
-def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart,
-                    need):
+def sorted_upper_2d(x, cutoff, key, start, dims, r, reach, chunk, cap, buf, counts, rstart, need):
     """The 2D form of :func:`sorted_upper_3d` (sorted axis 1 fastest; reach (2r+1,))."""
     n = x.shape[0]
     c2 = cutoff * cutoff
@@ -552,8 +550,9 @@ def fill_offsets(rows, out):
 
 
 @kernel(parallel=True)
-def patch_pairs(x, x_ref, disp2, move2, movers, h, cutoff, cell, lo, axes, start, dims, out,
-                found):
+def patch_pairs(
+    x, x_ref, disp2, move2, movers, h, cutoff, cell, lo, axes, start, dims, out, found
+):
     """The pairs closer than h at x that lists built from x_ref (cutoff) lack.
 
     x, x_ref (n, d) in the sorted order of the last build; disp2 (n,) squared displacements
@@ -699,7 +698,7 @@ def slab_schedule(work: np.ndarray, tasks: int) -> np.ndarray:
     out = np.full((2, tasks, width), -1, dtype=np.int64)
     for parity in range(2):
         for g, lane in enumerate(lanes[parity]):
-            out[parity, g, :len(lane)] = sorted(lane)
+            out[parity, g, : len(lane)] = sorted(lane)
     return out
 
 
@@ -811,8 +810,9 @@ def unpermute_state(ids, x, v, labels, out_x, out_v, out_labels):
         out_labels[k] = labels[i]
 
 
-def seeding_order(ids: np.ndarray, x: np.ndarray, v: np.ndarray, labels: np.ndarray,
-                  dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def seeding_order(
+    ids: np.ndarray, x: np.ndarray, v: np.ndarray, labels: np.ndarray, dtype=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, v, labels) (n, d), (n, d), (n,) in seeding order (row ``ids[i]`` = row i), new
     arrays, x and v of float type dtype (default float64); see :func:`unpermute_state`."""
     dt = np.dtype(np.float64 if dtype is None else dtype)
@@ -821,8 +821,9 @@ def seeding_order(ids: np.ndarray, x: np.ndarray, v: np.ndarray, labels: np.ndar
     return out
 
 
-def grid_for(x: np.ndarray, cutoff: float, box: tuple | None = None
-             ) -> tuple[np.ndarray, float, np.ndarray]:
+def grid_for(
+    x: np.ndarray, cutoff: float, box: tuple | None = None
+) -> tuple[np.ndarray, float, np.ndarray]:
     """Grid origin (d,), cell size and cells per axis (d,) covering the points ``x`` (n, d).
 
     The cell is at least ``cutoff``; it grows when the bounding box would need more than
@@ -897,8 +898,9 @@ class NeighbourList:
             self.near_ends = np.zeros(n + 1, dtype=np.int64)
         if self.near_indices.shape[0] < self.indices.shape[0]:
             self.near_indices = np.empty(self.indices.shape[0], dtype=np.int32)
-        near_upper(x, self.h, self.offsets, self.indices, self.upper, self.near_indices,
-                   self.near_ends)
+        near_upper(
+            x, self.h, self.offsets, self.indices, self.upper, self.near_indices, self.near_ends
+        )
 
     def _displacements(self, x: np.ndarray, move2: float) -> tuple[float, int]:
         """Squared displacements since the build into ``self._disp2`` (n,) and the indices of
@@ -981,7 +983,7 @@ class SortedNeighbourList(NeighbourList):
         ncells = int(np.prod(dims))
         perm = self._buffer("perm", n, np.int64)[:n]
         key = self._buffer("key", n, np.int64)[:n]
-        start = self._buffer("start", ncells + 1, np.int64)[:ncells + 1]
+        start = self._buffer("start", ncells + 1, np.int64)[: ncells + 1]
         cell_sort(x, lo, cell, dims, axes, perm, key, start, self._buffer("scratch", n, np.int64))
         if self._tmp is None or self._tmp.shape != x.shape:
             self._tmp = np.empty_like(x)
@@ -1007,11 +1009,14 @@ class SortedNeighbourList(NeighbourList):
         while True:  # one sweep, unless the room per particle (cap) was too small
             cap = self._cap
             if nch * (chunk * cap + _SINK) >= 2**32:  # the kernels index with uint32
-                raise ValueError(f"{n} particles need more than 2^32 list slots; use fewer "
-                                 "particles per run or a smaller neighbour_skin")
+                raise ValueError(
+                    f"{n} particles need more than 2^32 list slots; use fewer "
+                    "particles per run or a smaller neighbour_skin"
+                )
             buf = self._buffer("upper_halves", nch * (chunk * cap + _SINK), np.int32)
-            bad = kernel(x, self.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts,
-                         rstart, need)
+            bad = kernel(
+                x, self.cutoff, key, start, sdims, r, reach, chunk, cap, buf, counts, rstart, need
+            )
             # next time: room for the fullest chunk, with a margin
             self._cap = int(np.ceil(1.1 * int(need.max(initial=0)) / chunk)) + 2
             if bad == 0:
@@ -1027,15 +1032,24 @@ class SortedNeighbourList(NeighbourList):
         if n:  # plus each layer's upper-half entries (reduceat: a value, not 0, when empty;
             # indices clamped to n - 1 for empty trailing layers, which drops nothing: the last
             # particle has no j > i)
-            work += np.where(sizes > 0, np.add.reduceat(counts, np.minimum(layer_start[:-1],
-                                                                           n - 1)), 0)
+            work += np.where(
+                sizes > 0, np.add.reduceat(counts, np.minimum(layer_start[:-1], n - 1)), 0
+            )
         edges = slab_edges(work, 2 * r)
         self.slabs = layer_start[edges].astype(np.int64)
         total = 2 * int(counts.sum())
         if self.indices.shape[0] < total:
             self.indices = np.empty(int(total * 1.25) + 16, dtype=np.int32)
-        assemble_lists(buf, counts, rstart, self.slabs, self.offsets, self.upper, self.indices,
-                       self._buffer("fill", n, np.int64)[:n])
+        assemble_lists(
+            buf,
+            counts,
+            rstart,
+            self.slabs,
+            self.offsets,
+            self.upper,
+            self.indices,
+            self._buffer("fill", n, np.int64)[:n],
+        )
         self.tasks = slab_schedule(np.diff(self.offsets[self.slabs]), numba.get_num_threads())
         self.cell = cell
         self._grid = (start, sdims, lo, axes)
@@ -1101,14 +1115,28 @@ class SortedNeighbourList(NeighbourList):
         while True:  # room for a few pairs a mover (typically 0-2); regrown if short
             cap = self._patch_cap
             out = self._buffer("patch_out", 2 * cap * movers, np.int32)
-            out = out[:2 * cap * movers].reshape(movers, cap, 2)
-            most = patch_pairs(x, self._x_ref, disp2, move2, mv, self.h, self.cutoff,
-                               self.cell, lo, axes, start, sdims, out, found)
+            out = out[: 2 * cap * movers].reshape(movers, cap, 2)
+            most = patch_pairs(
+                x,
+                self._x_ref,
+                disp2,
+                move2,
+                mv,
+                self.h,
+                self.cutoff,
+                self.cell,
+                lo,
+                axes,
+                start,
+                sdims,
+                out,
+                found,
+            )
             if most <= cap:
                 break
             self._patch_cap = 2 * most
         m = int(found.sum())
-        pairs = self._buffer("extra_pairs", 2 * m + 2, np.int32)[:2 * m].reshape(m, 2)
+        pairs = self._buffer("extra_pairs", 2 * m + 2, np.int32)[: 2 * m].reshape(m, 2)
         gather_pairs(out, found, pairs)
         if m:  # pairs sorted by (i, j): temporaries of m (missing pairs), not of n
             pairs = pairs[np.lexsort((pairs[:m, 1], pairs[:m, 0]))]

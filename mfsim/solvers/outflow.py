@@ -96,8 +96,9 @@ def outflow_order(x, lo, hi, open_lo, open_hi, perm):
     return keep
 
 
-def remove_outflow(n_active: int, lo, hi, open_lo, open_hi, perm: np.ndarray, rows: tuple,
-                   values: tuple) -> int:
+def remove_outflow(
+    n_active: int, lo, hi, open_lo, open_hi, perm: np.ndarray, rows: tuple, values: tuple
+) -> int:
     """The outflow step of a solver: returns the new active count.
 
     ``rows``: ``(array (n, d), work (n, d))`` pairs, the first array being the positions;

@@ -97,7 +97,7 @@ class PlanSolver:
     def active_mask(self) -> np.ndarray:
         """(n,) bool in seeding order: True for the particles still in the simulation."""
         mask = np.zeros(self.ids.shape[0], dtype=np.bool_)
-        mask[self.ids[:self.n_active]] = True
+        mask[self.ids[: self.n_active]] = True
         return mask
 
     def _set_active(self, n_active: int) -> None:

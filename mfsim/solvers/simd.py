@@ -90,16 +90,18 @@ def _splat(builder, value, vty):
     """A vector of vty with every lane = value."""
     undef = ir.Constant(vty, ir.Undefined)
     one = builder.insert_element(undef, value, ir.Constant(_I32, 0))
-    return builder.shuffle_vector(one, undef,
-                                  ir.Constant(ir.VectorType(_I32, vty.count), [0] * vty.count))
+    return builder.shuffle_vector(
+        one, undef, ir.Constant(ir.VectorType(_I32, vty.count), [0] * vty.count)
+    )
 
 
 def _r2(builder, comps, xi):
     """|x_j - x_i|^2 per lane, in the scalar code's order: ((t0*t0) + (t1*t1)) + (t2*t2)."""
     vty = comps[0].type
     t = [builder.fsub(c, _splat(builder, v, vty)) for c, v in zip(comps, xi)]
-    return builder.fadd(builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])),
-                        builder.fmul(t[2], t[2]))
+    return builder.fadd(
+        builder.fadd(builder.fmul(t[0], t[0]), builder.fmul(t[1], t[1])), builder.fmul(t[2], t[2])
+    )
 
 
 def _live(builder, lanes, first, w):
@@ -112,8 +114,9 @@ def _group(builder, j8, first, w):
     """Lanes first .. first + w - 1 of the <8 x i32> j8, as <w x i32>."""
     if w == 8:
         return j8
-    return builder.shuffle_vector(j8, ir.Constant(_V8I32, ir.Undefined),
-                                  ir.Constant(_vi(w), list(range(first, first + w))))
+    return builder.shuffle_vector(
+        j8, ir.Constant(_V8I32, ir.Undefined), ir.Constant(_vi(w), list(range(first, first + w)))
+    )
 
 
 def _rows(builder, data, j, live):
@@ -125,9 +128,11 @@ def _rows(builder, data, j, live):
     comps = [ir.Constant(_vd(w), None)] * 3
     for k in range(w):
         lane = ir.Constant(_I32, k)
-        jk = builder.select(builder.extract_element(live, lane),
-                            builder.zext(builder.extract_element(j, lane), _I64),
-                            ir.Constant(_I64, 0))
+        jk = builder.select(
+            builder.extract_element(live, lane),
+            builder.zext(builder.extract_element(j, lane), _I64),
+            ir.Constant(_I64, 0),
+        )
         row = builder.mul(jk, ir.Constant(_I64, 3))
         for c in range(3):
             at = builder.gep(data, [builder.add(row, ir.Constant(_I64, c))], inbounds=True)
@@ -143,8 +148,9 @@ def _mask_bits(builder, keep):
 
 def _popcount(builder, keep):
     """How many lanes of keep are set (i64)."""
-    fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_I8, [_I8]),
-                                        "llvm.ctpop.i8")
+    fn = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(_I8, [_I8]), "llvm.ctpop.i8"
+    )
     return builder.zext(builder.call(fn, [_mask_bits(builder, keep)]), _I64)
 
 
@@ -156,12 +162,15 @@ def _append_compress(builder, j, dest, keep):
     vi, vb = _vi(w), ir.VectorType(_I1, w)
     mod = builder.module
     compress = cgutils.get_or_insert_function(
-        mod, ir.FunctionType(vi, [vi, vb, vi]), f"llvm.experimental.vector.compress.v{w}i32")
+        mod, ir.FunctionType(vi, [vi, vb, vi]), f"llvm.experimental.vector.compress.v{w}i32"
+    )
     packed = builder.call(compress, [j, keep, ir.Constant(vi, ir.Undefined)])
     count = _popcount(builder, keep)
     store = cgutils.get_or_insert_function(
-        mod, ir.FunctionType(ir.VoidType(), [vi, dest.type, _I32, vb]),
-        f"llvm.masked.store.v{w}i32.p0")
+        mod,
+        ir.FunctionType(ir.VoidType(), [vi, dest.type, _I32, vb]),
+        f"llvm.masked.store.v{w}i32.p0",
+    )
     builder.call(store, [packed, dest, ir.Constant(_I32, 4), _live(builder, count, 0, w)])
     return count
 
@@ -206,34 +215,47 @@ def _make_hits8(w, table):
     def hits8_ir(typingctx, x, j0, lanes, xi0, xi1, xi2, c2, buf, p):
         if not (_is(x, 2, types.float64) and _is(buf, 1, types.int32)):
             return None
-        sig = types.int64(x, types.int64, types.int64, types.float64, types.float64,
-                          types.float64, types.float64, buf, types.int64)
+        sig = types.int64(
+            x,
+            types.int64,
+            types.int64,
+            types.float64,
+            types.float64,
+            types.float64,
+            types.float64,
+            buf,
+            types.int64,
+        )
 
         def codegen(context, builder, signature, args):
             xa, j0v, lanes_v, a0, a1, a2, c2v, ba, pv = args
             xary = context.make_array(signature.args[0])(context, builder, xa)
             bary = context.make_array(signature.args[7])(context, builder, ba)
             # rows j0..j0+7 as one load of 24 doubles, split into the three components
-            row = builder.gep(xary.data, [builder.mul(j0v, ir.Constant(_I64, 3))],
-                              inbounds=True)
+            row = builder.gep(xary.data, [builder.mul(j0v, ir.Constant(_I64, 3))], inbounds=True)
             block = builder.load(builder.bitcast(row, _V24D.as_pointer()), align=8)
             undef = ir.Constant(_V24D, ir.Undefined)
             dest = builder.gep(bary.data, [pv], inbounds=True)
             count = ir.Constant(_I64, 0)
             for g in range(0, 8, w):
-                comps = [builder.shuffle_vector(
-                    block, undef, ir.Constant(_vi(w), [3 * (g + k) + c for k in range(w)]))
-                    for c in range(3)]
-                hit = builder.fcmp_ordered("<", _r2(builder, comps, (a0, a1, a2)),
-                                           _splat(builder, c2v, _vd(w)))
+                comps = [
+                    builder.shuffle_vector(
+                        block, undef, ir.Constant(_vi(w), [3 * (g + k) + c for k in range(w)])
+                    )
+                    for c in range(3)
+                ]
+                hit = builder.fcmp_ordered(
+                    "<", _r2(builder, comps, (a0, a1, a2)), _splat(builder, c2v, _vd(w))
+                )
                 keep = builder.and_(hit, _live(builder, lanes_v, g, w))
                 at = builder.gep(dest, [count], inbounds=True)
                 jbase = builder.add(builder.trunc(j0v, _I32), ir.Constant(_I32, g))
                 if table:
                     n = _append_table(builder, jbase, at, keep)
                 else:
-                    j = builder.add(_splat(builder, jbase, _vi(w)),
-                                    ir.Constant(_vi(w), list(range(w))))
+                    j = builder.add(
+                        _splat(builder, jbase, _vi(w)), ir.Constant(_vi(w), list(range(w)))
+                    )
                     n = _append_compress(builder, j, at, keep)
                 count = builder.add(count, n)
             return count
@@ -248,11 +270,22 @@ def _make_near8(w):
 
     @intrinsic
     def near8_ir(typingctx, x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
-        if not (_is(x, 2, types.float64) and _is(indices, 1, types.int32)
-                and _is(out, 1, types.int32)):
+        if not (
+            _is(x, 2, types.float64) and _is(indices, 1, types.int32) and _is(out, 1, types.int32)
+        ):
             return None
-        sig = types.int64(x, indices, types.int64, types.int64, types.float64, types.float64,
-                          types.float64, types.float64, out, types.int64)
+        sig = types.int64(
+            x,
+            indices,
+            types.int64,
+            types.int64,
+            types.float64,
+            types.float64,
+            types.float64,
+            types.float64,
+            out,
+            types.int64,
+        )
 
         def codegen(context, builder, signature, args):
             xa, ia, pv, lanes_v, a0, a1, a2, h2v, oa, qv = args
@@ -268,11 +301,13 @@ def _make_near8(w):
                 live = _live(builder, lanes_v, g, w)
                 comps = _rows(builder, xary.data, j, live)
                 # the kernels skip r2 >= h2: keep "not (r2 >= h2)", i.e. unordered or less
-                keep = builder.fcmp_unordered("<", _r2(builder, comps, (a0, a1, a2)),
-                                              _splat(builder, h2v, _vd(w)))
+                keep = builder.fcmp_unordered(
+                    "<", _r2(builder, comps, (a0, a1, a2)), _splat(builder, h2v, _vd(w))
+                )
                 at = builder.gep(dest, [count], inbounds=True)
-                count = builder.add(count, _append_compress(builder, j, at,
-                                                            builder.and_(keep, live)))
+                count = builder.add(
+                    count, _append_compress(builder, j, at, builder.and_(keep, live))
+                )
             return count
 
         return sig, codegen
@@ -285,11 +320,26 @@ def _make_dist8(w):
 
     @intrinsic
     def dist8_ir(typingctx, x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q):
-        if not (_is(x, 2, types.float64) and _is(indices, 1, types.int32)
-                and _is(rbuf, 1, types.float64) and _is(wbuf, 1, types.float64)):
+        if not (
+            _is(x, 2, types.float64)
+            and _is(indices, 1, types.int32)
+            and _is(rbuf, 1, types.float64)
+            and _is(wbuf, 1, types.float64)
+        ):
             return None
-        sig = types.none(x, indices, types.int64, types.int64, types.float64, types.float64,
-                         types.float64, types.float64, rbuf, wbuf, types.int64)
+        sig = types.none(
+            x,
+            indices,
+            types.int64,
+            types.int64,
+            types.float64,
+            types.float64,
+            types.float64,
+            types.float64,
+            rbuf,
+            wbuf,
+            types.int64,
+        )
 
         def codegen(context, builder, signature, args):
             xa, ia, pv, lanes_v, a0, a1, a2, ih, ra, wa, qv = args
@@ -300,8 +350,9 @@ def _make_dist8(w):
             src = builder.gep(iary.data, [pv], inbounds=True)
             j8 = builder.load(builder.bitcast(src, _V8I32.as_pointer()), align=4)
             vd = _vd(w)
-            sqrt = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vd, [vd]),
-                                                  f"llvm.sqrt.v{w}f64")
+            sqrt = cgutils.get_or_insert_function(
+                builder.module, ir.FunctionType(vd, [vd]), f"llvm.sqrt.v{w}f64"
+            )
             one = _splat(builder, ir.Constant(_DBL, 1.0), vd)
             zero = ir.Constant(vd, None)
             for g in range(0, 8, w):
@@ -411,22 +462,25 @@ def dist8(x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q):
 @overload(hits8, inline="always")
 def _hits8_of_path(x, j0, lanes, xi0, xi1, xi2, c2, buf, p):
     form = HITS8[vector_path()]
-    return lambda x, j0, lanes, xi0, xi1, xi2, c2, buf, p: form(x, j0, lanes, xi0, xi1, xi2,
-                                                                 c2, buf, p)
+    return lambda x, j0, lanes, xi0, xi1, xi2, c2, buf, p: form(
+        x, j0, lanes, xi0, xi1, xi2, c2, buf, p
+    )
 
 
 @overload(near8, inline="always")
 def _near8_of_path(x, indices, p, lanes, xi0, xi1, xi2, h2, out, q):
     form = NEAR8[vector_path()]
     return lambda x, indices, p, lanes, xi0, xi1, xi2, h2, out, q: form(
-        x, indices, p, lanes, xi0, xi1, xi2, h2, out, q)
+        x, indices, p, lanes, xi0, xi1, xi2, h2, out, q
+    )
 
 
 @overload(dist8, inline="always")
 def _dist8_of_path(x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q):
     form = DIST8[vector_path()]
     return lambda x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q: form(
-        x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q)
+        x, indices, p, lanes, xi0, xi1, xi2, inv_h, rbuf, wbuf, q
+    )
 
 
 # ---------------------------------------------------------------- the probe
@@ -443,14 +497,14 @@ def _probe_run(x, indices, c2, counts, buf, rbuf, wbuf):
         for lanes in range(9):
             n = _hits(x, 2 * s, lanes, xi0, xi1, xi2, c2, tmp, 1)  # noqa: F821
             counts[0, s, lanes] = n
-            buf[0, s, lanes, :n] = tmp[1:1 + n]
+            buf[0, s, lanes, :n] = tmp[1 : 1 + n]
             n = _near(x, indices, 2 * s, lanes, xi0, xi1, xi2, c2, tmp, 1)  # noqa: F821
             counts[1, s, lanes] = n
-            buf[1, s, lanes, :n] = tmp[1:1 + n]
+            buf[1, s, lanes, :n] = tmp[1 : 1 + n]
             inv_h = 1.0 / math.sqrt(c2)
             _dist(x, indices, 2 * s, lanes, xi0, xi1, xi2, inv_h, r, w, 1)  # noqa: F821
-            rbuf[s, lanes, :lanes] = r[1:1 + lanes]
-            wbuf[s, lanes, :lanes] = w[1:1 + lanes]
+            rbuf[s, lanes, :lanes] = r[1 : 1 + lanes]
+            wbuf[s, lanes, :lanes] = w[1 : 1 + lanes]
 
 
 def _probe_kernel(name, hits, near, dist):
@@ -462,8 +516,9 @@ def _probe_kernel(name, hits, near, dist):
     return kernel(fn, path_key=False)
 
 
-_PROBES = {path: _probe_kernel(f"_probe{path}", HITS8[path], NEAR8[path], DIST8[path])
-           for path in PATHS}
+_PROBES = {
+    path: _probe_kernel(f"_probe{path}", HITS8[path], NEAR8[path], DIST8[path]) for path in PATHS
+}
 
 
 def _probe_case():
@@ -474,8 +529,15 @@ def _probe_case():
     x[3] = x[0] + np.array([0.0, 0.9, 0.0])  # about at the cutoff
     x[5, 1] = np.nan
     indices = rng.integers(0, 24, 32).astype(np.int32)
-    return (x, indices, 0.81, np.zeros((2, 9, 9), np.int64), np.zeros((2, 9, 9, 8), np.int32),
-            np.zeros((9, 9, 8)), np.zeros((9, 9, 8)))
+    return (
+        x,
+        indices,
+        0.81,
+        np.zeros((2, 9, 9), np.int64),
+        np.zeros((2, 9, 9, 8), np.int32),
+        np.zeros((9, 9, 8)),
+        np.zeros((9, 9, 8)),
+    )
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
@@ -483,8 +545,9 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
     if a.dtype.kind != "f":
         return np.array_equal(a, b)
     nan = np.isnan(a)
-    return np.array_equal(nan, np.isnan(b)) and np.array_equal(a[~nan].view(np.int64),
-                                                                 b[~nan].view(np.int64))
+    return np.array_equal(nan, np.isnan(b)) and np.array_equal(
+        a[~nan].view(np.int64), b[~nan].view(np.int64)
+    )
 
 
 def _compare(path: str) -> str | None:
@@ -518,11 +581,17 @@ def _run_child(code: str, timeout: float = 900.0) -> str | None:
     (its last line of error output, or the signal that ended it). The child runs with
     ``MFSIM_SIMD=0``: a kernel it compiles never probes again."""
     root = str(Path(__file__).resolve().parents[2])
-    env = {**os.environ, "MFSIM_SIMD": "0", "PYTHONPATH": os.pathsep.join(
-        [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
+    env = {
+        **os.environ,
+        "MFSIM_SIMD": "0",
+        "PYTHONPATH": os.pathsep.join(
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+        ),
+    }
     try:
-        done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                              text=True, timeout=timeout)
+        done = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout
+        )
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"the check could not run: {type(exc).__name__}"
     if done.returncode == 0:
@@ -538,8 +607,10 @@ def _run_child(code: str, timeout: float = 900.0) -> str | None:
 
 
 # what the child process runs: exit status 0 if path's helpers work
-_CHILD = ("import sys; from mfsim.solvers.simd import _compare; why = _compare({path!r}); "
-          "why and sys.exit(why)")
+_CHILD = (
+    "import sys; from mfsim.solvers.simd import _compare; why = _compare({path!r}); "
+    "why and sys.exit(why)"
+)
 
 
 def probe(path: str) -> str | None:

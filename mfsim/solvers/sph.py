@@ -53,7 +53,7 @@ class SPHSolver(PlanSolver):
     def __init__(self, arrays: SceneArrays):
         if arrays.sph is None:
             raise InputError(
-                'simulation.solver: the SPH solver needs the [sph] arrays (build the scene with '
+                "simulation.solver: the SPH solver needs the [sph] arrays (build the scene with "
                 'simulation.solver = "sph")'
             )
         self.arrays = a = arrays
@@ -100,25 +100,44 @@ class SPHSolver(PlanSolver):
         plan: list[Pass] = [Pass("neighbours", "refresh lists (skin)", lambda: nb.refresh(x))]
 
         if s.density == "number":
-            plan.append(Pass(
-                "density", f"number density (Solenthaler-Pajarola 2008), p = k (rho - rho0), "
-                f"k={k:g}",
-                lambda: K.density_number(x, m, rest, k, h, c_poly, nb.offsets, nb.indices,
-                                         rho, p, vol)))
+            plan.append(
+                Pass(
+                    "density",
+                    f"number density (Solenthaler-Pajarola 2008), p = k (rho - rho0), k={k:g}",
+                    lambda: K.density_number(
+                        x, m, rest, k, h, c_poly, nb.offsets, nb.indices, rho, p, vol
+                    ),
+                )
+            )
         else:
-            plan.append(Pass(
-                "density", f"rho = sum m W_poly6, eq. (2); p = k (rho - rho0), eq. (7), k={k:g}",
-                lambda: K.density_mass(x, m, rest, k, h, c_poly, nb.offsets, nb.indices,
-                                       rho, p, vol)))
+            plan.append(
+                Pass(
+                    "density",
+                    f"rho = sum m W_poly6, eq. (2); p = k (rho - rho0), eq. (7), k={k:g}",
+                    lambda: K.density_mass(
+                        x, m, rest, k, h, c_poly, nb.offsets, nb.indices, rho, p, vol
+                    ),
+                )
+            )
 
-        plan.append(Pass("pressure", "spiky gradient, eq. (5)",
-                         lambda: K.pressure_forces(x, vol, p, h, c_spiky, nb.offsets,
-                                                   nb.indices, f)))
+        plan.append(
+            Pass(
+                "pressure",
+                "spiky gradient, eq. (5)",
+                lambda: K.pressure_forces(x, vol, p, h, c_spiky, nb.offsets, nb.indices, f),
+            )
+        )
 
         if np.any(s.viscosity > 0.0):
-            plan.append(Pass("viscosity", "viscosity-kernel Laplacian, eq. (9)",
-                             lambda: K.viscosity_forces(x, v, vol, mu, h, c_visc, nb.offsets,
-                                                        nb.indices, f)))
+            plan.append(
+                Pass(
+                    "viscosity",
+                    "viscosity-kernel Laplacian, eq. (9)",
+                    lambda: K.viscosity_forces(
+                        x, v, vol, mu, h, c_visc, nb.offsets, nb.indices, f
+                    ),
+                )
+            )
 
         use_surface = bool(np.any(s.surface_tension > 0.0))
         use_interface = bool(np.any(s.interface_tension > 0.0))
@@ -130,27 +149,65 @@ class SPHSolver(PlanSolver):
                 parts.append("surface eq. (12)")
             sig_s, sig_i, thr = s.surface_tension, s.interface_tension, s.normal_threshold
             gl, ll = self._grad_l, self._lap_l
-            plan.append(Pass("tension", ", ".join(parts) + f", |n| > {thr * h:g}/h",
-                             lambda: K.tension_forces(x, lab, vol, sig_s, sig_i, thr, h, c_pgrad,
-                                                      c_plap, lap_a, lap_b, nb.offsets,
-                                                      nb.indices, gl, ll, f)))
+            plan.append(
+                Pass(
+                    "tension",
+                    ", ".join(parts) + f", |n| > {thr * h:g}/h",
+                    lambda: K.tension_forces(
+                        x,
+                        lab,
+                        vol,
+                        sig_s,
+                        sig_i,
+                        thr,
+                        h,
+                        c_pgrad,
+                        c_plap,
+                        lap_a,
+                        lap_b,
+                        nb.offsets,
+                        nb.indices,
+                        gl,
+                        ll,
+                        f,
+                    ),
+                )
+            )
 
         if np.any(s.gravity != 0.0):
             g = np.ascontiguousarray(s.gravity)
-            plan.append(Pass("gravity", "rho g (uniform acceleration)",
-                             lambda: apply_gravity_uniform(v, g, dt)))
+            plan.append(
+                Pass(
+                    "gravity",
+                    "rho g (uniform acceleration)",
+                    lambda: apply_gravity_uniform(v, g, dt),
+                )
+            )
 
-        plan.append(Pass("integrate", "symplectic Euler, a = f / rho (eq. (8))",
-                         lambda: K.integrate(x, v, f, rho, dt)))
+        plan.append(
+            Pass(
+                "integrate",
+                "symplectic Euler, a = f / rho (eq. (8))",
+                lambda: K.integrate(x, v, f, rho, dt),
+            )
+        )
         lo, hi, e = a.domain_min, a.domain_max, s.wall_restitution
         if a.has_open_sides:
             olo, ohi, sides = a.open_lo, a.open_hi, ", ".join(a.open_side_names())
-            plan.append(Pass("walls", f"box open at {sides}, restitution {e:g}",
-                             lambda: O.sph_box_walls_open(x, v, lo, hi, olo, ohi, e)))
+            plan.append(
+                Pass(
+                    "walls",
+                    f"box open at {sides}, restitution {e:g}",
+                    lambda: O.sph_box_walls_open(x, v, lo, hi, olo, ohi, e),
+                )
+            )
             plan.append(Pass("outflow", f"particles beyond {sides} leave", self._outflow))
         else:
-            plan.append(Pass("walls", f"closed box, restitution {e:g}",
-                             lambda: K.box_walls(x, v, lo, hi, e)))
+            plan.append(
+                Pass(
+                    "walls", f"closed box, restitution {e:g}", lambda: K.box_walls(x, v, lo, hi, e)
+                )
+            )
         return plan
 
     def _outflow(self) -> None:
@@ -158,11 +215,24 @@ class SPHSolver(PlanSolver):
         a, na = self.arrays, self.n_active
         rows, vals = self._tmp_rows, self._tmp_vals
         keep = O.remove_outflow(
-            na, a.domain_min, a.domain_max, a.open_lo, a.open_hi, self._perm,
+            na,
+            a.domain_min,
+            a.domain_max,
+            a.open_lo,
+            a.open_hi,
+            self._perm,
             ((self.x, rows), (self.v, rows), (self.f, rows)),
-            ((self.labels, self._tmp_labels), (self.ids, self._tmp_ints), (self.mass, vals),
-             (self.rest, vals), (self.mu, vals), (self.rho, vals), (self.p, vals),
-             (self.vol, vals)))
+            (
+                (self.labels, self._tmp_labels),
+                (self.ids, self._tmp_ints),
+                (self.mass, vals),
+                (self.rest, vals),
+                (self.mu, vals),
+                (self.rho, vals),
+                (self.p, vals),
+                (self.vol, vals),
+            ),
+        )
         if keep != na:
             self._set_active(keep)
 
@@ -188,9 +258,16 @@ class SPHSolver(PlanSolver):
         r < h and rows are sorted), n_active, step, time."""
         nb = self.neighbours
         x_ref = nb._x_ref.copy() if nb._x_ref is not None else np.empty((0, self.arrays.d))
-        return {"x": self.x.copy(), "v": self.v.copy(), "labels": self.labels.copy(),
-                "ids": self.ids.copy(), "x_ref": x_ref, "n_active": self.n_active,
-                "step": self.step_index, "time": self.time}
+        return {
+            "x": self.x.copy(),
+            "v": self.v.copy(),
+            "labels": self.labels.copy(),
+            "ids": self.ids.copy(),
+            "x_ref": x_ref,
+            "n_active": self.n_active,
+            "step": self.step_index,
+            "time": self.time,
+        }
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`."""
@@ -209,8 +286,9 @@ class SPHSolver(PlanSolver):
         self.mu[...] = s.viscosity[self.labels]
         x_ref = np.asarray(state["x_ref"], dtype=np.float64)
         if n_active > 0:
-            self.neighbours.build(np.ascontiguousarray(x_ref) if x_ref.shape[0]
-                                  else self.x[:n_active])
+            self.neighbours.build(
+                np.ascontiguousarray(x_ref) if x_ref.shape[0] else self.x[:n_active]
+            )
 
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel of the plan without changing the state."""

@@ -44,13 +44,27 @@ def kernel_constants(d: int, h: float) -> tuple[float, float, float, float, floa
     if d == 3:
         c_poly = 315.0 / (64.0 * pi * h**9)
         # grad (h^2-r^2)^3 = -6 (h^2-r^2)^2 r_vec; lap in 3D = -6 (h^2-r^2)(3h^2 - 7r^2)
-        return (c_poly, 6.0 * c_poly, 6.0 * c_poly, 3.0, 7.0,
-                45.0 / (pi * h**6), 45.0 / (pi * h**6))
+        return (
+            c_poly,
+            6.0 * c_poly,
+            6.0 * c_poly,
+            3.0,
+            7.0,
+            45.0 / (pi * h**6),
+            45.0 / (pi * h**6),
+        )
     if d == 2:
         c_poly = 4.0 / (pi * h**8)
         # lap in 2D of (h^2-r^2)^3 = -12 (h^2-r^2)(h^2 - 3r^2)
-        return (c_poly, 6.0 * c_poly, 12.0 * c_poly, 1.0, 3.0,
-                30.0 / (pi * h**5), 40.0 / (pi * h**5))
+        return (
+            c_poly,
+            6.0 * c_poly,
+            12.0 * c_poly,
+            1.0,
+            3.0,
+            30.0 / (pi * h**5),
+            40.0 / (pi * h**5),
+        )
     raise ValueError(f"dimension must be 2 or 3, got {d}")
 
 
@@ -162,8 +176,24 @@ def viscosity_forces(x, v, vol, mu, h, c_visc_lap, offsets, indices, f):
 
 
 @kernel
-def tension_forces(x, labels, vol, sigma_s, sigma_i, threshold, h, c_poly_grad, c_poly_lap,
-                   lap_a, lap_b, offsets, indices, grad_l, lap_l, f):
+def tension_forces(
+    x,
+    labels,
+    vol,
+    sigma_s,
+    sigma_i,
+    threshold,
+    h,
+    c_poly_grad,
+    c_poly_lap,
+    lap_a,
+    lap_b,
+    offsets,
+    indices,
+    grad_l,
+    lap_l,
+    f,
+):
     """Colour-field surface tension, MSKG05 eq. (12), and interface tension, eq. (11); adds to f.
 
     Per label L, gathered over i's neighbours j with L(j) = L (and i itself for the Laplacian):
@@ -290,4 +320,3 @@ def lattice_poly6_sum(spacing, h, d, c_poly):
                         u = h2 - r2
                         s += c_poly * u * u * u
     return s
-

@@ -61,9 +61,14 @@ def build_sph_arrays(scene: Scene) -> SPHArrays:
     zeros = np.zeros(nf)
     # rho0_f is the fluid's mass density, [[fluids]] density (default rest_density), the key
     # DDR's mass model reads; [sph] rest_density (deprecated) still overrides it
-    rho0 = _per_fluid(sph.rest_density or {}, names,
-                      np.array([f.density if f.density is not None else f.rest_density
-                                for f in scene.fluids], dtype=np.float64))
+    rho0 = _per_fluid(
+        sph.rest_density or {},
+        names,
+        np.array(
+            [f.density if f.density is not None else f.rest_density for f in scene.fluids],
+            dtype=np.float64,
+        ),
+    )
 
     spacing = np.full(nf, 0.5 * h)
     if sph.spacing is not None:
@@ -79,8 +84,7 @@ def build_sph_arrays(scene: Scene) -> SPHArrays:
         mass = rho0 * spacing**d
     else:
         c_poly = kernel_constants(d, h)[0]
-        mass = np.array([rho0[k] / lattice_poly6_sum(spacing[k], h, d, c_poly)
-                         for k in range(nf)])
+        mass = np.array([rho0[k] / lattice_poly6_sum(spacing[k], h, d, c_poly) for k in range(nf)])
 
     sig_i = np.full((nf, nf), sph.interface_tension, dtype=np.float64)
     for pair in sph.interface_pairs:

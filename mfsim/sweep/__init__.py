@@ -43,5 +43,12 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'mfsim.sweep' has no attribute {name!r}")
 
 
-__all__ = ["DaskPool", "extract_parallel", "load_sweep", "require_dask", "run_sweep",
-           "run_variant", "stop_requested"]
+__all__ = [
+    "DaskPool",
+    "extract_parallel",
+    "load_sweep",
+    "require_dask",
+    "run_sweep",
+    "run_variant",
+    "stop_requested",
+]

@@ -41,8 +41,10 @@ def require_dask():
         import dask  # noqa: F401
         import distributed
     except ImportError:
-        raise InputError(f"this needs Dask (the dask and distributed packages), which is not "
-                         f"installed; install it with: {INSTALL_HINT}") from None
+        raise InputError(
+            f"this needs Dask (the dask and distributed packages), which is not "
+            f"installed; install it with: {INSTALL_HINT}"
+        ) from None
     return distributed
 
 
@@ -54,8 +56,9 @@ def machine_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def local_shape(cores: int, tasks: int | None, workers: int | None,
-                threads: int | None) -> tuple[int, int]:
+def local_shape(
+    cores: int, tasks: int | None, workers: int | None, threads: int | None
+) -> tuple[int, int]:
     """(worker processes, numba threads per task) for a local cluster on ``cores`` cores.
 
     Given values are kept (InputError if workers x threads exceeds the cores); a missing one
@@ -71,8 +74,11 @@ def local_shape(cores: int, tasks: int | None, workers: int | None,
     if threads is None:
         threads = max(1, cores // workers)
     if workers * threads > cores:
-        what = (f"--workers {workers} x --threads-per-worker {threads} = {workers * threads} "
-                "threads" if threads > 1 else f"--workers {workers}")
+        what = (
+            f"--workers {workers} x --threads-per-worker {threads} = {workers * threads} threads"
+            if threads > 1
+            else f"--workers {workers}"
+        )
         raise InputError(f"{what}: more than the {cores} cores of this machine")
     return workers, threads
 
@@ -155,14 +161,22 @@ class DaskPool:
     ``log``: a callable for one-line status messages.
     """
 
-    def __init__(self, scheduler: str | None = None, workers: int | None = None,
-                 threads_per_worker: int | None = None, tasks: int | None = None,
-                 log: Callable[[str], None] | None = None, connect_timeout: float = 30.0):
+    def __init__(
+        self,
+        scheduler: str | None = None,
+        workers: int | None = None,
+        threads_per_worker: int | None = None,
+        tasks: int | None = None,
+        log: Callable[[str], None] | None = None,
+        connect_timeout: float = 30.0,
+    ):
         distributed = require_dask()
         say = log or (lambda msg: None)
         if scheduler is not None and workers is not None:
-            raise InputError("--scheduler and --workers: give one of them (--workers sizes a "
-                             "local cluster; a scheduler has its own workers)")
+            raise InputError(
+                "--scheduler and --workers: give one of them (--workers sizes a "
+                "local cluster; a scheduler has its own workers)"
+            )
         if threads_per_worker is not None and threads_per_worker < 1:
             raise InputError(f"--threads-per-worker {threads_per_worker}: must be at least 1")
         self.token = uuid.uuid4().hex
@@ -173,8 +187,13 @@ class DaskPool:
             cores = machine_cores()
             n, t = local_shape(cores, tasks, workers, threads_per_worker)
             self.cluster = distributed.LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                silence_logs=logging.ERROR, env={"NUMBA_NUM_THREADS": str(t)})
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+                env={"NUMBA_NUM_THREADS": str(t)},
+            )
             self.client = distributed.Client(self.cluster)
             self.client.run(_install_sigint)
             self.threads: Any = t
@@ -193,8 +212,10 @@ class DaskPool:
                 self.threads = self._host_shares(info)
             busy = [a for a, w in info.items() if w.get("nthreads", 1) > 1]
             if busy:
-                say(f"warning: {len(busy)} worker(s) run several tasks at once; start them with "
-                    "--nthreads 1 (numba kernels run their own threads)")
+                say(
+                    f"warning: {len(busy)} worker(s) run several tasks at once; start them with "
+                    "--nthreads 1 (numba kernels run their own threads)"
+                )
             say(f"Dask scheduler {scheduler}: {self.n_workers} worker(s)")
 
     def _host_shares(self, info: dict) -> dict:
@@ -214,20 +235,33 @@ class DaskPool:
     def submit(self, fn: Callable, *args, key: str | None = None, **kwargs):
         """Submit ``fn(*args, **kwargs)`` as one task; returns its Dask future."""
         name = key or getattr(fn, "__name__", "task")
-        return self.client.submit(_call, self.threads, self.token, fn, args, kwargs,
-                                  key=f"mfsim-{name}-{next(self._keys)}-{self.token[:8]}",
-                                  pure=False)
+        return self.client.submit(
+            _call,
+            self.threads,
+            self.token,
+            fn,
+            args,
+            kwargs,
+            key=f"mfsim-{name}-{next(self._keys)}-{self.token[:8]}",
+            pure=False,
+        )
 
-    def map(self, fn: Callable, items: Iterable, *, progress: bool = False,
-            desc: str = "tasks") -> list:
+    def map(
+        self, fn: Callable, items: Iterable, *, progress: bool = False, desc: str = "tasks"
+    ) -> list:
         """``[fn(*item) for item in items]`` across the workers (an item that is not a tuple is
         one argument); results in order. The first failure is raised once every task has
         ended."""
         calls = [(fn, it if isinstance(it, tuple) else (it,), {}) for it in items]
         return self.run_calls(calls, progress=progress, desc=desc)
 
-    def run_calls(self, calls: list[tuple[Callable, tuple, dict]], *, progress: bool = False,
-                  desc: str = "tasks") -> list:
+    def run_calls(
+        self,
+        calls: list[tuple[Callable, tuple, dict]],
+        *,
+        progress: bool = False,
+        desc: str = "tasks",
+    ) -> list:
         """Each ``(fn, args, kwargs)`` as one task; results in order (see :meth:`map`)."""
         from distributed import as_completed
         from tqdm import tqdm
@@ -236,8 +270,14 @@ class DaskPool:
         index = {f.key: i for i, f in enumerate(futures)}
         out: list = [None] * len(futures)
         first_error = None
-        with tqdm(total=len(futures), unit="task", desc=desc, disable=not progress,
-                  dynamic_ncols=True, leave=False) as bar:
+        with tqdm(
+            total=len(futures),
+            unit="task",
+            desc=desc,
+            disable=not progress,
+            dynamic_ncols=True,
+            leave=False,
+        ) as bar:
             try:
                 for fut in as_completed(futures):
                     try:
@@ -273,4 +313,3 @@ class DaskPool:
 
     def __exit__(self, *exc) -> None:
         self.close()
-

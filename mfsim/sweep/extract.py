@@ -24,15 +24,29 @@ def run_threshold(run, index: int, n_fluids: int, grid) -> float:
     from mfsim.extract.labels import auto_threshold
 
     fr = run.frame(index)
-    pos, lab = ((fr.positions, fr.labels) if fr.n_active == fr.labels.shape[0]
-                else (fr.positions[fr.active], fr.labels[fr.active]))
+    pos, lab = (
+        (fr.positions, fr.labels)
+        if fr.n_active == fr.labels.shape[0]
+        else (fr.positions[fr.active], fr.labels[fr.active])
+    )
     dens = sample_density(pos, lab, n_fluids, run.kernel_radius, grid)
     return float(auto_threshold(dens))
 
 
-def extract_one(run_file: str, k: int, out_dir: str, grid, threshold: float, width: int,
-                fmts: list[str], midpoint: bool, relax: int, smooth: int, check: bool,
-                quality: bool) -> dict:
+def extract_one(
+    run_file: str,
+    k: int,
+    out_dir: str,
+    grid,
+    threshold: float,
+    width: int,
+    fmts: list[str],
+    midpoint: bool,
+    relax: int,
+    smooth: int,
+    check: bool,
+    quality: bool,
+) -> dict:
     """One frame's files, written into ``out_dir``; returns what the client prints and the
     frame's ``.pvd`` entries (time, part, name, file) in the serial order."""
     import time
@@ -57,10 +71,22 @@ def extract_one(run_file: str, k: int, out_dir: str, grid, threshold: float, wid
     empty = empty_name(names)
     part_of = {p: i for i, p in enumerate(all_pairs(nf))}
     t0 = time.perf_counter()
-    pos, lab = ((fr.positions, fr.labels) if fr.n_active == fr.labels.shape[0]
-                else (fr.positions[fr.active], fr.labels[fr.active]))
-    res = extract_frame(pos, lab, nf, h, grid, threshold=threshold, midpoint=midpoint,
-                        relax=relax, smooth_iterations=smooth)
+    pos, lab = (
+        (fr.positions, fr.labels)
+        if fr.n_active == fr.labels.shape[0]
+        else (fr.positions[fr.active], fr.labels[fr.active])
+    )
+    res = extract_frame(
+        pos,
+        lab,
+        nf,
+        h,
+        grid,
+        threshold=threshold,
+        midpoint=midpoint,
+        relax=relax,
+        smooth_iterations=smooth,
+    )
     ifaces = res.interfaces
     if check:
         problems = check_interfaces(ifaces)
@@ -71,23 +97,56 @@ def extract_one(run_file: str, k: int, out_dir: str, grid, threshold: float, wid
     pairs = ifaces.pairs()
     for pair in pairs:
         nm = pair_name(pair, names, empty)
-        for f in _write_pair(out, f"{k:0{width}d}_{nm}", fmts, ifaces, pair, nm,
-                             material_name(pair[0], names, empty)):
+        for f in _write_pair(
+            out,
+            f"{k:0{width}d}_{nm}",
+            fmts,
+            ifaces,
+            pair,
+            nm,
+            material_name(pair[0], names, empty),
+        ):
             if f.endswith(".vtu"):
                 pvd.append((fr.time, part_of[pair], nm, f))
     t2 = time.perf_counter()
-    q = (quality_histogram(ifaces.points, ifaces.cells)
-         if quality and ifaces.dimensions == 3 else None)
-    return {"frame": k, "step": fr.step, "time": fr.time, "cells": int(ifaces.n_cells),
-            "pairs": len(pairs), "dimensions": ifaces.dimensions, "seconds": t2 - t0,
-            "write": t2 - t1, "timings": res.timings, "quality": q, "pvd": pvd}
+    q = (
+        quality_histogram(ifaces.points, ifaces.cells)
+        if quality and ifaces.dimensions == 3
+        else None
+    )
+    return {
+        "frame": k,
+        "step": fr.step,
+        "time": fr.time,
+        "cells": int(ifaces.n_cells),
+        "pairs": len(pairs),
+        "dimensions": ifaces.dimensions,
+        "seconds": t2 - t0,
+        "write": t2 - t1,
+        "timings": res.timings,
+        "quality": q,
+        "pvd": pvd,
+    }
 
 
-def extract_parallel(run_file: str, out: Path, indices: list[int], grid, threshold,
-                     *, fmts: list[str], midpoint: bool, relax: int, smooth: int, check: bool,
-                     quality: bool, scheduler: str | None, workers: int | None,
-                     threads_per_worker: int | None = None,
-                     echo: Callable[[str], None] | None = None) -> float:
+def extract_parallel(
+    run_file: str,
+    out: Path,
+    indices: list[int],
+    grid,
+    threshold,
+    *,
+    fmts: list[str],
+    midpoint: bool,
+    relax: int,
+    smooth: int,
+    check: bool,
+    quality: bool,
+    scheduler: str | None,
+    workers: int | None,
+    threads_per_worker: int | None = None,
+    echo: Callable[[str], None] | None = None,
+) -> float:
     """Extract ``indices`` of ``run_file`` into ``out`` on a :class:`DaskPool`; returns the
     threshold used. ``threshold`` None: :func:`run_threshold`, once, here."""
     from distributed import as_completed
@@ -105,11 +164,32 @@ def extract_parallel(run_file: str, out: Path, indices: list[int], grid, thresho
             threshold = run_threshold(run, indices[0], nf, grid)
     results: dict[int, dict] = {}
     total = 0
-    with DaskPool(scheduler=scheduler, workers=workers, threads_per_worker=threads_per_worker,
-                  tasks=len(indices), log=say) as pool:
-        futures = [pool.submit(extract_one, run_abs, k, out_abs, grid, threshold, width, fmts,
-                               midpoint, relax, smooth, check, quality, key=f"frame{k}")
-                   for k in indices]
+    with DaskPool(
+        scheduler=scheduler,
+        workers=workers,
+        threads_per_worker=threads_per_worker,
+        tasks=len(indices),
+        log=say,
+    ) as pool:
+        futures = [
+            pool.submit(
+                extract_one,
+                run_abs,
+                k,
+                out_abs,
+                grid,
+                threshold,
+                width,
+                fmts,
+                midpoint,
+                relax,
+                smooth,
+                check,
+                quality,
+                key=f"frame{k}",
+            )
+            for k in indices
+        ]
         try:
             for fut in as_completed(futures):
                 r = fut.result()  # a failed frame (--check) stops the extraction
@@ -120,8 +200,9 @@ def extract_parallel(run_file: str, out: Path, indices: list[int], grid, thresho
             pool.client.cancel(futures)
             raise
     if "vtu" in fmts:  # once, in frame order: the serial run's final index
-        writers.write_pvd(Path(out) / "interfaces.pvd",
-                          [e for k in indices for e in results[k]["pvd"]])
+        writers.write_pvd(
+            Path(out) / "interfaces.pvd", [e for k in indices for e in results[k]["pvd"]]
+        )
     say(f"done: {len(indices)} frame(s), {total} cells, threshold {threshold:.4g}")
     return threshold
 
@@ -129,10 +210,12 @@ def extract_parallel(run_file: str, out: Path, indices: list[int], grid, thresho
 def _line(r: dict, width: int) -> str:
     tm = r["timings"]
     what = "triangles" if r["dimensions"] == 3 else "segments"
-    line = (f"frame {r['frame']:>{width}d}  step {r['step']}  t={r['time']:.4g}: {r['cells']} "
-            f"{what}, {r['pairs']} interfaces, {r['seconds']:.2f} s (density "
-            f"{tm['density']:.2f}, labels {tm['labels']:.2f}, mesh {tm['mesh']:.2f}, "
-            f"smooth {tm['smooth']:.2f}, write {r['write']:.2f})")
+    line = (
+        f"frame {r['frame']:>{width}d}  step {r['step']}  t={r['time']:.4g}: {r['cells']} "
+        f"{what}, {r['pairs']} interfaces, {r['seconds']:.2f} s (density "
+        f"{tm['density']:.2f}, labels {tm['labels']:.2f}, mesh {tm['mesh']:.2f}, "
+        f"smooth {tm['smooth']:.2f}, write {r['write']:.2f})"
+    )
     q = r["quality"]
     if q is not None:
         bins = ", ".join(f"{b}: {v:.1%}" for b, v in q["bins"].items())

@@ -60,14 +60,27 @@ def measure_file(path, names) -> dict:
     if "layer_heights" in want:
         order = [int(k) for k in np.argsort(-rho0, kind="stable")]
         width_axis = 0 if axis != 0 else 1
-        hs = (M.interface_heights(xs, lab, order, los[axis], his[axis], axis=axis,
-                                  width_axis=width_axis, bin_size=0.25 * h)
-              if len(lab) else [math.nan] * len(order))
+        hs = (
+            M.interface_heights(
+                xs,
+                lab,
+                order,
+                los[axis],
+                his[axis],
+                axis=axis,
+                width_axis=width_axis,
+                bin_size=0.25 * h,
+            )
+            if len(lab)
+            else [math.nan] * len(order)
+        )
         out["layer_heights"] = {names_f[f]: float(sign * z) for f, z in zip(order, hs)}
     if "density_deviation" in want:
         out["density_deviation"] = (
             M.bulk_density_deviation(xs, lab, rho0, h, los, his, up=axis)
-            if scene["simulation"].get("solver", "ddr") == "ddr" else math.nan)
+            if scene["simulation"].get("solver", "ddr") == "ddr"
+            else math.nan
+        )
     if "rms_speed" in want:
         out["rms_speed"] = M.rms_speed(v) if v is not None else math.nan
     return out
@@ -81,7 +94,7 @@ def columns(record: dict, measures: list[str], fluids: list[str] | None = None) 
         val = record.get(m)
         if m == "layer_heights":
             val = val or {}
-            for f in (fluids or list(val)):
+            for f in fluids or list(val):
                 out[f"layer_heights.{f}"] = val.get(f, math.nan)
         else:
             out[m] = math.nan if val is None else val

@@ -82,11 +82,23 @@ def _nan_to_none(obj):
 
 
 def _base_record(name: str, params: dict, path: str) -> dict:
-    return {"variant": name, "file": Path(path).name, "parameters": dict(params),
-            "status": "not started", "message": "", "resumed_from": None, "particles": None,
-            "steps": 0, "frames": None, "particle_steps_per_second": math.nan,
-            "wall_seconds": math.nan, "compile_seconds": math.nan, "layer_heights": None,
-            "density_deviation": math.nan, "rms_speed": math.nan}
+    return {
+        "variant": name,
+        "file": Path(path).name,
+        "parameters": dict(params),
+        "status": "not started",
+        "message": "",
+        "resumed_from": None,
+        "particles": None,
+        "steps": 0,
+        "frames": None,
+        "particle_steps_per_second": math.nan,
+        "wall_seconds": math.nan,
+        "compile_seconds": math.nan,
+        "layer_heights": None,
+        "density_deviation": math.nan,
+        "rms_speed": math.nan,
+    }
 
 
 # ----------------------------------------------------------------- the task
@@ -113,13 +125,23 @@ def run_variant(job: Job) -> dict:
             res = resume_run(path, **kw)
         else:
             scene = scene_from_dict(job.data, f"variant {job.name}")
-            res = run_scene(scene, path, overwrite=job.mode == "overwrite",
-                            scene_path=f"variant {job.name}", **kw)
-        rec.update(status="complete", resumed_from=res.resumed_from, particles=res.n_particles,
-                   steps=res.steps, frames=res.frames,
-                   particle_steps_per_second=(res.particle_steps_per_second if res.steps
-                                              else math.nan),
-                   wall_seconds=res.seconds, compile_seconds=res.compile_seconds)
+            res = run_scene(
+                scene,
+                path,
+                overwrite=job.mode == "overwrite",
+                scene_path=f"variant {job.name}",
+                **kw,
+            )
+        rec.update(
+            status="complete",
+            resumed_from=res.resumed_from,
+            particles=res.n_particles,
+            steps=res.steps,
+            frames=res.frames,
+            particle_steps_per_second=(res.particle_steps_per_second if res.steps else math.nan),
+            wall_seconds=res.seconds,
+            compile_seconds=res.compile_seconds,
+        )
         try:
             rec.update(measure_file(path, FILE_MEASURES))
         except Exception as exc:  # noqa: BLE001 - the run is fine; say why a measure is not
@@ -159,8 +181,9 @@ def plan(sweep: Sweep, overwrite: bool = False) -> Plan:
                 continue
             done = _check_resumable(v.scene, v.path, src)
         except InputError as exc:
-            raise InputError(f"{src}: {exc} (or pass --overwrite to start every variant "
-                             "over)") from None
+            raise InputError(
+                f"{src}: {exc} (or pass --overwrite to start every variant over)"
+            ) from None
         if done is not None:
             out.kept[v.name] = _kept_record(v, "complete", "", sweep.measures)
         else:
@@ -179,9 +202,14 @@ def _kept_record(v: Variant, status: str, message: str, measures: list[str]) -> 
     if not isinstance(rec, dict) or rec.get("status") != status:
         rec = _base_record(v.name, v.params, str(v.path))
         rec.update(status=status, message=message)
-    rec = {k: (math.nan if val is None and k not in ("resumed_from", "particles", "frames",
-                                                     "layer_heights") else val)
-           for k, val in rec.items()}
+    rec = {
+        k: (
+            math.nan
+            if val is None and k not in ("resumed_from", "particles", "frames", "layer_heights")
+            else val
+        )
+        for k, val in rec.items()
+    }
     missing = [m for m in measures if m in FILE_MEASURES and m not in rec]
     if status == "complete" and missing:
         rec.update(measure_file(v.path, missing))
@@ -189,10 +217,17 @@ def _kept_record(v: Variant, status: str, message: str, measures: list[str]) -> 
     return rec
 
 
-def run_sweep(sweep: Sweep, pool=None, *, scheduler: str | None = None,
-              workers: int | None = None, threads_per_worker: int | None = None,
-              overwrite: bool = False, progress: bool = True,
-              log: Callable[[str], None] | None = None) -> list[dict]:
+def run_sweep(
+    sweep: Sweep,
+    pool=None,
+    *,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    threads_per_worker: int | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> list[dict]:
     """Run every variant not finished yet and write the summary; returns the records in grid
     order. ``pool``: a :class:`mfsim.sweep.DaskPool` to use (else one is made from scheduler,
     workers and threads_per_worker, and closed at the end). Raises
@@ -204,48 +239,68 @@ def run_sweep(sweep: Sweep, pool=None, *, scheduler: str | None = None,
     todo = plan(sweep, overwrite)
     records: dict[str, dict] = dict(todo.kept)
     if todo.kept:
-        say(f"{len(todo.kept)} of {len(sweep.variants)} variant(s) already finished in "
-            f"{sweep.out_dir}; {len(todo.jobs)} to run")
+        say(
+            f"{len(todo.kept)} of {len(sweep.variants)} variant(s) already finished in "
+            f"{sweep.out_dir}; {len(todo.jobs)} to run"
+        )
     sweep.out_dir.mkdir(parents=True, exist_ok=True)
     interrupted = False
     if todo.jobs:
         own = pool is None
         if own:
-            pool = DaskPool(scheduler=scheduler, workers=workers,
-                            threads_per_worker=threads_per_worker, tasks=len(todo.jobs), log=say)
+            pool = DaskPool(
+                scheduler=scheduler,
+                workers=workers,
+                threads_per_worker=threads_per_worker,
+                tasks=len(todo.jobs),
+                log=say,
+            )
         try:
-            interrupted = _submit(pool, todo.jobs, records, len(sweep.variants), len(todo.kept),
-                                  progress, say)
+            interrupted = _submit(
+                pool, todo.jobs, records, len(sweep.variants), len(todo.kept), progress, say
+            )
         finally:
             if own:
                 pool.close()
-    rows = [records.get(v.name) or _base_record(v.name, v.params, str(v.path))
-            for v in sweep.variants]
+    rows = [
+        records.get(v.name) or _base_record(v.name, v.params, str(v.path)) for v in sweep.variants
+    ]
     write_summary(sweep, rows)
     failed = [r for r in rows if r["status"] in ("failed", "error")]
     for r in failed:
         say(f"variant {r['variant']}: {r['status']}: {r['message']}")
     done = sum(r["status"] == "complete" for r in rows)
-    say(f"{done} of {len(rows)} variant(s) complete, {len(failed)} failed; summary in "
-        f"{sweep.out_dir / (SUMMARY + '.csv')} and .json")
+    say(
+        f"{done} of {len(rows)} variant(s) complete, {len(failed)} failed; summary in "
+        f"{sweep.out_dir / (SUMMARY + '.csv')} and .json"
+    )
     # a worker that caught the terminal's Ctrl-C itself stopped its variant: the same exit
     interrupted = interrupted or any(r["status"] == "interrupted" for r in rows)
     if interrupted:
         left = [r["variant"] for r in rows if r["status"] in ("interrupted", "not started")]
-        raise SweepInterrupted(f"interrupted: {len(left)} variant(s) not finished (checkpoints "
-                               f"in their files); run the same command again to resume them")
+        raise SweepInterrupted(
+            f"interrupted: {len(left)} variant(s) not finished (checkpoints "
+            f"in their files); run the same command again to resume them"
+        )
     return rows
 
 
-def _submit(pool, jobs: list[Job], records: dict, total: int, kept: int, progress: bool,
-            say) -> bool:
+def _submit(
+    pool, jobs: list[Job], records: dict, total: int, kept: int, progress: bool, say
+) -> bool:
     """Run the jobs, filling ``records``; returns True if Ctrl-C stopped them."""
     from distributed import as_completed
     from tqdm import tqdm
 
     futures = {pool.submit(run_variant, job, key=job.name): job for job in jobs}
-    bar = tqdm(total=total, initial=kept, unit="variant", disable=not progress,
-               dynamic_ncols=True, leave=False)
+    bar = tqdm(
+        total=total,
+        initial=kept,
+        unit="variant",
+        disable=not progress,
+        dynamic_ncols=True,
+        leave=False,
+    )
     failures = 0
 
     def take(fut) -> None:
@@ -269,8 +324,10 @@ def _submit(pool, jobs: list[Job], records: dict, total: int, kept: int, progres
             take(fut)
     except KeyboardInterrupt:
         bar.clear()
-        say("interrupted: stopping the running variants after their current step "
-            "(Ctrl-C again to stop at once)")
+        say(
+            "interrupted: stopping the running variants after their current step "
+            "(Ctrl-C again to stop at once)"
+        )
         pool.request_stop(signal.SIGINT)
         try:
             for fut in as_completed(list(pending)):
@@ -304,12 +361,25 @@ def write_summary(sweep: Sweep, rows: list[dict]) -> None:
     tmp = sweep.out_dir / f".{SUMMARY}.csv.part"
     tmp.write_text(buf.getvalue())
     os.replace(tmp, sweep.out_dir / f"{SUMMARY}.csv")
-    _write_json(sweep.out_dir / f"{SUMMARY}.json", _nan_to_none({
-        "sweep": str(sweep.path.name), "base": str(sweep.base.name),
-        "parameters": sweep.parameters, "measures": sweep.measures,
-        "variants": [{**{k: r.get(k) for k in ("variant", "file", "parameters", *FIXED)},
-                      **{m: r.get(m) for m in sweep.measures}, "message": r.get("message", "")}
-                     for r in rows]}))
+    _write_json(
+        sweep.out_dir / f"{SUMMARY}.json",
+        _nan_to_none(
+            {
+                "sweep": str(sweep.path.name),
+                "base": str(sweep.base.name),
+                "parameters": sweep.parameters,
+                "measures": sweep.measures,
+                "variants": [
+                    {
+                        **{k: r.get(k) for k in ("variant", "file", "parameters", *FIXED)},
+                        **{m: r.get(m) for m in sweep.measures},
+                        "message": r.get("message", ""),
+                    }
+                    for r in rows
+                ],
+            }
+        ),
+    )
 
 
 def _csv(v) -> str:

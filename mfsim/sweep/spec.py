@@ -93,7 +93,9 @@ def set_key(data: dict, key: str, value: Any) -> None:
         where = key if last else ".".join(str(p) for p in parts[: i + 1])
         if isinstance(node, list):
             if isinstance(part, str):
-                hits = [k for k, e in enumerate(node) if isinstance(e, dict) and e.get("name") == part]
+                hits = [
+                    k for k, e in enumerate(node) if isinstance(e, dict) and e.get("name") == part
+                ]
                 if not hits:
                     raise ValueError(f"no entry named {part!r} in {_str(parts[:i])}")
                 part = hits[0]
@@ -134,10 +136,13 @@ def variant_names(keys: list[str], combos: list[tuple]) -> list[str]:
     """``label=value`` joined by ``_``; a key's label is its last part, or the whole key where
     two keys share a last part."""
     lasts = [str(parse_key(k)[-1]) for k in keys]
-    labels = [(last if lasts.count(last) == 1 else re.sub(r"[^A-Za-z0-9_.+-]+", "_", k))
-              for k, last in zip(keys, lasts)]
-    names = ["_".join(f"{lab}={value_text(v)}" for lab, v in zip(labels, combo))
-             for combo in combos]
+    labels = [
+        (last if lasts.count(last) == 1 else re.sub(r"[^A-Za-z0-9_.+-]+", "_", k))
+        for k, last in zip(keys, lasts)
+    ]
+    names = [
+        "_".join(f"{lab}={value_text(v)}" for lab, v in zip(labels, combo)) for combo in combos
+    ]
     return [n if len(n) <= 200 else f"variant{i:04d}" for i, n in enumerate(names)]
 
 
@@ -164,31 +169,35 @@ def load_sweep(path: str | Path, check_memory: bool = True) -> Sweep:
     raw = _read_toml(p, "sweep file")
     unknown = sorted(set(raw) - {"base", "parameters", "output"})
     if unknown:
-        raise InputError(f"{p}: {unknown[0]}: unknown key (a sweep file has base, [parameters] "
-                         "and [output])")
+        raise InputError(
+            f"{p}: {unknown[0]}: unknown key (a sweep file has base, [parameters] and [output])"
+        )
     base = raw.get("base")
     if not isinstance(base, str) or not base:
-        raise InputError(f"{p}: base: give the scene file to vary, e.g. base = \"scene.toml\"")
+        raise InputError(f'{p}: base: give the scene file to vary, e.g. base = "scene.toml"')
     base_path = (p.parent / base).resolve()
     base_data = _read_toml(base_path, "base scene")
     params = raw.get("parameters")
     if not isinstance(params, dict) or not params:
-        raise InputError(f"{p}: [parameters]: give at least one dotted scene key with a list of "
-                         "values, e.g. \"simulation.dt\" = [0.1, 0.2]")
+        raise InputError(
+            f"{p}: [parameters]: give at least one dotted scene key with a list of "
+            'values, e.g. "simulation.dt" = [0.1, 0.2]'
+        )
     for key, values in params.items():
         if not isinstance(values, list) or not values:
-            raise InputError(f"{p}: parameters.\"{key}\": give a non-empty list of values")
+            raise InputError(f'{p}: parameters."{key}": give a non-empty list of values')
         if _is_path(key, "output.path"):
-            raise InputError(f"{p}: parameters.\"{key}\": the sweep names each variant's file "
-                             "(set [output] dir)")
+            raise InputError(
+                f'{p}: parameters."{key}": the sweep names each variant\'s file (set [output] dir)'
+            )
         texts = [value_text(v) for v in values]
         dup = next((t for t in texts if texts.count(t) > 1), None)
         if dup is not None:
-            raise InputError(f"{p}: parameters.\"{key}\": the value {dup} is given twice")
+            raise InputError(f'{p}: parameters."{key}": the value {dup} is given twice')
         try:
             set_key(copy.deepcopy(base_data), key, values[0])
         except ValueError as exc:
-            raise InputError(f"{p}: parameters.\"{key}\": {exc}") from None
+            raise InputError(f'{p}: parameters."{key}": {exc}') from None
     out = raw.get("output", {})
     if not isinstance(out, dict):
         raise InputError(f"{p}: output: must be a table ([output] with dir and measures)")
@@ -203,8 +212,9 @@ def load_sweep(path: str | Path, check_memory: bool = True) -> Sweep:
         raise InputError(f"{p}: output.measures: give a list of names from {', '.join(MEASURES)}")
     for m in measures:
         if m not in MEASURES:
-            raise InputError(f"{p}: output.measures: unknown measure {m!r} (choose from "
-                             f"{', '.join(MEASURES)})")
+            raise InputError(
+                f"{p}: output.measures: unknown measure {m!r} (choose from {', '.join(MEASURES)})"
+            )
     out_abs = (p.parent / out_dir).resolve()
     if out_abs.exists() and not out_abs.is_dir():
         raise InputError(f"{p}: output.dir: {out_dir} exists and is not a folder")

@@ -122,8 +122,11 @@ def weight_per_volume(data: dict) -> dict[str, float]:
         return out
     ref = ddr.get("reference_density") or max(rho0.values())
     for name in rho0:
-        scale = rho0[name] / ref if ddr.get("gravity_scaling", "rest_density") == "rest_density" \
+        scale = (
+            rho0[name] / ref
+            if ddr.get("gravity_scaling", "rest_density") == "rest_density"
             else 1.0
+        )
         out[name] = scale * g / _spacing_of(data, name) ** d
     return out
 
@@ -165,8 +168,9 @@ def column_scene(data: dict) -> dict:
     g = _gravity(data)
     d = g.shape[0]
     if not (g[1] < 0.0 and np.allclose(np.delete(g, 1), 0.0)):
-        raise InputError("simulation.gravity: the calibration column needs gravity along -y "
-                         f"(got {g.tolist()})")
+        raise InputError(
+            f"simulation.gravity: the calibration column needs gravity along -y (got {g.tolist()})"
+        )
     h = _h(data)
     wpv = weight_per_volume(data)
     used = [b["fluid"] for b in data["blocks"]]
@@ -176,8 +180,10 @@ def column_scene(data: dict) -> dict:
     depth = max(_block_top(b) for b in data["blocks"]) - lo[1]
     layers = max(1, int(math.floor(depth / s + 1e-9)))
     if layers * s < 2.5 * max(h, NUMBER_KERNEL[d] * s):
-        raise InputError(f"blocks: the deepest fluid ({depth:g}) is under 2.5 kernel radii "
-                         "deep: no bottom layer to measure compression on")
+        raise InputError(
+            f"blocks: the deepest fluid ({depth:g}) is under 2.5 kernel radii "
+            "deep: no bottom layer to measure compression on"
+        )
     b = max(h, NUMBER_KERNEL[d] * s)
     m = max(2, int(round(COLUMN_WIDTH * b / s)))
     mz = max(2, int(round(COLUMN_DEPTH_3D * b / s)))
@@ -196,8 +202,7 @@ def column_scene(data: dict) -> dict:
     return out
 
 
-def number_density(x: np.ndarray, radius: float, labels: np.ndarray | None = None
-                   ) -> np.ndarray:
+def number_density(x: np.ndarray, radius: float, labels: np.ndarray | None = None) -> np.ndarray:
     """n_i = sum_j W(r_ij) with W(r) = (1 - r^2 / radius^2)^3 (poly6's shape, j = i included),
     over every neighbour, or only those of the particle's own label; x (n, d) -> (n,)."""
     from mfsim.solvers.neighbours import NeighbourList
@@ -221,7 +226,7 @@ def lattice_number_density(spacing: float, d: int) -> float:
     from mfsim.solvers.sph_kernels import lattice_poly6_sum
 
     radius = NUMBER_KERNEL[d] * spacing
-    return float(lattice_poly6_sum(spacing, radius, d, 1.0 / radius ** 6))
+    return float(lattice_poly6_sum(spacing, radius, d, 1.0 / radius**6))
 
 
 @dataclass
@@ -242,8 +247,13 @@ class Compression:
     x: np.ndarray | None = None  #: (n, d) the settled column, seeding order
 
 
-def measure_compression(data: dict, t_max: float | None = None, tol: float = 1e-4,
-                        dt: float | None = None, start: np.ndarray | None = None) -> Compression:
+def measure_compression(
+    data: dict,
+    t_max: float | None = None,
+    tol: float = 1e-4,
+    dt: float | None = None,
+    start: np.ndarray | None = None,
+) -> Compression:
     """Settle the scene's hydrostatic column (:func:`column_scene`) and measure its compression
     (module docstring). Runs until the bottom layer's density has changed by under ``tol``
     over the last 4 of its samples (one per sqrt(h / |g|)), at least 10 and at most ``t_max``
@@ -313,16 +323,29 @@ def measure_compression(data: dict, t_max: float | None = None, tol: float = 1e-
         if done or step * dt >= t_max:
             break
     last = np.asarray(samples[-4:])
-    return Compression(compression=float(last.mean()), spread=float(np.ptp(last)),
-                       stiffness=k, dt=dt, particles=arrays.n, layer_particles=counts[-1],
-                       settled_time=step * dt, seconds=time.perf_counter() - t0, fluid=fluid,
-                       depth=float(col["blocks"][0]["max"][1]),
-                       x=np.array(solver.frame_arrays()[0], copy=True))
+    return Compression(
+        compression=float(last.mean()),
+        spread=float(np.ptp(last)),
+        stiffness=k,
+        dt=dt,
+        particles=arrays.n,
+        layer_particles=counts[-1],
+        settled_time=step * dt,
+        seconds=time.perf_counter() - t0,
+        fluid=fluid,
+        depth=float(col["blocks"][0]["max"][1]),
+        x=np.array(solver.frame_arrays()[0], copy=True),
+    )
 
 
-def calibrate_stiffness(data: dict, target: float, rel_tol: float = 0.1, max_iter: int = 10,
-                        log: Callable[[str], None] | None = None,
-                        history: list | None = None) -> tuple[dict, list[Compression]]:
+def calibrate_stiffness(
+    data: dict,
+    target: float,
+    rel_tol: float = 0.1,
+    max_iter: int = 10,
+    log: Callable[[str], None] | None = None,
+    history: list | None = None,
+) -> tuple[dict, list[Compression]]:
     """The scene with the stiffness (DDR: k and k_near together) whose hydrostatic column
     compresses by ``target`` (a fraction, e.g. 0.03) to within ``rel_tol`` of it.
 
@@ -349,14 +372,20 @@ def calibrate_stiffness(data: dict, target: float, rel_tol: float = 0.1, max_ite
             m = measure_compression(cur, tol=tol, dt=col_dt, start=start)
         history.append(m)
         if log:
-            log(f"k = {k:.4g}: compression {m.compression:.4%} (dt {m.dt:.3g}, "
-                f"{m.settled_time:.0f} time units, {m.seconds:.1f} s)")
+            log(
+                f"k = {k:.4g}: compression {m.compression:.4%} (dt {m.dt:.3g}, "
+                f"{m.settled_time:.0f} time units, {m.seconds:.1f} s)"
+            )
         if abs(m.compression - target) <= rel_tol * target:
             return cur, history
         if m.compression <= 0.0:
             k_new = 0.5 * k  # no compression measured: far too stiff
-        elif len(history) >= 2 and history[-2].compression > 0.0 and \
-                history[-2].stiffness != k and history[-2].compression != m.compression:
+        elif (
+            len(history) >= 2
+            and history[-2].compression > 0.0
+            and history[-2].stiffness != k
+            and history[-2].compression != m.compression
+        ):
             a = history[-2]
             slope = math.log(m.compression / a.compression) / math.log(k / a.stiffness)
             slope = min(-0.25, max(-4.0, slope))  # keep the step sane on noisy points
@@ -365,9 +394,11 @@ def calibrate_stiffness(data: dict, target: float, rel_tol: float = 0.1, max_ite
             k_new = k * m.compression / target
         k = float(min(max(k_new, k / 20.0), k * 20.0))
         cur = with_stiffness(data, k)
-    raise InputError(f"--compression: {target:g} not reached in {max_iter} calibration runs "
-                     f"(last: k = {history[-1].stiffness:.4g}, compression "
-                     f"{history[-1].compression:.4g})")
+    raise InputError(
+        f"--compression: {target:g} not reached in {max_iter} calibration runs "
+        f"(last: k = {history[-1].stiffness:.4g}, compression "
+        f"{history[-1].compression:.4g})"
+    )
 
 
 # ------------------------------------------------------------------------- stability
@@ -393,8 +424,14 @@ class Checked:
         return self.steps * self.dt
 
 
-def run_checked(data: dict, dt: float, t_end: float, sample: Callable | None = None,
-                sample_every: float | None = None, threads: int | None = None) -> Checked:
+def run_checked(
+    data: dict,
+    dt: float,
+    t_end: float,
+    sample: Callable | None = None,
+    sample_every: float | None = None,
+    threads: int | None = None,
+) -> Checked:
     """Run ``data`` at step ``dt`` to time ``t_end`` under the one stability test (module
     docstring). ``sample(solver, t)`` is called every ``sample_every`` time units (and at the
     end when the run is stable); its values are kept in ``Checked.samples``."""
@@ -436,12 +473,22 @@ def run_checked(data: dict, dt: float, t_end: float, sample: Callable | None = N
             break
         sp2 = np.einsum("ij,ij->i", va, va)
         if v_ff2 > 0.0 and 0.5 * float(sp2.mean()) > 0.5 * v_ff2:
-            out.stable, out.why = False, (f"step {step}: kinetic energy per unit mass "
-                                          f"{0.5 * sp2.mean():.3g} > v_ff^2 / 2 = {0.5 * v_ff2:.3g}")
+            out.stable, out.why = (
+                False,
+                (
+                    f"step {step}: kinetic energy per unit mass "
+                    f"{0.5 * sp2.mean():.3g} > v_ff^2 / 2 = {0.5 * v_ff2:.3g}"
+                ),
+            )
             break
         if float(sp2.max()) * dt * dt > h * h:
-            out.stable, out.why = False, (f"step {step}: a particle moved "
-                                          f"{math.sqrt(sp2.max()) * dt / h:.3g} h in one step")
+            out.stable, out.why = (
+                False,
+                (
+                    f"step {step}: a particle moved "
+                    f"{math.sqrt(sp2.max()) * dt / h:.3g} h in one step"
+                ),
+            )
             break
         if every and step % every == 0 and step != n_steps and sample is not None:
             out.samples.append(sample(solver, step * dt))
@@ -466,9 +513,14 @@ class Bisection:
     trials: list = field(default_factory=list)
 
 
-def largest_stable_dt(stable: Callable[[float], object], dt0: float, rel: float = 0.05,
-                      dt_min: float = 1e-4, dt_max: float = 100.0, max_trials: int = 40
-                      ) -> Bisection:
+def largest_stable_dt(
+    stable: Callable[[float], object],
+    dt0: float,
+    rel: float = 0.05,
+    dt_min: float = 1e-4,
+    dt_max: float = 100.0,
+    max_trials: int = 40,
+) -> Bisection:
     """Bisect the stability limit of ``stable(dt)`` (truthy: stable; it may return a payload
     whose ``.stable`` says so) to a bracket hi / lo <= 1 + ``rel``.
 
@@ -505,8 +557,12 @@ def largest_stable_dt(stable: Callable[[float], object], dt0: float, rel: float 
                 out.lo = dt
             else:
                 out.hi = dt
-    while (out.lo is not None and out.hi is not None and out.hi / out.lo > 1.0 + rel
-           and len(out.trials) < max_trials):
+    while (
+        out.lo is not None
+        and out.hi is not None
+        and out.hi / out.lo > 1.0 + rel
+        and len(out.trials) < max_trials
+    ):
         dt = math.sqrt(out.lo * out.hi)
         if trial(dt):
             out.lo = dt
@@ -520,11 +576,18 @@ def scene_end_time(data: dict) -> float:
     sim = data["simulation"]
     if sim.get("end_time") is not None:
         return float(sim["end_time"])
-    return float(sim.get("steps") if sim.get("steps") is not None else 400) * float(sim.get("dt", 0.2))
+    return float(sim.get("steps") if sim.get("steps") is not None else 400) * float(
+        sim.get("dt", 0.2)
+    )
 
 
-def calibrate(data: dict, target: float, t_end: float | None = None, rel: float = 0.05,
-              log: Callable[[str], None] | None = None) -> dict:
+def calibrate(
+    data: dict,
+    target: float,
+    t_end: float | None = None,
+    rel: float = 0.05,
+    log: Callable[[str], None] | None = None,
+) -> dict:
     """Stiffness for compression ``target`` on the scene's hydrostatic column, then the largest
     stable dt of the scene itself at that stiffness (run to ``t_end``, default the scene's own
     time) by bisection to ``rel``. Returns a plain dict (stiffness, near_stiffness for DDR,
@@ -542,14 +605,27 @@ def calibrate(data: dict, target: float, t_end: float | None = None, rel: float 
     dt0 = column_dt(scene, k) * 2.0
     bis = largest_stable_dt(stable, dt0, rel=rel)
     out = {
-        "solver": scene["simulation"].get("solver", "ddr"), "target": target,
-        "stiffness": k, "compression": history[-1].compression,
-        "column_depth": history[-1].depth, "column_fluid": history[-1].fluid,
-        "calibration_runs": [{"stiffness": c.stiffness, "compression": c.compression,
-                              "dt": c.dt, "settled_time": c.settled_time} for c in history],
-        "dt_stable": bis.lo, "dt_unstable": bis.hi, "t_end": t_end,
-        "trials": [{"dt": dt, "stable": ok, "why": getattr(r, "why", "")}
-                   for dt, ok, r in bis.trials],
+        "solver": scene["simulation"].get("solver", "ddr"),
+        "target": target,
+        "stiffness": k,
+        "compression": history[-1].compression,
+        "column_depth": history[-1].depth,
+        "column_fluid": history[-1].fluid,
+        "calibration_runs": [
+            {
+                "stiffness": c.stiffness,
+                "compression": c.compression,
+                "dt": c.dt,
+                "settled_time": c.settled_time,
+            }
+            for c in history
+        ],
+        "dt_stable": bis.lo,
+        "dt_unstable": bis.hi,
+        "t_end": t_end,
+        "trials": [
+            {"dt": dt, "stable": ok, "why": getattr(r, "why", "")} for dt, ok, r in bis.trials
+        ],
     }
     if out["solver"] == "ddr":
         out["near_stiffness"] = float(scene["ddr"]["near_stiffness"])
@@ -574,16 +650,37 @@ def _calibrate_command():
 
     @click.command("calibrate")
     @click.argument("scene", type=click.Path(path_type=str))
-    @click.option("--compression", "compression", default=None, metavar="FRACTION",
-                  help="Target compression of the scene's hydrostatic column (e.g. 0.03).")
-    @click.option("--time", "t_end", default=None, metavar="T",
-                  help="Simulated time of each stability run (default: the scene's).")
+    @click.option(
+        "--compression",
+        "compression",
+        default=None,
+        metavar="FRACTION",
+        help="Target compression of the scene's hydrostatic column (e.g. 0.03).",
+    )
+    @click.option(
+        "--time",
+        "t_end",
+        default=None,
+        metavar="T",
+        help="Simulated time of each stability run (default: the scene's).",
+    )
     @click.option("--no-dt", is_flag=True, help="Only the stiffness, no stable-dt bisection.")
-    @click.option("--json", "json_path", default=None, type=click.Path(path_type=str),
-                  help="Also write every number to this JSON file.")
+    @click.option(
+        "--json",
+        "json_path",
+        default=None,
+        type=click.Path(path_type=str),
+        help="Also write every number to this JSON file.",
+    )
     @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
-    def calibrate_command(scene: str, compression: str | None, t_end: str | None, no_dt: bool,
-                          json_path: str | None, quiet: bool) -> None:
+    def calibrate_command(
+        scene: str,
+        compression: str | None,
+        t_end: str | None,
+        no_dt: bool,
+        json_path: str | None,
+        quiet: bool,
+    ) -> None:
         """Stiffness for a target compression of SCENE's hydrostatic column, and the largest
         stable dt of SCENE at that stiffness (bisection to 5 %).
 
@@ -605,22 +702,30 @@ def _calibrate_command():
         solver = data["simulation"]["solver"]
         if no_dt:
             cal, history = calibrate_stiffness(data, target, log=log)
-            out = {"solver": solver, "target": target, "stiffness": get_stiffness(cal),
-                   "compression": history[-1].compression, "column_depth": history[-1].depth,
-                   "column_fluid": history[-1].fluid, "dt_stable": None, "dt_unstable": None}
+            out = {
+                "solver": solver,
+                "target": target,
+                "stiffness": get_stiffness(cal),
+                "compression": history[-1].compression,
+                "column_depth": history[-1].depth,
+                "column_fluid": history[-1].fluid,
+                "dt_stable": None,
+                "dt_unstable": None,
+            }
             if solver == "ddr":
                 out["near_stiffness"] = float(cal["ddr"]["near_stiffness"])
         else:
             out = calibrate(data, target, t_end=t, log=log)
         near = f", near_stiffness {out['near_stiffness']:.6g}" if "near_stiffness" in out else ""
-        click.echo(f"{solver}: stiffness {out['stiffness']:.6g}{near} (compression "
-                   f"{100 * out['compression']:.3g} % on a column of {out['column_fluid']} "
-                   f"{out['column_depth']:.4g} deep; target {100 * target:g} %)")
+        click.echo(
+            f"{solver}: stiffness {out['stiffness']:.6g}{near} (compression "
+            f"{100 * out['compression']:.3g} % on a column of {out['column_fluid']} "
+            f"{out['column_depth']:.4g} deep; target {100 * target:g} %)"
+        )
         if not no_dt:
             hi = "not found" if out["dt_unstable"] is None else f"{out['dt_unstable']:.4g}"
             lo = "none found" if out["dt_stable"] is None else f"{out['dt_stable']:.4g}"
-            click.echo(f"largest stable dt: {lo} (unstable at {hi}; runs to t = "
-                       f"{out['t_end']:g})")
+            click.echo(f"largest stable dt: {lo} (unstable at {hi}; runs to t = {out['t_end']:g})")
         if json_path is not None:
             tmp = Path(json_path + ".part")
             tmp.write_text(json.dumps(out, indent=1))

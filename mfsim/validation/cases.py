@@ -27,11 +27,25 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs" / "validation"
 
 #: Martin and Moyce (1952), n^2 = 2: (T, Z), T = t sqrt(2 g / a), Z = x / a (the issue's table)
-MARTIN_MOYCE = np.array([
-    (0.41, 1.11), (0.84, 1.22), (1.19, 1.44), (1.43, 1.67), (1.63, 1.89), (1.83, 2.11),
-    (1.98, 2.33), (2.20, 2.56), (2.32, 2.78), (2.51, 3.00), (2.65, 3.22), (2.83, 3.44),
-    (2.98, 3.67), (3.11, 3.89), (3.33, 4.11),
-])
+MARTIN_MOYCE = np.array(
+    [
+        (0.41, 1.11),
+        (0.84, 1.22),
+        (1.19, 1.44),
+        (1.43, 1.67),
+        (1.63, 1.89),
+        (1.83, 2.11),
+        (1.98, 2.33),
+        (2.20, 2.56),
+        (2.32, 2.78),
+        (2.51, 3.00),
+        (2.65, 3.22),
+        (2.83, 3.44),
+        (2.98, 3.67),
+        (3.11, 3.89),
+        (3.33, 4.11),
+    ]
+)
 
 
 @dataclass
@@ -114,14 +128,28 @@ def _particle_volume(data: dict, run: Run) -> np.ndarray:
     """Per-fluid volume (area) of one particle: the fluid's at-rest spacing^d."""
     sim, ddr = data["simulation"], data["ddr"]
     d = sim["dimensions"]
-    return np.array([spacing_at_rest(f["rest_density"], sim.get("kernel_radius", 1.0), d,
-                                     ddr["stiffness"], ddr["near_stiffness"]) ** d
-                     for f in data["fluids"]])
+    return np.array(
+        [
+            spacing_at_rest(
+                f["rest_density"],
+                sim.get("kernel_radius", 1.0),
+                d,
+                ddr["stiffness"],
+                ddr["near_stiffness"],
+            )
+            ** d
+            for f in data["fluids"]
+        ]
+    )
 
 
 # ----------------------------------------------------------------------- case 1: hydrostatic
-def hydrostatic(name: str = "hydrostatic_three", size: float = 1.0, dt: float | None = None,
-                settle_fraction: float = 0.2) -> CaseResult:
+def hydrostatic(
+    name: str = "hydrostatic_three",
+    size: float = 1.0,
+    dt: float | None = None,
+    settle_fraction: float = 0.2,
+) -> CaseResult:
     """Layer heights against the fluids' volumes; residual RMS speed over the last
     ``settle_fraction`` of the run (spurious currents), against the free-fall speed scale."""
     data = with_dt(scaled(load(name), size), dt)
@@ -148,18 +176,48 @@ def hydrostatic(name: str = "hydrostatic_three", size: float = 1.0, dt: float | 
     rows = []
     depth = ref[-1] - lo[1]
     for k in range(len(order)):
-        q = (f"interface {names[k]}/{names[k + 1]} height" if k < len(order) - 1
-             else "free surface height")
-        rows.append(Row(case, q, float(meas[k]), float(ref[k]), float((meas[k] - ref[k]) / depth),
-                        "rel", TOL["hydro_height"], "h",
-                        f"error relative to the depth {depth:.3g} h; mean over the last 20 %"))
+        q = (
+            f"interface {names[k]}/{names[k + 1]} height"
+            if k < len(order) - 1
+            else "free surface height"
+        )
+        rows.append(
+            Row(
+                case,
+                q,
+                float(meas[k]),
+                float(ref[k]),
+                float((meas[k] - ref[k]) / depth),
+                "rel",
+                TOL["hydro_height"],
+                "h",
+                f"error relative to the depth {depth:.3g} h; mean over the last 20 %",
+            )
+        )
     vres = float(np.mean([M.rms_speed(s.v) for s in tail]))
     vscale = math.sqrt(abs(data["simulation"]["gravity"][1]) * depth)
-    rows.append(Row(case, "residual RMS speed / sqrt(g H)", vres / vscale, 0.0, vres / vscale,
-                    "abs", TOL["hydro_residual"], "", f"sqrt(g H) = {vscale:.3g} h/time"))
+    rows.append(
+        Row(
+            case,
+            "residual RMS speed / sqrt(g H)",
+            vres / vscale,
+            0.0,
+            vres / vscale,
+            "abs",
+            TOL["hydro_residual"],
+            "",
+            f"sqrt(g H) = {vscale:.3g} h/time",
+        )
+    )
     order_ok = all(np.nanmean(hs[:, k]) < np.nanmean(hs[:, k + 1]) for k in range(len(order) - 1))
-    return CaseResult(case, rows, run.arrays.n, last.step, run.seconds,
-                      {"ordered": bool(order_ok), "heights": meas.tolist(), "reference": ref.tolist()})
+    return CaseResult(
+        case,
+        rows,
+        run.arrays.n,
+        last.step,
+        run.seconds,
+        {"ordered": bool(order_ok), "heights": meas.tolist(), "reference": ref.tolist()},
+    )
 
 
 # ----------------------------------------------------------------------- case 2: droplet
@@ -177,7 +235,7 @@ def droplet(name: str = "droplet_2d", size: float = 1.0, dt: float | None = None
     # the seeded square (cube): its lattice holds floor(side / s) layers, so its area (volume)
     # is N s^d, a little under side^d; the reference is that area's (volume's) radius
     s = blk["spacing"]
-    size_ = (int(np.count_nonzero(drop)) * s ** d) ** (1.0 / d)
+    size_ = (int(np.count_nonzero(drop)) * s**d) ** (1.0 / d)
     side = size_
     r_ref = side / math.sqrt(math.pi) if d == 2 else side * (3.0 / (4.0 * math.pi)) ** (1 / 3)
     times = np.array([s.time for s in run.snapshots])
@@ -189,21 +247,55 @@ def droplet(name: str = "droplet_2d", size: float = 1.0, dt: float | None = None
     hit = np.nonzero(rnd >= target)[0]
     t_settle = float(times[hit[0]]) if len(hit) else float("nan")
     rows = [
-        Row(case, "radius (second moment)", r_fin, r_ref, (r_fin - r_ref) / r_ref, "rel",
-            TOL["drop_radius"], "h", f"{side:.3g} h {'square' if d == 2 else 'cube'} (a side of 0.3 at "
-            f"{side / 0.3:.3g} h per unit)"),
-        Row(case, "roundness (min/max outer radius)", rnd_fin, 1.0, rnd_fin - 1.0, "abs",
-            TOL["drop_round"][d], "", f"initial {rnd[0]:.2f}"),
-        Row(case, "time to settle (90 % of roundness change)", t_settle, None, None, "", None,
-            "time", f"{t_settle / data['simulation']['dt']:.0f} steps"),
+        Row(
+            case,
+            "radius (second moment)",
+            r_fin,
+            r_ref,
+            (r_fin - r_ref) / r_ref,
+            "rel",
+            TOL["drop_radius"],
+            "h",
+            f"{side:.3g} h {'square' if d == 2 else 'cube'} (a side of 0.3 at "
+            f"{side / 0.3:.3g} h per unit)",
+        ),
+        Row(
+            case,
+            "roundness (min/max outer radius)",
+            rnd_fin,
+            1.0,
+            rnd_fin - 1.0,
+            "abs",
+            TOL["drop_round"][d],
+            "",
+            f"initial {rnd[0]:.2f}",
+        ),
+        Row(
+            case,
+            "time to settle (90 % of roundness change)",
+            t_settle,
+            None,
+            None,
+            "",
+            None,
+            "time",
+            f"{t_settle / data['simulation']['dt']:.0f} steps",
+        ),
     ]
-    return CaseResult(case, rows, run.arrays.n, run.snapshots[-1].step, run.seconds,
-                      {"t": times.tolist(), "roundness": rnd.tolist(), "radius": rad.tolist()})
+    return CaseResult(
+        case,
+        rows,
+        run.arrays.n,
+        run.snapshots[-1].step,
+        run.seconds,
+        {"t": times.tolist(), "roundness": rnd.tolist(), "radius": rad.tolist()},
+    )
 
 
 # ----------------------------------------------------------------------- case 3: dam break
-def dam_break(size: float = 1.0, dt: float | None = None, t_star_end: float = 3.5,
-              name: str = "dam_break_2d") -> CaseResult:
+def dam_break(
+    size: float = 1.0, dt: float | None = None, t_star_end: float = 3.5, name: str = "dam_break_2d"
+) -> CaseResult:
     """Surge front Z(T) against Martin and Moyce (1952), T = t sqrt(2 g / a)."""
     base = scaled(load(name), size)
     a = base["blocks"][0]["max"][0] - base["blocks"][0]["min"][0]
@@ -220,21 +312,52 @@ def dam_break(size: float = 1.0, dt: float | None = None, t_star_end: float = 3.
     Z = np.array([(M.front_position(sn.x, band=2.0) + 0.5 * s) / a for sn in run.snapshots])
     zi = np.interp(MARTIN_MOYCE[:, 0], T, Z)
     err = zi - MARTIN_MOYCE[:, 1]
-    rms = float(np.sqrt(np.mean(err ** 2)))
+    rms = float(np.sqrt(np.mean(err**2)))
     rel = float(np.max(np.abs(err) / MARTIN_MOYCE[:, 1]))
     # the same run read with the other convention, T' = t sqrt(g / a), for the record
     zi_alt = np.interp(MARTIN_MOYCE[:, 0], T / math.sqrt(2.0), Z)
     rms_alt = float(np.sqrt(np.mean((zi_alt - MARTIN_MOYCE[:, 1]) ** 2)))
     rows = [
-        Row(case, "front Z at T = 3.33", float(zi[-1]), 4.11, float(err[-1]), "abs",
-            TOL["dam_last"], "a", f"a = {a:g} h"),
-        Row(case, "RMS of Z - Z_exp over 15 points", rms, 0.0, rms, "abs", TOL["dam_rms"], "a",
+        Row(
+            case,
+            "front Z at T = 3.33",
+            float(zi[-1]),
+            4.11,
+            float(err[-1]),
+            "abs",
+            TOL["dam_last"],
+            "a",
+            f"a = {a:g} h",
+        ),
+        Row(
+            case,
+            "RMS of Z - Z_exp over 15 points",
+            rms,
+            0.0,
+            rms,
+            "abs",
+            TOL["dam_rms"],
+            "a",
             f"mean error {np.mean(err):+.3f}; max |dZ|/Z {rel:.1%}; read with T = t sqrt(g/a) "
-            f"instead the RMS would be {rms_alt:.2f}"),
+            f"instead the RMS would be {rms_alt:.2f}",
+        ),
     ]
-    return CaseResult(case, rows, run.arrays.n, run.snapshots[-1].step, run.seconds,
-                      {"T": T.tolist(), "Z": Z.tolist(), "Z_at_reference": zi.tolist(),
-                       "error": err.tolist(), "rms_alt_convention": rms_alt, "a": a, "dt": step_dt})
+    return CaseResult(
+        case,
+        rows,
+        run.arrays.n,
+        run.snapshots[-1].step,
+        run.seconds,
+        {
+            "T": T.tolist(),
+            "Z": Z.tolist(),
+            "Z_at_reference": zi.tolist(),
+            "error": err.tolist(),
+            "rms_alt_convention": rms_alt,
+            "a": a,
+            "dt": step_dt,
+        },
+    )
 
 
 # ----------------------------------------------------------------------- case 4: RT
@@ -273,14 +396,16 @@ def atwood_g(data: dict, heavy: int, light: int) -> float:
     sim, ddr = data["simulation"], data["ddr"]
     d, h = sim["dimensions"], sim.get("kernel_radius", 1.0)
     rho0 = np.array([f["rest_density"] for f in data["fluids"]])
-    n = np.array([spacing_at_rest(r, h, d, ddr["stiffness"], ddr["near_stiffness"]) ** -d
-                  for r in rho0])
+    n = np.array(
+        [spacing_at_rest(r, h, d, ddr["stiffness"], ddr["near_stiffness"]) ** -d for r in rho0]
+    )
     gl = np.abs(fluid_gravity(scene_from_dict(data))[:, 1])
     return float((n[heavy] * gl[heavy] - n[light] * gl[light]) / (n[heavy] + n[light]))
 
 
-def rayleigh_taylor(size: float = 1.0, dt: float | None = None, amp: float = 0.6,
-                    name: str = "rayleigh_taylor_2d") -> CaseResult:
+def rayleigh_taylor(
+    size: float = 1.0, dt: float | None = None, amp: float = 0.6, name: str = "rayleigh_taylor_2d"
+) -> CaseResult:
     data = with_dt(scaled(load(name), size), dt)
     width = data["domain"]["max"][0] - data["domain"]["min"][0]
     lam = 2.0 * width  # the box's fundamental mode cos(pi x / W), allowed by free-slip walls
@@ -291,31 +416,59 @@ def rayleigh_taylor(size: float = 1.0, dt: float | None = None, amp: float = 0.6
     k = 2.0 * math.pi / lam
     sigma_ref = math.sqrt(ag * k)
 
-    run = simulate(data, every=max(1, int(round(1.0 / data["simulation"]["dt"]))),
-                   edit=lambda arr: perturb_interface(arr, data, y0, amp, lam))
+    run = simulate(
+        data,
+        every=max(1, int(round(1.0 / data["simulation"]["dt"]))),
+        edit=lambda arr: perturb_interface(arr, data, y0, amp, lam),
+    )
     case = "4 Rayleigh-Taylor (2D)"
     t = np.array([s.time for s in run.snapshots])
     hv = run.labels == heavy
-    A = np.array([M.mode_amplitude(s.x, hv, lam, data["domain"]["min"][0], width)
-                  for s in run.snapshots])
+    A = np.array(
+        [M.mode_amplitude(s.x, hv, lam, data["domain"]["min"][0], width) for s in run.snapshots]
+    )
     rate, used = M.growth_rate(t, A, 1.5 * amp, 0.1 * lam)
     # the late, nonlinear stage can trip the guards; the linear window may still be complete
     window_done = bool(np.any(A > 0.1 * lam))
     if run.failed and not (window_done and used >= 4):
         return _failed(case, run)
     rows = [
-        Row(case, "early growth rate sigma", rate, sigma_ref, (rate - sigma_ref) / sigma_ref,
-            "rel", TOL["rt_rate"], "1/time",
+        Row(
+            case,
+            "early growth rate sigma",
+            rate,
+            sigma_ref,
+            (rate - sigma_ref) / sigma_ref,
+            "rel",
+            TOL["rt_rate"],
+            "1/time",
             f"sqrt(A k g), A g = {ag:.4g}, lambda = {lam:g} h; fit over {used} samples with "
-            f"amplitude {1.5 * amp:g}..{0.1 * lam:.3g} h"),
+            f"amplitude {1.5 * amp:g}..{0.1 * lam:.3g} h",
+        ),
     ]
     if run.failed:
         last = run.snapshots[-1].step
-        rows.append(Row(case, "steps run (a guard stopped it after the fit window)", last,
-                        float(run.arrays.n_steps), None, "", None, "steps",
-                        f"blew up: {run.failed}"))
-    return CaseResult(case, rows, run.arrays.n, run.snapshots[-1].step, run.seconds,
-                      {"t": t.tolist(), "amplitude": A.tolist(), "sigma_ref": sigma_ref})
+        rows.append(
+            Row(
+                case,
+                "steps run (a guard stopped it after the fit window)",
+                last,
+                float(run.arrays.n_steps),
+                None,
+                "",
+                None,
+                "steps",
+                f"blew up: {run.failed}",
+            )
+        )
+    return CaseResult(
+        case,
+        rows,
+        run.arrays.n,
+        run.snapshots[-1].step,
+        run.seconds,
+        {"t": t.tolist(), "amplitude": A.tolist(), "sigma_ref": sigma_ref},
+    )
 
 
 # ----------------------------------------------------------------------- case 5: bubble
@@ -333,8 +486,7 @@ def bubble_velocity(run: Run, gas: int, r: float, y_start: float) -> tuple[float
     return float((yc[i1] - yc[i0]) / (t[i1] - t[i0])), yc
 
 
-def bubble_rise(size: float = 1.0, dt: float | None = None,
-                name: str = "bubble_rise_2d") -> dict:
+def bubble_rise(size: float = 1.0, dt: float | None = None, name: str = "bubble_rise_2d") -> dict:
     data = with_dt(scaled(load(name), size), dt)
     gas = [f["name"] for f in data["fluids"]].index("gas")
     blk = data["blocks"][1]
@@ -342,13 +494,20 @@ def bubble_rise(size: float = 1.0, dt: float | None = None,
     g = abs(data["simulation"]["gravity"][1])
     run = simulate(data, every=max(1, int(round(1.0 / data["simulation"]["dt"]))))
     u, yc = (float("nan"), None) if run.failed else bubble_velocity(run, gas, r, blk["center"][1])
-    return {"R": r, "dt": data["simulation"]["dt"], "n": run.arrays.n, "U": u,
-            "Fr": u / math.sqrt(g * r) if np.isfinite(u) else float("nan"),
-            "seconds": run.seconds, "failed": run.failed}
+    return {
+        "R": r,
+        "dt": data["simulation"]["dt"],
+        "n": run.arrays.n,
+        "U": u,
+        "Fr": u / math.sqrt(g * r) if np.isfinite(u) else float("nan"),
+        "seconds": run.seconds,
+        "failed": run.failed,
+    }
 
 
-def bubble_convergence(sizes=(2 / 3, 1.0, 4 / 3), dts=(0.2, 0.1, 0.05),
-                       dt_size: float = 2 / 3) -> CaseResult:
+def bubble_convergence(
+    sizes=(2 / 3, 1.0, 4 / 3), dts=(0.2, 0.1, 0.05), dt_size: float = 2 / 3
+) -> CaseResult:
     """Froude number U / sqrt(g R) at three resolutions R / h (dt 0.2) and three dt (at size
     ``dt_size``, R = 2 h by default, to keep the run short).
     Reference: the finest run of each series; passes when the change between successive
@@ -363,14 +522,33 @@ def bubble_convergence(sizes=(2 / 3, 1.0, 4 / 3), dts=(0.2, 0.1, 0.05),
         diffs = np.abs(np.diff(fr))
         rel = float(diffs[-1] / abs(ref)) if np.isfinite(ref) and ref != 0 else float("nan")
         shrinking = bool(np.all(np.isfinite(diffs)) and diffs[-1] <= diffs[0])
-        rows.append(Row(case, f"Fr = U / sqrt(g R), finest {label} = {series[-1][key]:.3g}",
-                        float(fr[-1]), None, None, "", None, "",
-                        "series: " + ", ".join(f"{label} {x[key]:.3g}: {x['Fr']:.3f}"
-                                               for x in series)))
-        rows.append(Row(case, f"last change of Fr refining {label} (relative)", rel, 0.0, rel,
-                        "rel", TOL["bubble_change"], "",
-                        f"changes {', '.join(f'{v:.3f}' for v in diffs)}; "
-                        f"{'shrinking' if shrinking else 'NOT shrinking'}"))
+        rows.append(
+            Row(
+                case,
+                f"Fr = U / sqrt(g R), finest {label} = {series[-1][key]:.3g}",
+                float(fr[-1]),
+                None,
+                None,
+                "",
+                None,
+                "",
+                "series: " + ", ".join(f"{label} {x[key]:.3g}: {x['Fr']:.3f}" for x in series),
+            )
+        )
+        rows.append(
+            Row(
+                case,
+                f"last change of Fr refining {label} (relative)",
+                rel,
+                0.0,
+                rel,
+                "rel",
+                TOL["bubble_change"],
+                "",
+                f"changes {', '.join(f'{v:.3f}' for v in diffs)}; "
+                f"{'shrinking' if shrinking else 'NOT shrinking'}",
+            )
+        )
     n = sum(x["n"] for x in by_size + by_dt)
     secs = sum(x["seconds"] for x in by_size + by_dt)
     return CaseResult(case, rows, n, 0, secs, {"by_size": by_size, "by_dt": by_dt})
@@ -405,13 +583,18 @@ def mass_model_variant(data: dict) -> dict:
 
 def bubble_offset(run: Run, bubble: int, drop: int) -> np.ndarray:
     """(snapshots, d): the bubble's centroid relative to the drop's, less its initial value."""
-    c = np.array([s.x[run.labels == bubble].mean(axis=0) - s.x[run.labels == drop].mean(axis=0)
-                  for s in run.snapshots])
+    c = np.array(
+        [
+            s.x[run.labels == bubble].mean(axis=0) - s.x[run.labels == drop].mean(axis=0)
+            for s in run.snapshots
+        ]
+    )
     return c - c[0]
 
 
-def free_fall(name: str = "free_fall_2d", dt: float | None = None,
-              reference: bool = True) -> CaseResult:
+def free_fall(
+    name: str = "free_fall_2d", dt: float | None = None, reference: bool = True
+) -> CaseResult:
     """A light bubble at the centre of a freely falling drop, far from every wall: no pressure
     gradient, so no buoyancy. The bubble's offset from the drop's centre after the run, in the
     paper's model (reported: rest-density gravity pulls the light fluid less, so the bubble
@@ -421,8 +604,10 @@ def free_fall(name: str = "free_fall_2d", dt: float | None = None,
     names = [f["name"] for f in data["fluids"]]
     drop, gas = names.index("water"), names.index("gas")
     case = "6 bubble in a falling drop (2D)"
-    models = [("paper (unit mass, rest-density gravity)", data, None),
-              ("mass model (particle_mass = density)", mass_model_variant(data), TOL["fall_offset"])]
+    models = [
+        ("paper (unit mass, rest-density gravity)", data, None),
+        ("mass model (particle_mass = density)", mass_model_variant(data), TOL["fall_offset"]),
+    ]
     if reference:
         still = copy.deepcopy(data)
         still["simulation"]["gravity"] = [0.0] * data["simulation"]["dimensions"]
@@ -433,25 +618,61 @@ def free_fall(name: str = "free_fall_2d", dt: float | None = None,
         run = simulate(scene, every=10)
         n, secs = n + run.arrays.n, secs + run.seconds
         if run.failed:
-            rows.append(Row(case, f"bubble offset, {label}", float("nan"), 0.0, float("nan"),
-                            "abs", tol if tol is not None else 0.0, "h",
-                            f"blew up: {run.failed}"))
+            rows.append(
+                Row(
+                    case,
+                    f"bubble offset, {label}",
+                    float("nan"),
+                    0.0,
+                    float("nan"),
+                    "abs",
+                    tol if tol is not None else 0.0,
+                    "h",
+                    f"blew up: {run.failed}",
+                )
+            )
             continue
         off = bubble_offset(run, gas, drop)
         fin = float(np.linalg.norm(off[-1]))
         fall = float(run.snapshots[0].x[:, 1].mean() - run.snapshots[-1].x[:, 1].mean())
-        rows.append(Row(case, f"bubble offset after {run.snapshots[-1].step} steps, {label}",
-                        fin, 0.0, fin, "abs", tol, "h",
-                        f"along gravity {-off[-1][1]:+.2f} h (negative: upwards); the drop fell "
-                        f"{fall:.0f} h" + (f"; densities {dens[0]:.3g} : {dens[1]:.3g}"
-                                            if tol is not None else "")))
+        rows.append(
+            Row(
+                case,
+                f"bubble offset after {run.snapshots[-1].step} steps, {label}",
+                fin,
+                0.0,
+                fin,
+                "abs",
+                tol,
+                "h",
+                f"along gravity {-off[-1][1]:+.2f} h (negative: upwards); the drop fell "
+                f"{fall:.0f} h"
+                + (f"; densities {dens[0]:.3g} : {dens[1]:.3g}" if tol is not None else ""),
+            )
+        )
         extra[label] = {"t": [s.time for s in run.snapshots], "offset": off.tolist()}
     return CaseResult(case, rows, n, int(data["simulation"]["steps"]), secs, extra)
 
 
 def _failed(case: str, run: Run) -> CaseResult:
-    return CaseResult(case, [Row(case, "run", float("nan"), None, float("nan"), "abs", 0.0,
-                                 note=f"blew up: {run.failed}")], run.arrays.n, 0, run.seconds)
+    return CaseResult(
+        case,
+        [
+            Row(
+                case,
+                "run",
+                float("nan"),
+                None,
+                float("nan"),
+                "abs",
+                0.0,
+                note=f"blew up: {run.failed}",
+            )
+        ],
+        run.arrays.n,
+        0,
+        run.seconds,
+    )
 
 
 #: tolerances (see docs/validation.md for the reasoning behind each)

@@ -10,8 +10,17 @@ import math
 import numpy as np
 
 
-def column_profile(x: np.ndarray, mask: np.ndarray, lo: float, hi: float, axis: int,
-                   width_axis: int, width_lo: float, width_hi: float, bin_size: float):
+def column_profile(
+    x: np.ndarray,
+    mask: np.ndarray,
+    lo: float,
+    hi: float,
+    axis: int,
+    width_axis: int,
+    width_lo: float,
+    width_hi: float,
+    bin_size: float,
+):
     """Counts per height bin (along ``axis``) of the particles in ``mask`` whose coordinate along
     ``width_axis`` lies in [width_lo, width_hi]. Returns (bin centres, counts)."""
     sel = mask & (x[:, width_axis] >= width_lo) & (x[:, width_axis] <= width_hi)
@@ -20,9 +29,17 @@ def column_profile(x: np.ndarray, mask: np.ndarray, lo: float, hi: float, axis: 
     return 0.5 * (edges[:-1] + edges[1:]), counts.astype(np.float64)
 
 
-def interface_heights(x: np.ndarray, labels: np.ndarray, order: list[int], floor: float,
-                      top: float, axis: int = 1, strip: tuple[float, float] | None = None,
-                      width_axis: int = 0, bin_size: float = 0.25) -> list[float]:
+def interface_heights(
+    x: np.ndarray,
+    labels: np.ndarray,
+    order: list[int],
+    floor: float,
+    top: float,
+    axis: int = 1,
+    strip: tuple[float, float] | None = None,
+    width_axis: int = 0,
+    bin_size: float = 0.25,
+) -> list[float]:
     """Heights of the interfaces of a stack of fluids ``order`` (bottom first) and of its free
     surface: for each k, the height where the fraction of particles of fluids order[:k+1]
     among all particles falls through 1/2 (interfaces), then where the particle count falls
@@ -36,8 +53,9 @@ def interface_heights(x: np.ndarray, labels: np.ndarray, order: list[int], floor
     out: list[float] = []
     for k in range(len(order) - 1):
         below = np.isin(labels, order[: k + 1])
-        _, cb = column_profile(x, below, floor, top, axis, width_axis, strip[0], strip[1],
-                               bin_size)
+        _, cb = column_profile(
+            x, below, floor, top, axis, width_axis, strip[0], strip[1], bin_size
+        )
         frac = np.where(tot > 0, cb / np.maximum(tot, 1.0), np.nan)
         out.append(_crossing(zc, frac, 0.5))
     bulk = np.median(tot[tot > 0.5 * tot.max()]) if tot.max() > 0 else 0.0
@@ -77,7 +95,7 @@ def _directions(d: int, n: int) -> np.ndarray:
     # Fibonacci sphere
     i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
-    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
+    phi = np.pi * (1.0 + 5.0**0.5) * i
     r = np.sqrt(1.0 - z * z)
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
@@ -109,8 +127,14 @@ def roundness(x: np.ndarray) -> float:
     return float(r.min() / r.max()) if len(r) else float("nan")
 
 
-def front_position(x: np.ndarray, axis: int = 0, floor_axis: int = 1, floor: float = 0.0,
-                   band: float = 2.0, k: int = 3) -> float:
+def front_position(
+    x: np.ndarray,
+    axis: int = 0,
+    floor_axis: int = 1,
+    floor: float = 0.0,
+    band: float = 2.0,
+    k: int = 3,
+) -> float:
     """Surge front: the k-th largest coordinate along ``axis`` among particles within ``band``
     of the floor (the k-th, not the first, so one splashed particle does not lead)."""
     sel = x[:, floor_axis] <= floor + band
@@ -120,8 +144,16 @@ def front_position(x: np.ndarray, axis: int = 0, floor_axis: int = 1, floor: flo
     return float(xs[-min(k, len(xs))])
 
 
-def mode_amplitude(x: np.ndarray, mask: np.ndarray, wavelength: float, x0: float,
-                   width: float, axis: int = 0, up: int = 1, n_bins: int = 24) -> float:
+def mode_amplitude(
+    x: np.ndarray,
+    mask: np.ndarray,
+    wavelength: float,
+    x0: float,
+    width: float,
+    axis: int = 0,
+    up: int = 1,
+    n_bins: int = 24,
+) -> float:
     """Amplitude of the cos(2 pi (x - x0) / wavelength) mode of an interface seen from above:
     the box [x0, x0 + width] is cut into ``n_bins`` columns, the interface height of a column
     is the mean height of its three lowest particles of ``mask`` (the upper, heavy fluid), and
@@ -163,8 +195,15 @@ def growth_rate(t: np.ndarray, amp: np.ndarray, lo: float, hi: float) -> tuple[f
     return float(slope), int(len(tt))
 
 
-def bulk_density_deviation(x: np.ndarray, labels: np.ndarray, rest_density: np.ndarray,
-                           h: float, lo: np.ndarray, hi: np.ndarray, up: int = 1) -> float:
+def bulk_density_deviation(
+    x: np.ndarray,
+    labels: np.ndarray,
+    rest_density: np.ndarray,
+    h: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    up: int = 1,
+) -> float:
     """Mean |rho_i / rho0_i - 1| over bulk particles, rho_i the kernel sum of Sakamoto eq. (1)
     over the other particles within h: sum (1 - r / h)^2 (density units of ``rest_density``).
 

@@ -41,8 +41,12 @@ class Run:
         return self.arrays.n * (self.snapshots[-1].step if self.snapshots else 0)
 
 
-def simulate(data: dict, every: int = 10, steps: int | None = None,
-             edit: Callable[[SceneArrays], None] | None = None) -> Run:
+def simulate(
+    data: dict,
+    every: int = 10,
+    steps: int | None = None,
+    edit: Callable[[SceneArrays], None] | None = None,
+) -> Run:
     """Run a scene dict (TOML-shaped) for ``steps`` (default: the scene's), keeping a snapshot
     every ``every`` steps and the last one. ``edit(arrays)`` may change the seeded arrays in
     place before the solver is built (e.g. re-seed an interface). A guard failure ends the run
@@ -57,8 +61,9 @@ def simulate(data: dict, every: int = 10, steps: int | None = None,
 
     def keep(s: Simulation) -> None:
         x, v, _ = s.frame()
-        run.snapshots.append(Snapshot(s.step_index, s.time, np.array(x, copy=True),
-                                      np.array(v, copy=True)))
+        run.snapshots.append(
+            Snapshot(s.step_index, s.time, np.array(x, copy=True), np.array(v, copy=True))
+        )
 
     keep(sim)
     t0 = time.perf_counter()
