@@ -147,7 +147,7 @@ def invoke(corpus, monkeypatch):
     def no_seeding(*a, **k):
         raise AssertionError("a particle was seeded before the refusal")
 
-    monkeypatch.setattr(build, "seed_blocks", no_seeding)
+    monkeypatch.setattr(build, "seed_blocks_with_spacing", no_seeding)
     monkeypatch.chdir(corpus)
 
     def call(argv, code=2):
