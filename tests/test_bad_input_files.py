@@ -212,14 +212,14 @@ def test_schema_output_is_reported(tmp_path):
     assert "properties" in json.loads(out.read_text())
 
 
-def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(tmp_path, base2d, monkeypatch):
+def test_progress_is_plain_lines_when_stderr_is_not_a_terminal(
+    tmp_path, base2d, toml_text, monkeypatch
+):
     import mfsim.progress as progress
 
     base2d["simulation"]["steps"] = 30
-    from test_config import _toml
-
     scene = tmp_path / "s.toml"
-    scene.write_text(_toml(base2d))
+    scene.write_text(toml_text(base2d))
     real = progress.LineProgress
 
     def often(*a, **k):  # a line at every update, to see several

@@ -1,4 +1,4 @@
-"""The mass model, ``[ddr] particle_mass = "density"`` (docs/mass_model.md).
+"""The mass model, ``[ddr] particle_mass = "density"`` (docs/method.md (M20)).
 
 * two particles, worked by hand: an interface impulse, a viscosity impulse and a relaxation
   displacement are split m_j / (m_i + m_j) to i and m_i / (m_i + m_j) to j;

@@ -215,14 +215,17 @@ def test_measures_of_a_seeded_stack(tmp_path):
             dict(g=0.05, wmin="0.0, 6.0", wmax="10.0, 10.0", omin="0.0, 4.0", omax="10.0, 6.0"),
         ),
     ):
-        text = BASE.format(steps=0, jitter=0.0, **kw).replace(
+        # one step in the file (a scene of 0 steps is refused), none run: the seeded frame
+        text = BASE.format(steps=1, jitter=0.0, **kw).replace(
             "rest_density = 3.0", f"rest_density = {1.25 * lat!r}"
         )
         p = tmp_path / f"{name}.toml"
         p.write_text(text)
         from mfsim.config import load_scene
 
-        run_scene(load_scene(p), tmp_path / f"{name}.h5", progress=False)
+        scene = load_scene(p)
+        scene.simulation.steps = 0
+        run_scene(scene, tmp_path / f"{name}.h5", progress=False)
         out[name] = measure_file(tmp_path / f"{name}.h5", ["layer_heights", "density_deviation"])
     down, up = out["down"]["layer_heights"], out["up"]["layer_heights"]
     assert abs(down["water"] - 4.0) < 0.4 and abs(down["oil"] - 6.0) < 0.4
@@ -451,6 +454,8 @@ def test_parallel_extraction_writes_the_serial_files(tmp_path, pool):
     assert r.exit_code == 0, r.output
     files = sorted(p.name for p in ser.iterdir())
     assert files == sorted(p.name for p in par.iterdir())
-    assert "interfaces.pvd" in files and len(files) == 1 + 1 + 11 * 3 * 3  # pvd, mtl, meshes
+    # pvd, mtl, the threshold record and 11 frames x 3 interfaces x 3 formats
+    assert {"interfaces.pvd", "materials.mtl", "extraction.json"} <= set(files)
+    assert len(files) == 3 + 11 * 3 * 3
     for name in files:
         assert (ser / name).read_bytes() == (par / name).read_bytes(), name

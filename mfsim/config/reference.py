@@ -39,6 +39,8 @@ near_stiffness = 0.01          # k_near, Sakamoto eq. (4)
 interface_strength = 0.3       # k_interface, Sakamoto eq. (5); default 0.0 (no interface pass)
 gravity_scaling = "rest_density"   # g_L = g rho0_L / reference_density; or "uniform"
 # reference_density = 10.0     # rho0_ref; default: the densest fluid's rest_density
+particle_mass = "unit"         # "unit": the paper's equal masses; "density": masses from
+                               # [[fluids]] density, uniform gravity (docs/method.md (M20))
 
 [[ddr.interface_pairs]]        # optional per-pair k_interface (overrides interface_strength)
 fluids = ["water", "oil"]
@@ -69,6 +71,8 @@ open = []                      # open sides (outflow): any of "x_min", "x_max", 
 [[fluids]]                     # required, one or more (at most 255); label = position in this list
 name = "water"                 # required; letters, digits, _ . + -
 rest_density = 10.0            # rho0, kernel-sum units of Sakamoto eq. (1)
+density = 1000.0               # mass density: particle_mass = "density" and the SPH baseline's
+                               # rho0; default: rest_density
 tension = 1.0                  # k_tension, Sakamoto eqs. (3)-(4)
 viscosity = 0.0                # alpha (linear), Sakamoto eq. (7)
 quadratic_viscosity = 0.0      # beta (quadratic), Sakamoto eq. (7)

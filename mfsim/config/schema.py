@@ -116,7 +116,7 @@ class DDR(_Strict):
         'gravity_scaling (the paper); "density": a particle of fluid f has mass '
         "[[fluids]] density times its block's spacing^d, gravity is the same for every "
         "fluid, and pair impulses and relaxation displacements are split by mass (momentum "
-        "is conserved; docs/mass_model.md).",
+        "is conserved; docs/method.md (M20)).",
     )
 
 

@@ -154,7 +154,7 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
     )
     mass = None
     if ddr.particle_mass == "density":
-        # a particle stands for its lattice cell: m = density * spacing^d (docs/mass_model.md)
+        # a particle stands for its lattice cell: m = density * spacing^d (docs/method.md (M20))
         mass = np.ascontiguousarray(dens[lab] * spc**d)
     kinds = {"sphere": 0, "box": 1, "plane": 2}
     m = len(scene.obstacles)

@@ -14,7 +14,7 @@ from mfsim.config.schema import Scene
 def mass_hints(scene: Scene) -> list[str]:
     """One-line warnings: a ``density`` the DDR unit-mass model ignores; a ``reference_density``
     the mass model ignores; a fluid whose blocks have different spacings in the mass model
-    (its particles get different masses, docs/mass_model.md); the deprecated
+    (its particles get different masses, docs/method.md (M20)); the deprecated
     ``[sph] rest_density``."""
     out = []
     h = scene.simulation.kernel_radius

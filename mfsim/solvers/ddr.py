@@ -49,7 +49,7 @@ partition), shrinks ``n_active``, forces a list rebuild and re-makes the plan.
 
 Frames are always written in seeding order (:meth:`DDRSolver.frame_arrays`).
 
-Mass model (``[ddr] particle_mass``, docs/mass_model.md): with ``"unit"`` (the paper) every
+Mass model (``[ddr] particle_mass``, docs/method.md (M20)): with ``"unit"`` (the paper) every
 particle has the same mass and every pair's impulse and displacement is split in halves. With
 ``"density"`` particle i has mass m_i (``SceneArrays.mass``), gravity is uniform, and the pair
 passes are the ``*_mass`` kernels, which split each pair's change as m_j / (m_i + m_j) for i

@@ -601,7 +601,7 @@ def state_check(x, v, lo, hi):
 
 
 # ----------------------------------------------------------------- mass-weighted variants
-# [ddr] particle_mass = "density" (docs/mass_model.md). Every pair's relative change is the
+# [ddr] particle_mass = "density" (docs/method.md (M20)). Every pair's relative change is the
 # unit-mass kernel's (the impulse I of eqs. (5)-(8), the displacement D of Clavet's
 # relaxation), but it is split by mass instead of in halves: i gets the share
 # m_j / (m_i + m_j), j gets m_i / (m_i + m_j), so the lighter particle moves more and
@@ -733,7 +733,7 @@ def relax_multi_mass(x, labels, mass, rho0, ktension, k, k_near, h, dt, offsets,
     The densities stay number densities, kernel sums over the neighbours (eqs. (1)-(2)) with
     the per-fluid kernel-sum rest densities of eq. (3): they measure how crowded a particle
     is, which is what the relaxation corrects; mass enters only through how a correction is
-    shared (docs/mass_model.md).
+    shared (docs/method.md (M20)).
     """
     dx = np.empty(x.shape[1])
     rbuf = np.empty(64)
