@@ -161,3 +161,13 @@ def test_docs_speak_only_of_mfsim(path):
         assert m is None, (
             f"{path.name}: {m.group(0)!r} near {text[max(0, m.start() - 60) : m.end() + 60]!r}"
         )
+
+
+def test_shipped_sweep_file_checks_every_variant():
+    """The README's sweep example: configs/sweep_bubbles.toml names a shipped base scene and
+    every one of its variants passes the scene checks (nothing runs)."""
+    from mfsim.sweep import load_sweep
+
+    sweep = load_sweep(ROOT / "configs" / "sweep_bubbles.toml")
+    assert len(sweep.variants) == 4
+    assert "mfsim sweep configs/sweep_bubbles.toml" in README.read_text(encoding="utf-8")
