@@ -26,6 +26,7 @@ nav:
       - Vector code paths: simd.md
       - Stability of the two orders: order_stability.md
       - Speed against error: speed_vs_error.md
+      - Unstable stratification: stratification.md
       - SPlisHSPlasH next to mfsim: peer_splishsplash.md
       - Meshes against marching cubes: extract.md
   - API reference: api.md
