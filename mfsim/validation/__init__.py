@@ -8,5 +8,8 @@
 * :mod:`mfsim.validation.calibration`: the stiffness for a target compression of a scene's
   hydrostatic column, the one stability test and the stable-dt bisection (``mfsim calibrate``);
 * :mod:`mfsim.validation.cases`: the five cases, each a scene under ``configs/validation/``,
-  a measurement and a reference with a tolerance (run by ``scripts/validate.py``).
+  a measurement and a reference with a tolerance (run by ``scripts/validate.py``);
+* :mod:`mfsim.validation.stratification`: heavy fluid seeded on top of light, in both mass
+  models: layer order, interface height, trapped particles, largest stable dt (run by
+  ``scripts/stratification.py``).
 """

@@ -21,23 +21,22 @@ Two mass models (docs/scene.md, ``[ddr] particle_mass``):
 
 Measured (:func:`measure`, on the snapshots of the last ``TAIL`` of the run, then averaged):
 
-* **order**: the heavy fluid's mean height below the light fluid's;
+* **order**: the heavy fluid's mean height below the light fluid's (in every sample);
 * **interface height** y_i (:func:`mfsim.validation.measure.interface_heights`: where the
   heavy fluid's share of the particles in the middle half of the width falls through 1/2)
   against the height the seeded volumes give, y_ref = N_heavy s_heavy^d / A (A the floor's
   length or area), as a fraction of the seeded depth H = (N_heavy s_heavy^d +
   N_light s_light^d) / A;
-* **free surface**: y_c + 2 (the mean height of the upper fluid's particles above y_c - y_c),
-  the top of a uniform layer with their centroid, y_c = y_i (y_ref where no interface is
-  found), against H, as a fraction of H: it shows the compression;
+* **free surface**: y_c + 2 (m - y_c), m the mean height of the upper fluid's particles above
+  y_c = y_i (y_ref where no interface is found): the top of a uniform layer with their
+  centroid; against H, as a fraction of H: it shows the compression;
 * **trapped**: a light particle more than h below y_c, or a heavy particle more than h above
   it, as a fraction of all particles; also the part of them within h of the floor or a side
   wall;
 * **residual RMS speed** over the tail, against sqrt(g H).
 
 The run lasts ``free_fall_times`` free-fall times t_ff = sqrt(D / g), D the nominal depth (the
-heavy block's top).
-The largest stable dt (:func:`stable_dt`) is the calibration module's bisection to 5 % with
+heavy block's top). The largest stable dt (:func:`stable_dt`) is the calibration module's bisection to 5 % with
 its one stability test (:func:`mfsim.validation.calibration.run_checked`), run to the same end
 time.
 """
