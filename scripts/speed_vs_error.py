@@ -63,10 +63,23 @@ deep in a 6a x 3a tank, about ``--dam-particles`` particles).
     python scripts/speed_vs_error.py --quick --out speed_vs_error_quick
     python scripts/speed_vs_error.py --out sve_full --doc docs/speed_vs_error.md \\
         --plot docs/speed_vs_error.png
+    python scripts/speed_vs_error.py --quick --out sve_quick --workers 2   # on a Dask cluster
 
 Every result goes to ``--out`` (``results.json``, updated after each case, so a run that is
 stopped resumes where it was with ``--resume``). :func:`run_one` is the per-run function: a
 plain scene dict in, a plain result dict out.
+
+Without ``--workers`` or ``--scheduler`` every run is made in this process, one after the
+other. ``--workers N`` (a local Dask cluster of N worker processes) or ``--scheduler ADDRESS``
+(a running scheduler's workers) submits them through :class:`mfsim.sweep.DaskPool`, the pool
+of ``mfsim sweep`` and ``scripts/validate.py --workers``: each calibration
+(:func:`calibrate_case`) is one task, and so is each calibrated case's bisection and curve
+(:func:`measure_case`). A level's calibration starts from the stiffness the previous level's
+found, so one (scene, solver)'s calibrations follow each other; everything else runs side by
+side. The tasks run the same functions as the in-process loop, so ``results.json`` holds the
+same numbers (its cases in the same order) but for the wall times. ``--threads`` is then each
+task's numba threads (default: the cores shared among the workers; ``--workers`` x
+``--threads`` may not exceed them); SPlisHSPlasH still runs in this process, before the tasks.
 """
 
 from __future__ import annotations
@@ -424,19 +437,33 @@ def first_dt(scene: dict) -> float:
     return math.sqrt(0.04 / k)
 
 
-def protocol_case(
+def _calibration_rows(history: list) -> list[dict]:
+    return [
+        {
+            "stiffness": c.stiffness,
+            "compression": c.compression,
+            "dt": c.dt,
+            "settled_time": c.settled_time,
+            "seconds": c.seconds,
+        }
+        for c in history
+    ]
+
+
+def calibrate_case(
     phys: dict,
     solver: str,
     level: float,
     k_start: float | None,
-    curve,
-    threads: int,
-    rel: float,
     log,
     calibration_runs: int = 10,
-) -> dict:
-    """Calibrate, bisect and measure one (scene, solver, compression level)."""
-    scene = realise(phys, solver, ARGS_DDR_MODEL[0])
+    ddr_model: str = "unit",
+) -> tuple[dict, dict | None]:
+    """Step 2 of one (scene, solver, compression level): (the case's record so far, the
+    calibrated realised scene); the scene is None, and the record complete, when the level is
+    not reached. ``k_start``: the stiffness to start from (None: the scene's own, or DDR's
+    guess from the paper's k = 1)."""
+    scene = realise(phys, solver, ddr_model)
     base = mfsim_scene(scene)
     if k_start is not None:
         base = C.with_stiffness(base, k_start)
@@ -457,24 +484,34 @@ def protocol_case(
             "why": str(exc),
             "stiffness": history_seen[-1].stiffness if history_seen else None,
             "compression": history_seen[-1].compression if history_seen else None,
-            "calibration": [
-                {
-                    "stiffness": c.stiffness,
-                    "compression": c.compression,
-                    "dt": c.dt,
-                    "settled_time": c.settled_time,
-                    "seconds": c.seconds,
-                }
-                for c in history_seen
-            ],
+            "calibration": _calibration_rows(history_seen),
             "calibration_seconds": time.perf_counter() - t0,
             "dt_stable": None,
             "dt_unstable": None,
             "runs": [],
             "n": None,
-        }
+        }, None
     cal_seconds = time.perf_counter() - t0
     scene = dict(copy.deepcopy(calibrated), protocol=scene["protocol"])
+    return {
+        "solver": solver,
+        "level": level,
+        "stiffness": C.get_stiffness(mfsim_scene(scene)),
+        "near_stiffness": scene.get("ddr", {}).get("near_stiffness"),
+        "compression": history[-1].compression,
+        "calibration_seconds": cal_seconds,
+        "calibration": _calibration_rows(history),
+    }, scene
+
+
+def measure_case(case: dict, scene: dict, curve, threads: int | None, rel: float, log) -> dict:
+    """Steps 3-5 of one calibrated case (:func:`calibrate_case`'s record and scene): the dt
+    bisection and the ``curve`` runs, each with its errors and wall time, on ``threads`` numba
+    threads (None: the number this process runs now). Returns the complete record."""
+    if threads is None:
+        import numba
+
+        threads = numba.get_num_threads()
 
     def stable(dt):
         r = run_one(
@@ -497,22 +534,7 @@ def protocol_case(
             if frac != 1.0 and not any(abs(r["dt"] - frac * bis.lo) < 1e-12 for r in runs):
                 runs.append(stable(frac * bis.lo).result)
     return {
-        "solver": solver,
-        "level": level,
-        "stiffness": C.get_stiffness(mfsim_scene(scene)),
-        "near_stiffness": scene.get("ddr", {}).get("near_stiffness"),
-        "compression": history[-1].compression,
-        "calibration_seconds": cal_seconds,
-        "calibration": [
-            {
-                "stiffness": c.stiffness,
-                "compression": c.compression,
-                "dt": c.dt,
-                "settled_time": c.settled_time,
-                "seconds": c.seconds,
-            }
-            for c in history
-        ],
+        **case,
         "dt_stable": bis.lo,
         "dt_unstable": bis.hi,
         "runs": runs,
@@ -522,7 +544,138 @@ def protocol_case(
     }
 
 
-ARGS_DDR_MODEL = ["unit"]
+def protocol_case(
+    phys: dict,
+    solver: str,
+    level: float,
+    k_start: float | None,
+    curve,
+    threads: int | None,
+    rel: float,
+    log,
+    calibration_runs: int = 10,
+    ddr_model: str = "unit",
+) -> dict:
+    """Calibrate, bisect and measure one (scene, solver, compression level)."""
+    case, scene = calibrate_case(phys, solver, level, k_start, log, calibration_runs, ddr_model)
+    if scene is None:
+        return case
+    return measure_case(case, scene, curve, threads, rel, log)
+
+
+def next_start(case: dict, level: float, k_prev: float | None) -> float | None:
+    """The next level's starting stiffness after ``case`` (at ``level``): the power law
+    c ~ 1 / k through its calibrated point, or ``k_prev`` if it was not reached."""
+    if case.get("reached", True):
+        return case["stiffness"] * case["compression"] / level
+    return k_prev
+
+
+# ----------------------------------------------------------------------------- on Dask
+# A case's calibration starts from the stiffness the previous level's calibration found, so the
+# calibrations of one (scene, solver) run one after the other; each calibrated level's
+# bisection and curve (the bulk of the runs) is a task of its own beside them. The tasks run
+# the functions above, so the numbers are those of the in-process loop.
+def _worker_log(tag: str, msg: str) -> None:
+    print(f"{tag}:{msg if msg.startswith(' ') else ' ' + msg}", file=sys.stderr, flush=True)
+
+
+def calibrate_task(phys, solver, level, k_start, calibration_runs, ddr_model, tag):
+    """Worker side of :func:`calibrate_case` (log lines to the worker's stderr, after ``tag``)."""
+    import functools
+
+    log = functools.partial(_worker_log, tag)
+    return calibrate_case(phys, solver, level, k_start, log, calibration_runs, ddr_model)
+
+
+def measure_task(case, scene, curve, rel, tag):
+    """Worker side of :func:`measure_case`, on the numba threads the pool gave the task."""
+    import functools
+
+    return measure_case(case, scene, curve, None, rel, functools.partial(_worker_log, tag))
+
+
+def run_chains_on_pool(pool, chains: list[dict], done, log) -> None:
+    """Run every chain's missing levels as tasks on ``pool`` (a :class:`mfsim.sweep.DaskPool`).
+
+    A chain is one (scene, solver): ``{"scene", "phys", "solver", "levels", "cases", "curve",
+    "rel", "calibration_runs", "ddr_model"}``, ``cases`` the records it has already (a resumed
+    run). ``done(chain, key, case)`` is called as each case completes, in any order. The first
+    failing task's error is raised once the others are cancelled."""
+    from distributed import as_completed
+
+    _pickle_by_value()
+    pending = as_completed()
+    what: dict = {}
+
+    def calibrate_from(chain: dict, i: int, k_prev: float | None) -> None:
+        levels = chain["levels"]
+        while i < len(levels) and f"{chain['solver']}@{levels[i]:g}" in chain["cases"]:
+            k_prev = next_start(
+                chain["cases"][f"{chain['solver']}@{levels[i]:g}"], levels[i], k_prev
+            )
+            i += 1
+        if i == len(levels):
+            return
+        level = levels[i]
+        tag = f"{chain['scene']} {chain['solver']} {100 * level:g} %"
+        log(f"{tag}: calibration submitted")
+        fut = pool.submit(
+            calibrate_task,
+            chain["phys"],
+            chain["solver"],
+            level,
+            k_prev,
+            chain["calibration_runs"],
+            chain["ddr_model"],
+            tag,
+            key=f"calibrate-{chain['scene']}-{chain['solver']}-{level:g}",
+        )
+        what[fut.key] = ("calibrate", chain, i, k_prev, tag, fut)
+        pending.add(fut)
+
+    for chain in chains:
+        calibrate_from(chain, 0, None)
+    try:
+        for fut in pending:
+            stage, chain, i, k_prev, tag, _ = what.pop(fut.key)
+            level = chain["levels"][i]
+            key = f"{chain['solver']}@{level:g}"
+            res = fut.result()
+            if stage == "measure":
+                log(f"{tag}: done, largest stable dt {fmt(res['dt_stable'], '.4g')}")
+                done(chain, key, res)
+                continue
+            case, scene = res
+            if scene is None:
+                log(f"{tag}: not reached")
+                done(chain, key, case)
+            else:
+                fut = pool.submit(
+                    measure_task,
+                    case,
+                    scene,
+                    chain["curve"],
+                    chain["rel"],
+                    tag,
+                    key=f"measure-{chain['scene']}-{chain['solver']}-{level:g}",
+                )
+                what[fut.key] = ("measure", chain, i, k_prev, tag, fut)
+                pending.add(fut)
+            calibrate_from(chain, i + 1, next_start(case, level, k_prev))
+    except BaseException:  # a failed task or Ctrl-C: nothing more is wanted of the others
+        pool.client.cancel([v[-1] for v in what.values()])
+        raise
+
+
+def _pickle_by_value() -> None:
+    """Pickle this script's functions by value also when it was imported as a module (the
+    workers cannot import it by name; run as a script, ``__main__``, it is so already)."""
+    mod = sys.modules.get(__name__)
+    if __name__ != "__main__" and mod is not None:
+        import cloudpickle
+
+        cloudpickle.register_pickle_by_value(mod)
 
 
 # ----------------------------------------------------------------------------- SPlisHSPlasH
@@ -963,8 +1116,12 @@ def made_by(results: dict, command: str) -> list[str]:
         for c in r["commands"]:
             out.append(
                 f"* `{c}`: {r['minutes']:.0f} minutes on {r['cpu']}, {r['threads']} "
-                f"thread(s), load average {r['load'][0]} at the start, {r['load'][1]} "
-                "at the end"
+                + (
+                    f"thread(s) per task on {r['workers']} Dask workers"
+                    if r.get("workers")
+                    else "thread(s)"
+                )
+                + f", load average {r['load'][0]} at the start, {r['load'][1]} at the end"
             )
     out += ["", f"Lines, tables and plot: `{command}`."]
     return out
@@ -1046,7 +1203,29 @@ def main(argv: list[str] | None = None) -> int:
         "join this one's in the report; :bubbles,dam_break takes those scenes only",
     )
     ap.add_argument("--ddr-model", choices=("unit", "density"), default="unit")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--threads",
+        "--threads-per-worker",
+        dest="threads",
+        type=int,
+        default=None,
+        help="numba threads per run (default 2; with --workers or --scheduler, each task's "
+        "threads, default the cores shared among the workers)",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run the cases as tasks on a local Dask cluster of N worker processes "
+        "(needs mfsim[dask]; see docs/sweeps.md)",
+    )
+    ap.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the cases as tasks on a running Dask scheduler's workers",
+    )
     ap.add_argument(
         "--calibration-runs",
         type=int,
@@ -1077,6 +1256,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="PNG of error against wall time")
     args = ap.parse_args(argv)
 
+    levels = [float(v) for v in args.levels.split(",")]
+    solvers = [v for v in args.solvers.split(",") if v]
+    scenes = [] if args.report_only else args.scenes.split(",")
+    pool = None
+    if not args.report_only and (args.workers is not None or args.scheduler is not None):
+        from mfsim.errors import InputError
+        from mfsim.sweep import DaskPool
+
+        try:
+            pool = DaskPool(
+                scheduler=args.scheduler,
+                workers=args.workers,
+                threads_per_worker=args.threads,
+                tasks=len(scenes) * len(solvers) * len(levels),
+                log=lambda m: print(m, file=sys.stderr, flush=True),
+            )
+        except InputError as exc:  # no Dask, a bad cluster size or address
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    try:
+        return _main(args, argv, levels, solvers, scenes, pool)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _main(args, argv, levels: list, solvers: list, scenes: list, pool) -> int:
     quick = args.quick
     t_bub = args.time or (20.0 if quick else 60.0)
     n_dam = args.dam_particles or (1500 if quick else 100_000)
@@ -1092,8 +1298,10 @@ def main(argv: list[str] | None = None) -> int:
         ).split(",")
         if v
     ]
-    levels = [float(v) for v in args.levels.split(",")]
-    ARGS_DDR_MODEL[0] = args.ddr_model
+    if pool is None:
+        threads = 2 if args.threads is None else args.threads
+    else:  # what each task runs on (a {host: threads} table on a scheduler's workers)
+        threads = pool.threads
     args.out.mkdir(parents=True, exist_ok=True)
     store = args.out / "results.json"
     resume = args.resume or args.report_only
@@ -1112,7 +1320,8 @@ def main(argv: list[str] | None = None) -> int:
             {
                 "levels": levels,
                 "cpu": cpu_name(),
-                "threads": args.threads,
+                "threads": threads if isinstance(threads, int) else "per host",
+                "workers": None if pool is None else pool.n_workers,
                 "options": {
                     "quick": quick,
                     "bubbles_time": t_bub,
@@ -1144,7 +1353,8 @@ def main(argv: list[str] | None = None) -> int:
         "bubbles": lambda: bubbles_physical(t_bub),
         "dam_break": lambda: dam_break_physical(n_dam, args.dam_depth, 3, t_dam),
     }
-    for name in [] if args.report_only else args.scenes.split(","):
+    chains = []  # with a pool: one (scene, solver) each, run after the loop
+    for name in scenes:
         phys = phys_of[name]()
         rel, crv = (dam_rel, dam_curve) if name == "dam_break" else (args.rel, curve)
         cases = results["cases"].setdefault(name, {})
@@ -1165,23 +1375,59 @@ def main(argv: list[str] | None = None) -> int:
                     )
                 results["splash"] = rows
                 save()
-        for solver in [v for v in args.solvers.split(",") if v]:
+        for solver in solvers:
+            if pool is not None:
+                chains.append(
+                    {
+                        "scene": name,
+                        "phys": phys,
+                        "solver": solver,
+                        "levels": levels,
+                        "cases": dict(cases),
+                        "curve": crv,
+                        "rel": rel,
+                        "calibration_runs": args.calibration_runs,
+                        "ddr_model": args.ddr_model,
+                    }
+                )
+                continue
             k_prev = None
             for level in levels:
                 key = f"{solver}@{level:g}"
                 if key in cases:
-                    c = cases[key]
-                    if c.get("reached", True):
-                        k_prev = c["stiffness"] * c["compression"] / level
+                    k_prev = next_start(cases[key], level, k_prev)
                     continue
                 log(f"{name} {solver} compression {100 * level:g} %")
                 c = protocol_case(
-                    phys, solver, level, k_prev, crv, args.threads, rel, log, args.calibration_runs
+                    phys,
+                    solver,
+                    level,
+                    k_prev,
+                    crv,
+                    threads,
+                    rel,
+                    log,
+                    args.calibration_runs,
+                    args.ddr_model,
                 )
                 cases[key] = c
-                if c["reached"]:
-                    k_prev = c["stiffness"] * c["compression"] / level
+                k_prev = next_start(c, level, k_prev)
                 save()
+    if chains:
+        had = {name: set(results["cases"][name]) for name in scenes}
+        planned = [f"{s}@{lev:g}" for s in solvers for lev in levels]
+
+        def done(chain: dict, key: str, case: dict) -> None:
+            # the in-process loop's order: resumed cases first, then solver by solver, level
+            # by level, whatever order the tasks end in
+            cases = results["cases"][chain["scene"]]
+            cases[key] = case
+            for k in planned:
+                if k in cases and k not in had[chain["scene"]]:
+                    cases[k] = cases.pop(k)
+            save()
+
+        run_chains_on_pool(pool, chains, done, log)
     if not args.report_only:
         save()
     runs = [results]
@@ -1202,6 +1448,7 @@ def main(argv: list[str] | None = None) -> int:
             "load": [r.get("load_start"), r.get("load_end")],
             "cpu": r.get("cpu"),
             "threads": r.get("threads"),
+            "workers": r.get("workers"),
         }
         for r in runs
     ]
