@@ -564,8 +564,9 @@ def protocol_case(
 
 
 def next_start(case: dict, level: float, k_prev: float | None) -> float | None:
-    """The next level's starting stiffness after ``case`` (at ``level``): the power law
-    c ~ 1 / k through its calibrated point, or ``k_prev`` if it was not reached."""
+    """Where the next level's calibration starts after ``case``, calibrated at ``level``: the
+    stiffness the power law c ~ 1 / k through its calibrated point gives for ``level`` itself
+    (its calibration ends within 10 % of it), or ``k_prev`` if the level was not reached."""
     if case.get("reached", True):
         return case["stiffness"] * case["compression"] / level
     return k_prev
@@ -604,7 +605,7 @@ def run_chains_on_pool(pool, chains: list[dict], done, log) -> None:
     failing task's error is raised once the others are cancelled."""
     from distributed import as_completed
 
-    _pickle_by_value()
+    _ship_script(pool)
     pending = as_completed()
     what: dict = {}
 
@@ -668,14 +669,12 @@ def run_chains_on_pool(pool, chains: list[dict], done, log) -> None:
         raise
 
 
-def _pickle_by_value() -> None:
-    """Pickle this script's functions by value also when it was imported as a module (the
-    workers cannot import it by name; run as a script, ``__main__``, it is so already)."""
-    mod = sys.modules.get(__name__)
-    if __name__ != "__main__" and mod is not None:
-        import cloudpickle
-
-        cloudpickle.register_pickle_by_value(mod)
+def _ship_script(pool) -> None:
+    """Make this script importable by the workers when it was imported as a module (its tasks
+    are then pickled by reference; run as a script, ``__main__``, Dask pickles them by
+    value)."""
+    if __name__ == Path(__file__).stem:
+        pool.client.upload_file(str(Path(__file__).resolve()))
 
 
 # ----------------------------------------------------------------------------- SPlisHSPlasH
