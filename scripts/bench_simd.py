@@ -92,8 +92,8 @@ def main() -> None:
     import mfsim
     from mfsim import jit
     from mfsim.solvers import ddr_kernels_3d as K3
-    from mfsim.solvers import neighbours as N
     from mfsim.solvers import simd
+    from mfsim.solvers.neighbours import lists as NL  # the names the list classes call
 
     sys.path.insert(0, str(ROOT / "scripts"))
     from bench_run import scaled_scene
@@ -111,7 +111,7 @@ def main() -> None:
     nb.invalidate()
     labels = labels0[nb.refresh(xs)]  # the lists and x of the timed calls: cell-sorted x0
 
-    originals = {"sweep": N.sorted_upper_3d, "cut": N.near_upper, "relax": K3.relax_multi_slabs}
+    originals = {"sweep": NL.sorted_upper_3d, "cut": NL.near_upper, "relax": K3.relax_multi_slabs}
     kernels = {}
     t0 = time.perf_counter()
     for path in args.paths:
@@ -124,22 +124,22 @@ def main() -> None:
         if name == "neighbours":  # the whole build, its sweep path's (the module's name swapped)
             x = x0.copy()
             nb.invalidate()
-            N.sorted_upper_3d = k["sweep"]
+            NL.sorted_upper_3d = k["sweep"]
             try:
                 c0, w0 = time.process_time(), time.perf_counter()
                 nb.refresh(x)
                 cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             finally:
-                N.sorted_upper_3d = originals["sweep"]
+                NL.sorted_upper_3d = originals["sweep"]
             return cpu, wall, (x, nb.offsets.copy(), nb.indices[: nb.offsets[-1]].copy())
         if name == "cut":
-            N.near_upper = k["cut"]
+            NL.near_upper = k["cut"]
             try:
                 c0, w0 = time.process_time(), time.perf_counter()
                 nb.cut_near(xs)
                 cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             finally:
-                N.near_upper = originals["cut"]
+                NL.near_upper = originals["cut"]
             ends = nb.near_ends.copy()
             return (
                 cpu,

@@ -327,12 +327,12 @@ def test_slab_schedule_runs_every_slab_once_balanced_by_work():
 def test_warm_up_takes_the_patch_path(d, monkeypatch):
     """warm_up compiles the patch kernels (a run may need its first patch late, in its timed
     part) by taking that path once on a throwaway list; the list itself is untouched."""
-    from mfsim.solvers import neighbours as N
+    from mfsim.solvers.neighbours import lists
 
     called = []
-    real = N.patch_pairs
-    monkeypatch.setattr(N, "patch_pairs", lambda *a: called.append(1) or real(*a))
-    nb = N.SortedNeighbourList(h=1.0, skin=0.1)
+    real = lists.patch_pairs
+    monkeypatch.setattr(lists, "patch_pairs", lambda *a: called.append(1) or real(*a))
+    nb = lists.SortedNeighbourList(h=1.0, skin=0.1)
     nb.warm_up(d)
     assert called and nb.builds == 0 and nb.patches == 0
 
@@ -472,8 +472,9 @@ def test_displacements_and_movers_match_numpy():
 
 def test_sweep_regions_never_write_past_their_sink():
     """A sweep with too little room per particle (cap 1) overflows every chunk: it must report
-    them all and write nothing past the last region's _SINK slots (hits8 stores 8 at once)."""
+    them all and write nothing past the last region's SINK slots (hits8 stores 8 at once)."""
     from mfsim.solvers import neighbours as N
+    from mfsim.solvers.neighbours.sweeps import SINK
 
     rng = np.random.default_rng(10)
     x = rng.uniform(0.0, 3.0, (700, 3))
@@ -496,7 +497,7 @@ def test_sweep_regions_never_write_past_their_sink():
         np.empty_like(start),
         np.empty(n, np.int64),
     )
-    size = nch * (chunk * cap + N._SINK)
+    size = nch * (chunk * cap + SINK)
     buf = np.full(size + 64, -5, dtype=np.int32)
     counts, rstart, need = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(nch, np.int64)
     bad = N.sorted_upper_3d(

@@ -242,13 +242,21 @@ def test_steps_allocate_no_particle_sized_arrays(make_scene, monkeypatch):
     import tracemalloc
 
     from mfsim.solvers import ddr_kernels_3d as K3
-    from mfsim.solvers import neighbours as N
-    from mfsim.solvers.neighbours import SortedNeighbourList
+    from mfsim.solvers.neighbours import (
+        SortedNeighbourList,
+        cut,
+        grid,
+        lists,
+        patching,
+        permutations,
+        slabs,
+        sweeps,
+    )
 
     def signatures():
         return {
             (m.__name__, k): len(f.signatures)
-            for m in (K, K3, N)
+            for m in (K, K3, cut, grid, lists, patching, permutations, slabs, sweeps)
             for k, f in vars(m).items()
             if hasattr(f, "signatures")
         }

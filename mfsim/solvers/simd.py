@@ -45,8 +45,9 @@ The IR names its intrinsics as the llvmlite of numba 0.68 (LLVM 22) spells them,
 pointers (``.p0``); the masked store is called in its older form, with the alignment as an
 ``i32`` operand, which LLVM still reads (it upgrades the call). If a later LLVM stops reading
 them, :func:`probe` fails and the plain path runs. Numba caches the kernels that call these per
-*their* source file (neighbours.py, ddr_kernels_3d.py): after editing this module, clear the
-``__pycache__`` ``*.nbi``/``*.nbc`` files or use a fresh ``NUMBA_CACHE_DIR``.
+*their* source files (neighbours/sweeps.py, neighbours/cut.py, ddr_kernels_3d.py): after
+editing this module, clear the ``__pycache__`` ``*.nbi``/``*.nbc`` files or use a fresh
+``NUMBA_CACHE_DIR``.
 """
 
 from __future__ import annotations
