@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from mfsim.config import scene_from_dict  # noqa: E402
+from mfsim.io.hdf5 import FrameWriter  # noqa: E402
 
 BASE_2D = {
     "simulation": {
@@ -40,10 +41,17 @@ BASE_2D = {
 }
 
 
+@pytest.fixture(scope="session")
+def scene_2d():
+    """``scene_2d()``: a fresh deep copy of the small valid 2D scene dict (for fixtures of a
+    module's scope, which cannot take :func:`base2d`)."""
+    return lambda: copy.deepcopy(BASE_2D)
+
+
 @pytest.fixture
-def base2d() -> dict:
+def base2d(scene_2d) -> dict:
     """A small valid 2D scene as a dict (a fresh deep copy per test)."""
-    return copy.deepcopy(BASE_2D)
+    return scene_2d()
 
 
 @pytest.fixture
@@ -162,6 +170,56 @@ def relax_oracle():
     """``relax_oracle(x, labels, rho0, kt, k, kn, h, dt, stop_after=None)``: see
     :func:`_relax_oracle`."""
     return _relax_oracle
+
+
+def _lattice_blob(centre, radius, spacing, dims):
+    """The points of a cubic lattice of ``spacing`` within ``radius`` of centre (dims,)."""
+    ax = np.arange(-radius, radius + 1e-9, spacing)
+    g = np.stack(np.meshgrid(*([ax] * dims), indexing="ij"), axis=-1).reshape(-1, dims)
+    return g[np.linalg.norm(g, axis=1) <= radius] + centre
+
+
+def _write_run(path, dims, frames):
+    """A run file through the project's writer: 'water' ball holding an 'oil' ball and an 'air'
+    (a fluid named air, so empty space must get another name) bubble touching the surface."""
+    names = ["water", "oil", "air"]
+    fluids = dict(
+        names=names,
+        rest_density=[3.0, 2.0, 1.0],
+        tension=[1.0] * 3,
+        viscosity=[0.1] * 3,
+        quadratic_viscosity=[0.0] * 3,
+        colors=[[0, 0, 1], [1, 1, 0], [1, 1, 1]],
+    )
+    meta = dict(
+        dimensions=dims,
+        kernel_radius=1.0,
+        domain_min=np.zeros(dims),
+        domain_max=np.full(dims, 10.0),
+        scene_json="{}",
+    )
+    n = len(_lattice_blob(np.full(dims, 5.0), 3.0, 0.5, dims))
+    with FrameWriter.create(
+        path, meta, fluids, n_particles=n, dimensions=dims, frames=frames
+    ) as w:
+        for k in range(frames):
+            c = np.full(dims, 5.0)
+            x = _lattice_blob(c, 3.0, 0.5, dims)
+            lab = np.zeros(len(x), np.uint8)
+            oil = c.copy()
+            oil[0] -= 1.0 - 0.2 * k
+            lab[np.linalg.norm(x - oil, axis=1) < 1.3] = 1
+            top = c.copy()
+            top[-1] += 2.4
+            lab[np.linalg.norm(x - top, axis=1) < 1.2] = 2
+            w.write_frame(10 * k, 0.5 * k, x, None, lab)
+        w.publish()
+
+
+@pytest.fixture(scope="session")
+def write_run():
+    """``write_run(path, dims, frames)``: a run file of a three-fluid ball (see _write_run)."""
+    return _write_run
 
 
 # An XDMF reader written from the XDMF specification, independent of mfsim.io.xdmf.

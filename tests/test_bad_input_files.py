@@ -11,7 +11,6 @@ import meshio
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from test_extract_cli import write_run
 
 from mfsim.cli import main
 from mfsim.config import scene_from_dict
@@ -19,7 +18,7 @@ from mfsim.driver import run_scene
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, write_run):
     d = tmp_path_factory.mktemp("runs")
     write_run(d / "r3.h5", 3, 3)
     write_run(d / "r2.h5", 2, 2)

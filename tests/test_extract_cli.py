@@ -18,56 +18,13 @@ from mfsim.extract.density import make_grid
 from mfsim.extract.mesh import check_interfaces
 from mfsim.extract.pipeline import extract_frame
 from mfsim.extract.writers import read_vtk_polylines
-from mfsim.io.hdf5 import FrameWriter, open_run
+from mfsim.io.hdf5 import open_run
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def lattice_blob(centre, radius, spacing, dims):
-    ax = np.arange(-radius, radius + 1e-9, spacing)
-    g = np.stack(np.meshgrid(*([ax] * dims), indexing="ij"), axis=-1).reshape(-1, dims)
-    return g[np.linalg.norm(g, axis=1) <= radius] + centre
-
-
-def write_run(path, dims, frames):
-    """A run file through the project's writer: 'water' ball holding an 'oil' ball and an 'air'
-    (a fluid named air, so empty space must get another name) bubble touching the surface."""
-    names = ["water", "oil", "air"]
-    fluids = dict(
-        names=names,
-        rest_density=[3.0, 2.0, 1.0],
-        tension=[1.0] * 3,
-        viscosity=[0.1] * 3,
-        quadratic_viscosity=[0.0] * 3,
-        colors=[[0, 0, 1], [1, 1, 0], [1, 1, 1]],
-    )
-    meta = dict(
-        dimensions=dims,
-        kernel_radius=1.0,
-        domain_min=np.zeros(dims),
-        domain_max=np.full(dims, 10.0),
-        scene_json="{}",
-    )
-    n = len(lattice_blob(np.full(dims, 5.0), 3.0, 0.5, dims))
-    with FrameWriter.create(
-        path, meta, fluids, n_particles=n, dimensions=dims, frames=frames
-    ) as w:
-        for k in range(frames):
-            c = np.full(dims, 5.0)
-            x = lattice_blob(c, 3.0, 0.5, dims)
-            lab = np.zeros(len(x), np.uint8)
-            oil = c.copy()
-            oil[0] -= 1.0 - 0.2 * k
-            lab[np.linalg.norm(x - oil, axis=1) < 1.3] = 1
-            top = c.copy()
-            top[-1] += 2.4
-            lab[np.linalg.norm(x - top, axis=1) < 1.2] = 2
-            w.write_frame(10 * k, 0.5 * k, x, None, lab)
-        w.publish()
-
-
 @pytest.fixture(scope="module")
-def run3(tmp_path_factory):
+def run3(tmp_path_factory, write_run):
     p = tmp_path_factory.mktemp("run") / "blob.h5"
     write_run(p, 3, 2)
     return p
@@ -137,7 +94,7 @@ def test_junction_vertices_identical_across_files(run3, tmp_path):
             assert a & b == expect and len(expect) > 10
 
 
-def test_two_d_run_gives_closed_polylines(tmp_path):
+def test_two_d_run_gives_closed_polylines(tmp_path, write_run):
     p = tmp_path / "run2d.h5"
     write_run(p, 2, 1)
     out = tmp_path / "m2"

@@ -18,7 +18,6 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import BASE_2D
 
 import mfsim
 from mfsim.errors import InputError
@@ -55,8 +54,8 @@ def run3(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def run2(tmp_path_factory) -> Path:
-    return _run(tmp_path_factory, BASE_2D, "two.h5")
+def run2(tmp_path_factory, scene_2d) -> Path:
+    return _run(tmp_path_factory, scene_2d(), "two.h5")
 
 
 def _h5(path: Path):
