@@ -265,7 +265,7 @@ def realise(phys: dict, solver: str, ddr_model: str = "unit") -> dict:
     else:
         h = s_ref / SPH_SPACING[d]
         s["simulation"]["kernel_radius"] = h
-        depth = max(C._block_top(b) for b in s["blocks"]) - s["domain"]["min"][1]
+        depth = max(C.block_top(b) for b in s["blocks"]) - s["domain"]["min"][1]
         nu = SPH_NU * h * math.sqrt(g * depth / 0.01)
         sigma = SPH_SIGMA * max(dens.values()) * g * h * h
         for f in s["fluids"]:
@@ -558,7 +558,7 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
             "particleAttributes": "velocity;density",
         }
     )
-    P._no_export(cfg)
+    P.no_export(cfg)
     cfg.update({"enableVTKExport": True, "dataExportFPS": fps})
     L, H = 6.0 * a, 3.0 * a
     scene = {
@@ -608,7 +608,7 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
 
         shutil.rmtree(out_dir / "vtk", ignore_errors=True)
         res, log, command = P.run_scene(scene, threads, t_end, Path(workdir), tag, timeout)
-    steps, _ = P._steps(log)
+    steps, _ = P.step_counts(log)
     seconds = log["sum_ms"]["SimStep"] / 1000.0
     sim_seconds = log["count_total"].get("Time step size")
     frames = sorted(

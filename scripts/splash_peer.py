@@ -268,7 +268,8 @@ def _absolute_geometry(scene: dict, scenes_dir: Path) -> None:
             body["geometryFile"] = os.path.normpath(str(scenes_dir / g))
 
 
-def _no_export(cfg: dict) -> None:
+def no_export(cfg: dict) -> None:
+    """Turn off every file export of a SPlisHSPlasH scene's ``Configuration`` (in place)."""
     for key in (
         "enablePartioExport",
         "enableVTKExport",
@@ -293,7 +294,7 @@ def bench_scene(particles: int, splash: Path) -> tuple[dict, dict]:
     cfg = scene["Configuration"]
     cfg["particleRadius"] = r
     cfg["pause"] = False
-    _no_export(cfg)
+    no_export(cfg)
     (blk,) = scene["FluidBlocks"]
     blk["start"] = [-0.5, 0.0, -(nz + 1) * r]
     blk["end"] = [0.5, 1.0, (nz + 1) * r]
@@ -476,7 +477,9 @@ def run_scene(
     return res, log, command
 
 
-def _steps(log: dict) -> tuple[int, int | None]:
+def step_counts(log: dict) -> tuple[int, int | None]:
+    """Steps of a run from its parsed log (:func:`parse_log`): SimStep's sum / average, and
+    the ``Time step size`` counter's total / average (None when it is missing)."""
     s, a = log["sum_ms"]["SimStep"], log["avg_ms"]["SimStep"]
     steps = int(round(s / a)) if a > 0 else 0
     cnt = None
@@ -502,7 +505,7 @@ def run_splash(
     scene, info = bench_scene(int(particles), splash)
     tag = f"dambreak_{info['expected_particles']}"
     res, log, command = run_scene(scene, threads, sim_time, workdir, tag, timeout)
-    steps, steps_counter = _steps(log)
+    steps, steps_counter = step_counts(log)
     seconds = log["sum_ms"]["SimStep"] / 1000.0
     n = log.get("fluid_particles", info["expected_particles"])
     phases = {k: v / 1000.0 / max(steps, 1) for k, v in log["sum_ms"].items() if k != "SimStep"}
@@ -599,7 +602,7 @@ def dam_break_scene(
             "particleAttributes": "velocity",
         }
     )
-    _no_export(cfg)
+    no_export(cfg)
     cfg.update({"enableVTKExport": True, "dataExportFPS": fps})
     L, H = 6.0 * a, 3.0 * a
     scene = {
@@ -691,7 +694,7 @@ def dam_break_front(
     out_dir = Path(workdir).resolve() / f"out_{tag}_t{threads}"
     shutil.rmtree(out_dir / "vtk", ignore_errors=True)
     res, log, command = run_scene(scene, threads, t_end, workdir, tag, timeout)
-    steps, _ = _steps(log)
+    steps, _ = step_counts(log)
     seconds = log["sum_ms"]["SimStep"] / 1000.0
     sim_seconds = log["count_total"].get("Time step size")
     r = info["particle_radius"]

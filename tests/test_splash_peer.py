@@ -39,7 +39,7 @@ def test_exit_summary_is_read_and_steps_counted_two_ways(peer):
     assert log["cache_hit"] is True
     assert log["sum_ms"]["SimStep"] == 716.0 and log["avg_ms"]["neighborhood_search"] == 10.5
     assert log["count_avg"]["DFSPH - iterations"] == 4.05
-    steps, from_dt = peer._steps(log)
+    steps, from_dt = peer.step_counts(log)
     assert steps == 20 and from_dt == 20  # 716 / 35.8 and 0.1 / 0.005
 
 

@@ -83,7 +83,8 @@ def _gravity(data: dict) -> np.ndarray:
     return g
 
 
-def _block_top(blk: dict) -> float:
+def block_top(blk: dict) -> float:
+    """The height (axis 1) of the top of a scene block dict (a box or a sphere)."""
     return blk["max"][1] if blk.get("shape", "box") == "box" else blk["center"][1] + blk["radius"]
 
 
@@ -177,7 +178,7 @@ def column_scene(data: dict) -> dict:
     fluid = max((f for f in wpv if f in used), key=lambda f: wpv[f])
     s = _spacing_of(data, fluid)
     lo = list(data["domain"]["min"])
-    depth = max(_block_top(b) for b in data["blocks"]) - lo[1]
+    depth = max(block_top(b) for b in data["blocks"]) - lo[1]
     layers = max(1, int(math.floor(depth / s + 1e-9)))
     if layers * s < 2.5 * max(h, NUMBER_KERNEL[d] * s):
         raise InputError(
