@@ -42,6 +42,7 @@ from mfsim.config.schema import Scene
 from mfsim.errors import BlowUpError, InputError, MfsimError
 from mfsim.io.hdf5 import FrameWriter, RunFile, frame_index, frames_planned, versions
 from mfsim.io.xdmf import write_xdmf
+from mfsim.memory import available_memory
 from mfsim.progress import progress_bar
 from mfsim.scene.build import SceneArrays, build_arrays
 from mfsim.scene.calibrate import lattice_density, rest_density_at_rest, spacing_at_rest
@@ -215,37 +216,6 @@ def bytes_per_particle(scene: Scene, spacing: float) -> float:
     ball = (math.pi if d == 2 else 4.0 / 3.0 * math.pi) * (cutoff / spacing) ** d
     neighbours = 4.0 * ball  # int32 Verlet list entries
     return neighbours + 150.0 * d + 120.0
-
-
-def available_memory() -> int:
-    """Bytes of memory this process can still use (MemAvailable, within a cgroup limit)."""
-    avail = None
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                avail = int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
-        except (ValueError, OSError, AttributeError):
-            avail = 1 << 62
-    for limit_f, usage_f in (
-        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-        (
-            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
-            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
-        ),
-    ):
-        try:
-            limit = Path(limit_f).read_text().strip()
-            usage = int(Path(usage_f).read_text().strip())
-        except (OSError, ValueError):
-            continue
-        if limit.isdigit() and int(limit) < (1 << 60):
-            avail = min(avail, max(0, int(limit) - usage))
-    return int(avail)
 
 
 def check_memory(scene: Scene, source: str = "scene") -> float:

@@ -131,19 +131,14 @@ def _unlink_quietly(path: Path) -> None:
         pass
 
 
-def _total_memory() -> int:
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):  # pragma: no cover
-        return 1 << 62
-
-
 def _check_max_memory(max_memory: float | None) -> None:
     if max_memory is None:
         return
     if not (math.isfinite(max_memory) and max_memory > 0):
         raise InputError(f"--max-memory {max_memory:g}: give a positive number of GB")
-    total = _total_memory()
+    from mfsim.memory import total_memory
+
+    total = total_memory()
     if max_memory * 2**30 > total:
         raise InputError(
             f"--max-memory {max_memory:g}: more than the {total / 2**30:.1f} GiB "
@@ -365,7 +360,6 @@ def extract(
     from mfsim.extract.pipeline import (
         RECORD_NAME,
         all_pairs,
-        available_memory,
         empty_name,
         estimate_memory,
         extract_frame,
@@ -377,6 +371,7 @@ def extract(
         run_threshold,
     )
     from mfsim.io.hdf5 import open_run
+    from mfsim.memory import available_memory
 
     say = (lambda msg: None) if quiet else (lambda msg: click.echo(msg, err=True))
     warn = lambda msg: click.echo(msg, err=True)  # noqa: E731 - warnings even when quiet

@@ -309,18 +309,6 @@ def mesh_files(folder) -> dict[int, list[str]]:
     return out
 
 
-def available_memory() -> int:
-    """Bytes of memory available now (MemAvailable), or the physical total as a fallback."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
 #: Share of grid cubes assumed to hold an interface when sizing the mesh part of the estimate.
 INTERFACE_SHARE = 0.08
 
