@@ -48,7 +48,8 @@ def validate_command(scene: str, output: str | None, overwrite: bool, resume: bo
     count the particles of each fluid.
     """
     from mfsim.config import load_scene
-    from mfsim.driver import preflight, seeding_hints
+    from mfsim.driver import preflight
+    from mfsim.driver.hints import seeding_hints
     from mfsim.scene import build_arrays
     from mfsim.simulation import Simulation
 

@@ -81,7 +81,8 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
 
     from mfsim import Simulation
     from mfsim.config import scene_from_dict
-    from mfsim.driver import FrameOutput, step_and_store
+    from mfsim.driver.output import FrameOutput
+    from mfsim.driver.run import step_and_store
 
     numba.set_num_threads(threads)
     data = scaled_scene(target)
@@ -95,7 +96,7 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     sim.step()
     sim.reset_timers()
     # what `mfsim run` adds to the solver's passes, through its own loop
-    # (mfsim.driver.step_and_store, which times them as "guards" and "output": frames,
+    # (mfsim.driver.run.step_and_store, which times them as "guards" and "output": frames,
     # checkpoints, the XDMF index), into an HDF5 file in a temporary folder (tempfile's: on a
     # tmpfs the fsync of a checkpoint costs nothing)
     folder = tempfile.TemporaryDirectory(prefix="mfsim-bench-")

@@ -70,7 +70,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from mfsim.config import load_scene
-    from mfsim.driver import preflight, seeding_hints
+    from mfsim.driver import preflight
+    from mfsim.driver.hints import seeding_hints
     from mfsim.scene.seeding import seed_blocks
 
     folder = Path(args.folder or tempfile.mkdtemp(prefix="mfsim-seeding-"))

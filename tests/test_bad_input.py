@@ -116,10 +116,10 @@ def test_existing_output_needs_overwrite(tmp_path, monkeypatch):
 
 
 def test_memory_estimate_refuses_before_allocating(base2d, monkeypatch, tmp_path):
-    import mfsim.driver as drv
+    import mfsim.driver.checks as checks
     from mfsim.driver import run_scene
 
-    monkeypatch.setattr(drv, "available_memory", lambda: 1 << 10)  # 1 KiB
+    monkeypatch.setattr(checks, "available_memory", lambda: 1 << 10)  # 1 KiB
     with pytest.raises(InputError, match=r"^s\.toml: blocks: about 49 particles need about"):
         run_scene(scene_from_dict(base2d), tmp_path / "m.h5", progress=False, scene_path="s.toml")
     assert list(tmp_path.iterdir()) == []

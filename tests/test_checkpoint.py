@@ -25,7 +25,8 @@ from click.testing import CliRunner
 
 from mfsim.cli import main
 from mfsim.config import scene_from_dict
-from mfsim.driver import RunInterrupted, resume_run, run_scene, scene_differences
+from mfsim.driver import RunInterrupted, resume_run, run_scene
+from mfsim.driver.resume import scene_differences
 from mfsim.errors import BlowUpError, InputError
 from mfsim.io import open_run
 from mfsim.io.checkpoint import CheckpointSlots

@@ -163,7 +163,7 @@ def run_variant(job: Job) -> dict:
 def plan(sweep: Sweep, overwrite: bool = False) -> Plan:
     """Sort the variants into jobs and kept results; InputError (before anything runs) for a
     frame file that belongs to another scene or cannot be resumed."""
-    from mfsim.driver import _check_resumable
+    from mfsim.driver.resume import check_resumable
     from mfsim.io.hdf5 import open_run
 
     out = Plan()
@@ -179,7 +179,7 @@ def plan(sweep: Sweep, overwrite: bool = False) -> Plan:
             if status.startswith("failed"):  # a blow-up repeats: keep it, do not re-run it
                 out.kept[v.name] = _kept_record(v, "failed", status, sweep.measures)
                 continue
-            done = _check_resumable(v.scene, v.path, src)
+            done = check_resumable(v.scene, v.path, src)
         except InputError as exc:
             raise InputError(
                 f"{src}: {exc} (or pass --overwrite to start every variant over)"

@@ -163,7 +163,7 @@ def _read_toml(p: Path, what: str) -> dict:
 
 def load_sweep(path: str | Path, check_memory: bool = True) -> Sweep:
     """Read and check a sweep file and every variant; nothing is written."""
-    from mfsim.driver import check_memory as memory
+    from mfsim.driver.checks import check_memory as memory
 
     p = Path(path)
     raw = _read_toml(p, "sweep file")

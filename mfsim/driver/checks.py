@@ -1,0 +1,263 @@
+"""The checks ``mfsim run`` makes before it seeds a particle (:func:`preflight`): memory, the
+output path (or the file to resume), the output's lock, the disk. ``mfsim validate`` makes them
+too. All raise :class:`mfsim.errors.InputError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mfsim.config.schema import Scene
+from mfsim.driver.resume import check_resumable
+from mfsim.errors import InputError
+from mfsim.io.hdf5 import frames_planned
+from mfsim.memory import available_memory
+
+
+def block_particle_counts(scene: Scene) -> list[int]:
+    """Upper bounds of the particles each block seeds (no arrays are allocated)."""
+    d, h = scene.simulation.dimensions, scene.simulation.kernel_radius
+    out = []
+    for blk in scene.blocks:
+        s = blk.spacing if blk.spacing is not None else 0.5 * h
+        if blk.shape == "box":
+            c = 1
+            for lo, hi in zip(blk.min, blk.max):
+                c *= max(1, int(math.floor((hi - lo) / s + 1e-9)))
+        else:
+            k = int(math.floor(blk.radius / s + 1e-9))
+            ball = (math.pi if d == 2 else 4.0 / 3.0 * math.pi) * (blk.radius / s + 1.0) ** d
+            c = int(min((2 * k + 1) ** d, math.ceil(ball)))
+        out.append(c)
+    return out
+
+
+def bytes_per_particle(scene: Scene, spacing: float) -> float:
+    """Rough peak bytes one particle costs: seeding, solver arrays, neighbour lists, output."""
+    d, h = scene.simulation.dimensions, scene.simulation.kernel_radius
+    cutoff = h * (1.0 + scene.simulation.neighbour_skin)
+    ball = (math.pi if d == 2 else 4.0 / 3.0 * math.pi) * (cutoff / spacing) ** d
+    neighbours = 4.0 * ball  # int32 Verlet list entries
+    return neighbours + 150.0 * d + 120.0
+
+
+def check_memory(scene: Scene, source: str = "scene") -> float:
+    """Refuse (InputError naming ``blocks``) a scene whose particles cannot fit in memory.
+
+    Returns the estimate in bytes. Runs before any particle array is allocated.
+    """
+    counts = block_particle_counts(scene)
+    h = scene.simulation.kernel_radius
+    need = 0.0
+    for blk, c in zip(scene.blocks, counts):
+        need += c * bytes_per_particle(scene, blk.spacing if blk.spacing is not None else 0.5 * h)
+    have = available_memory()
+    if need > 0.9 * have:
+        big = int(np.argmax(counts))
+        raise InputError(
+            f"{source}: blocks: about {sum(counts):.3g} particles need about "
+            f"{need / 2**30:.3g} GiB of memory, more than the {have / 2**30:.3g} GiB available "
+            f"(largest: blocks[{big}] with {counts[big]:.3g}; use larger spacings or smaller "
+            "blocks)"
+        )
+    return need
+
+
+#: suffixes an output run file may have
+RUN_SUFFIXES = (".h5", ".hdf5")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def _is_hdf5(path: Path) -> bool:
+    """Whether ``path`` starts with the HDF5 signature (at 0, 512, 1024, ...: a user block)."""
+    from mfsim.io.hdf5 import HDF5_SIGNATURE
+
+    try:
+        with open(path, "rb") as f:
+            for off in (0, 512, 1024, 2048, 4096):
+                f.seek(off)
+                if f.read(8) == HDF5_SIGNATURE:
+                    return True
+    except OSError:
+        return False
+    return False
+
+
+def _is_xdmf(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(512)
+    except OSError:
+        return False
+    return head.lstrip().startswith(b"<?xml") and b"<Xdmf" in head
+
+
+def check_output_path(
+    path: str | Path,
+    overwrite: bool,
+    *,
+    key: str = "output.path",
+    scene_path: str | Path | None = None,
+) -> Path:
+    """Fail early, before anything is computed or written, if ``path`` cannot be written.
+
+    ``key`` names where the path came from (``-o`` or ``output.path``) in the messages.
+    Refused even with ``overwrite``: the scene file itself, a folder, a name without an
+    HDF5 suffix (``.h5``, ``.hdf5``; its XDMF index would otherwise collide with it), an
+    existing file that is not an mfsim run file, and an XDMF index name taken by another file.
+    """
+    text = str(path)
+    p = Path(path)
+    if text.endswith(("/", "\\")) or p.is_dir():
+        raise InputError(
+            f"{key}: {text} is a directory; give a file name such as {(p / 'out.h5').as_posix()}"
+        )
+    if scene_path and _same_file(p, Path(scene_path)):
+        raise InputError(
+            f"{key}: {text} is the scene file itself; give the run file another "
+            "name (such as out.h5)"
+        )
+    if p.suffix.lower() not in RUN_SUFFIXES:
+        raise InputError(
+            f"{key}: {text} does not end in .h5 or .hdf5 (the run file is HDF5, "
+            f"and its XDMF index goes beside it as {p.with_suffix('.xdmf').name})"
+        )
+    index = p.with_suffix(".xdmf")
+    if scene_path and _same_file(index, Path(scene_path)):
+        raise InputError(
+            f"{key}: {text}'s XDMF index {index} would replace the scene file; "
+            "give the run file another name"
+        )
+    if index.exists() and not _is_xdmf(index):
+        raise InputError(
+            f"{key}: {text}'s XDMF index {index} exists and is not an XDMF "
+            "file; move it or give the run file another name"
+        )
+    if p.exists():
+        if not overwrite:
+            raise InputError(
+                f"{p}: output file exists; pass --overwrite to replace it "
+                "(or --resume to continue it)"
+            )
+        if not _is_hdf5(p):
+            raise InputError(
+                f"{p}: exists and is not an HDF5 file; --overwrite replaces only "
+                "mfsim run files (move it, or give another output name)"
+            )
+        from mfsim.io.hdf5 import is_mfsim_file
+
+        if is_mfsim_file(p) is False:
+            raise InputError(
+                f"{p}: is an HDF5 file not written by mfsim run; --overwrite "
+                "replaces only mfsim run files (move it, or give another name)"
+            )
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{p}: output directory {parent} does not exist; create it first")
+    try:  # os.access is no use as root or on read-only mounts: try it
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise InputError(
+            f"{p}: output directory {parent} is not writable ({exc.strerror or exc})"
+        ) from None
+    return p
+
+
+def frames_bytes(scene: Scene, n: int) -> int:
+    """Bytes of the run file of n particles: every planned frame and the checkpoint slots."""
+    d = scene.simulation.dimensions
+    item = np.dtype(scene.output.precision).itemsize
+    store_active = bool(scene.domain.open)
+    per_frame = (
+        n * (d * item * (2 if scene.output.velocities else 1) + 1 + (1 if store_active else 0))
+        + 16
+    )
+    return frames_planned(scene.simulation.n_steps, scene.output.every) * per_frame + 2 * n * (
+        d * 32 + 32
+    )
+
+
+def check_disk(path: Path, need: int) -> None:
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError:
+        return
+    if need > free:
+        raise InputError(
+            f"{path}: the run's frames need about {need / 2**30:.3g} GiB, but only "
+            f"{free / 2**30:.3g} GiB are free there (store fewer frames: raise "
+            'output.every, or use output.precision = "float32")'
+        )
+
+
+@dataclass
+class Preflight:
+    """What :func:`preflight` found: the output path, whether an existing file is resumed
+    (``done``: its frame count when it is already complete), particle upper bounds per block,
+    the memory and disk estimates, and the lock (held when asked for)."""
+
+    out: Path
+    resuming: bool
+    done: int | None
+    counts: list[int]
+    memory: float
+    disk: int
+    lock: object | None = None
+
+
+def preflight(
+    scene: Scene,
+    output: str | Path | None = None,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+    scene_path: str = "",
+    lock: bool = True,
+) -> Preflight:
+    """Every check ``mfsim run`` makes before it seeds a particle, in the order it makes them:
+    memory (from the blocks' particle counts), the output path (or, resuming, the file's
+    stored scene), the output's lock (``lock``), the disk. ``mfsim validate`` calls it with
+    ``lock=False``. Allocates no particle array; raises :class:`InputError`.
+    """
+    from mfsim.io.lock import RunLock
+
+    src = scene_path or "scene"
+    key = "-o" if output is not None else "output.path"
+    given = output if output is not None else scene.output.path
+    out = Path(given)
+    if resume and overwrite:
+        raise InputError(f"{out}: give --resume or --overwrite, not both")
+    need = check_memory(scene, src)
+    counts = block_particle_counts(scene)
+    resuming = resume and out.exists()
+    held = None
+    if not resuming:
+        out = check_output_path(given, overwrite, key=key, scene_path=scene_path or None)
+    if lock:
+        held = RunLock(out).acquire()
+    try:
+        done = check_resumable(scene, out, src) if resuming else None
+        disk = 0 if resuming else frames_bytes(scene, sum(counts))
+        if not resuming:
+            check_disk(out, disk)
+    except BaseException:
+        if held is not None:
+            held.release()
+        raise
+    return Preflight(out, resuming, done, counts, need, disk, held)
