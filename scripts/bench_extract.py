@@ -122,7 +122,7 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
     """One frame as ``mfsim extract --format obj,vtu`` does it; seconds and peak bytes."""
     import numba
 
-    from mfsim.extract.cli import _write_pair
+    from mfsim.extract.batch import write_pair
     from mfsim.extract.density import make_grid
     from mfsim.extract.pipeline import (
         extract_frame,
@@ -142,7 +142,7 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
     reset_peak_memory()
     for pair in res.interfaces.pairs():
         nm = pair_name(pair, names, "air")
-        _write_pair(
+        write_pair(
             out,
             f"0000_{nm}",
             ["obj", "vtu"],

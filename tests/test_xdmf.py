@@ -21,8 +21,9 @@ from click.testing import CliRunner
 from conftest import BASE_2D
 
 import mfsim
+from mfsim.cli.files import xdmf_command
 from mfsim.errors import InputError
-from mfsim.io.xdmf import write_xdmf, xdmf_command
+from mfsim.io.xdmf import write_xdmf
 
 SCENE_3D = {
     "simulation": {

@@ -295,6 +295,42 @@ def render() -> str:
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
+def schema_json() -> str:
+    """The JSON Schema of the scene format, as ``mfsim schema`` prints it."""
+    return json.dumps(Scene.model_json_schema(), indent=2)
+
+
+def write_schema(output: str) -> Path:
+    """Write :func:`schema_json` to the file ``output`` (``mfsim schema -o``); refuses a folder,
+    a name not ending in .json and an existing file that is not JSON (InputError naming -o)."""
+    from mfsim.errors import InputError
+    from mfsim.io.files import write_atomic
+
+    text = schema_json()
+    p = Path(output)
+    if p.is_dir():
+        raise InputError(
+            f"-o {output}: is a folder; give a file name such as "
+            f"{(p / 'scene.schema.json').as_posix()}"
+        )
+    if p.suffix.lower() != ".json":
+        raise InputError(f"-o {output}: the schema is JSON; give a file name ending in .json")
+    if p.exists() and not _is_json(p):
+        raise InputError(
+            f"-o {output}: exists and is not a JSON file; move it or give another name"
+        )
+    write_atomic(p, (text + "\n").encode(), "-o")
+    return p
+
+
+def _is_json(p: Path) -> bool:
+    try:
+        json.loads(p.read_text(encoding="utf-8"))
+        return True
+    except (OSError, ValueError):
+        return False
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--output", type=Path, help="write here (default: standard output)")

@@ -1,6 +1,7 @@
 """The checks ``mfsim run`` makes before it seeds a particle (:func:`preflight`): memory, the
 output path (or the file to resume), the output's lock, the disk. ``mfsim validate`` makes them
-too. All raise :class:`mfsim.errors.InputError` with a one-line message.
+too and then reports what the run would be (:func:`validation_report`). All raise
+:class:`mfsim.errors.InputError` with a one-line message.
 """
 
 from __future__ import annotations
@@ -261,3 +262,65 @@ def preflight(
             held.release()
         raise
     return Preflight(out, resuming, done, counts, need, disk, held)
+
+
+def estimate_memory(n: int, d: int, candidates: float = 80.0) -> int:
+    """Bytes the DDR solver holds for n particles in d dimensions (state, work arrays, lists).
+
+    x, v, x_prev, x_ref and one work array of (n, d) float64; labels, ids and four index
+    arrays; neighbour lists of about ``candidates`` int32 entries per particle, 25 % spare.
+    """
+    return int(n * (5 * d * 8 + 4 + 8 * 5) + n * candidates * 4 * 1.25)
+
+
+def _mb(b: float) -> str:
+    return f"{b / 2**20:.0f} MB" if b < 2**30 else f"{b / 2**30:.2f} GB"
+
+
+def validation_report(
+    scene: Scene,
+    scene_path: str,
+    output: str | Path | None = None,
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+) -> list[str]:
+    """What ``mfsim validate`` prints of a loaded scene: particles per fluid, memory, disk,
+    output, plan, a dt hint and the seeding hints.
+
+    Makes the checks of :func:`preflight` (with the same options, ``lock=False``) before a
+    particle is seeded; only then seeds the blocks (a bar on stderr when seeding takes a
+    while) and plans the solver, compiling nothing. Raises :class:`InputError`.
+    """
+    from mfsim.driver.hints import dt_hint, seeding_hints
+    from mfsim.scene import build_arrays
+    from mfsim.scene.masses import mass_hints
+    from mfsim.simulation import Simulation
+
+    pre = preflight(
+        scene, output, overwrite=overwrite, resume=resume, scene_path=scene_path, lock=False
+    )
+    sim = Simulation(scene, arrays=build_arrays(scene, progress=True), warm_up=False)
+    a = sim.arrays
+    out = [
+        f"{scene_path}: valid ({scene.simulation.solver}, {a.d}D, {a.n_steps} steps of "
+        f"dt = {a.dt:g}, h = {a.h:g})"
+    ]
+    for k, name in enumerate(a.fluid_names):
+        out.append(f"  {name}: {int((a.labels == k).sum())} particles")
+    out.append(f"  total: {a.n} particles; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
+    if pre.resuming:
+        what = (
+            "complete: nothing to resume"
+            if pre.done is not None
+            else "resumable from its last checkpoint"
+        )
+        out.append(f"  output: {pre.out} exists, same scene, {what}")
+    else:
+        state = "replaced (--overwrite)" if pre.out.exists() else "new"
+        out.append(f"  output: {pre.out} ({state}; frames and checkpoints about {_mb(pre.disk)})")
+    out.append(f"  plan: {sim.describe()}")
+    out.append(f"  {dt_hint(a)}")
+    for hint in seeding_hints(scene) + mass_hints(scene):
+        out.append(f"  {hint}")
+    return out

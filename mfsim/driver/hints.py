@@ -1,8 +1,13 @@
-"""Warnings about a scene that is valid but will not start at rest (DDR seeding spacing)."""
+"""Hints about a valid scene: DDR blocks seeded far from rest (:func:`seeding_hints`, which
+``mfsim run`` and ``mfsim validate`` print) and the time step against the motion
+(:func:`dt_hint`, which ``mfsim validate`` prints)."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from mfsim.config.schema import Scene
+from mfsim.scene.build import SceneArrays
 from mfsim.scene.calibrate import lattice_density, rest_density_at_rest, spacing_at_rest
 
 
@@ -54,3 +59,18 @@ def seeding_hints(scene: Scene) -> list[str]:
                 f"({better})"
             )
     return out
+
+
+def dt_hint(a: SceneArrays) -> str:
+    """How far the fastest plausible particle moves per step, against h: its initial speed
+    plus the free fall over the box's largest extent. Over half of h is large."""
+    g = float(np.abs(a.gravity).max(initial=0.0) if a.gravity.size else 0.0)
+    height = float(np.max(a.domain_max - a.domain_min))
+    v0 = float(np.sqrt((a.velocities**2).sum(axis=1)).max(initial=0.0))
+    v_fall = float(np.sqrt(2.0 * g * height))
+    per_step = (v0 + v_fall) * a.dt / a.h
+    verdict = "fine" if per_step < 0.5 else "large: consider a smaller dt"
+    return (
+        f"dt hint: fastest plausible motion (initial {v0:.3g} + free fall over the box "
+        f"{v_fall:.3g}) moves {per_step:.3g} h per step ({verdict})"
+    )

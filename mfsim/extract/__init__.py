@@ -5,7 +5,8 @@
 * :mod:`~mfsim.extract.tetra`     Kuhn split and the per-simplex lookup table (3D and 2D)
 * :mod:`~mfsim.extract.mesh`      the shared interface mesh: splitting, smoothing, checks
 * :mod:`~mfsim.extract.writers`   OBJ / VTK / VTU / .pvd output
-* :mod:`~mfsim.extract.pipeline`  one frame end to end; :mod:`~mfsim.extract.cli` the command
+* :mod:`~mfsim.extract.pipeline`  one frame end to end
+* :mod:`~mfsim.extract.batch`     a run file's frames into a folder of meshes (``mfsim extract``)
 """
 
 _EXPORTS = {

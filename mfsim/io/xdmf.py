@@ -33,7 +33,6 @@ import os
 from pathlib import Path
 from xml.sax.saxutils import escape
 
-import click
 import h5py
 import numpy as np
 
@@ -269,23 +268,4 @@ def write_xdmf(
     return xdmf
 
 
-@click.command("xdmf")
-@click.argument("run_file", type=click.Path(path_type=str))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(dir_okay=False, path_type=str),
-    default=None,
-    help="XDMF file to write [default: RUN_FILE with suffix .xdmf].",
-)
-def xdmf_command(run_file: str, output: str | None) -> None:
-    """Write the XDMF index of RUN_FILE so ParaView opens its frames as a time series.
-
-    One time step per complete frame: particle positions, velocity and label. The data stay in
-    RUN_FILE (referenced by a relative path, not copied): move the two files together.
-    """
-    path = write_xdmf(run_file, output)
-    click.echo(f"wrote {path}", err=True)
-
-
-__all__ = ["write_xdmf", "xdmf_command", "xdmf_path_for", "xdmf_text"]
+__all__ = ["write_xdmf", "xdmf_path_for", "xdmf_text"]

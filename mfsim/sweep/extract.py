@@ -51,7 +51,7 @@ def extract_one(
     frame's ``.pvd`` entries (time, part, name, file) in the serial order."""
     import time
 
-    from mfsim.extract.cli import _write_pair
+    from mfsim.extract.batch import write_pair
     from mfsim.extract.mesh import check_interfaces, quality_histogram
     from mfsim.extract.pipeline import (
         all_pairs,
@@ -97,7 +97,7 @@ def extract_one(
     pairs = ifaces.pairs()
     for pair in pairs:
         nm = pair_name(pair, names, empty)
-        for f in _write_pair(
+        for f in write_pair(
             out,
             f"{k:0{width}d}_{nm}",
             fmts,

@@ -633,7 +633,9 @@ def calibrate(
 
 
 # ------------------------------------------------------------------------------ command
-def _fraction(name: str, text: str | None, lo: float, hi: float) -> float:
+def parse_fraction(name: str, text: str | None, lo: float, hi: float) -> float:
+    """The number ``text`` given for the option ``name``, strictly between ``lo`` and ``hi``
+    (InputError naming the option otherwise)."""
     if text is None:
         raise InputError(f"{name}: required (a fraction, e.g. 0.03 for 3 %)")
     try:
@@ -645,93 +647,70 @@ def _fraction(name: str, text: str | None, lo: float, hi: float) -> float:
     return val
 
 
-def _calibrate_command():
-    import click
+def calibrate_scene_file(
+    scene_path: str,
+    compression: str | None,
+    t_end: str | None = None,
+    *,
+    find_dt: bool = True,
+    json_path: str | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict:
+    """What ``mfsim calibrate`` computes for the scene file ``scene_path``: the stiffness for
+    the target ``compression`` (a fraction, as text: the option's value) and, with
+    ``find_dt``, the largest stable dt (:func:`calibrate`; runs to ``t_end``, default the
+    scene's time). ``json_path`` is only checked here (not a folder), before the scene is
+    read; :func:`write_json` writes it. Bad input raises :class:`InputError`.
+    """
+    from pathlib import Path
 
-    @click.command("calibrate")
-    @click.argument("scene", type=click.Path(path_type=str))
-    @click.option(
-        "--compression",
-        "compression",
-        default=None,
-        metavar="FRACTION",
-        help="Target compression of the scene's hydrostatic column (e.g. 0.03).",
-    )
-    @click.option(
-        "--time",
-        "t_end",
-        default=None,
-        metavar="T",
-        help="Simulated time of each stability run (default: the scene's).",
-    )
-    @click.option("--no-dt", is_flag=True, help="Only the stiffness, no stable-dt bisection.")
-    @click.option(
-        "--json",
-        "json_path",
-        default=None,
-        type=click.Path(path_type=str),
-        help="Also write every number to this JSON file.",
-    )
-    @click.option("-q", "--quiet", is_flag=True, help="No progress lines.")
-    def calibrate_command(
-        scene: str,
-        compression: str | None,
-        t_end: str | None,
-        no_dt: bool,
-        json_path: str | None,
-        quiet: bool,
-    ) -> None:
-        """Stiffness for a target compression of SCENE's hydrostatic column, and the largest
-        stable dt of SCENE at that stiffness (bisection to 5 %).
+    from mfsim.config import load_scene
 
-        The column is the scene's heaviest fluid as deep as its deepest fluid; compression is
-        the mean density excess of its bottom layer (h to 2h above the floor) over the at-rest
-        lattice. DDR scales near_stiffness with stiffness.
-        """
-        import json
-        from pathlib import Path
-
-        from mfsim.config import load_scene
-
-        target = _fraction("--compression", compression, 0.0, 0.5)
-        t = None if t_end is None else _fraction("--time", t_end, 0.0, math.inf)
-        if json_path is not None and Path(json_path).is_dir():
-            raise InputError(f"--json: {json_path} is a directory")
-        data = load_scene(scene).model_dump()
-        log = None if quiet else (lambda msg: click.echo(msg, err=True))
-        solver = data["simulation"]["solver"]
-        if no_dt:
-            cal, history = calibrate_stiffness(data, target, log=log)
-            out = {
-                "solver": solver,
-                "target": target,
-                "stiffness": get_stiffness(cal),
-                "compression": history[-1].compression,
-                "column_depth": history[-1].depth,
-                "column_fluid": history[-1].fluid,
-                "dt_stable": None,
-                "dt_unstable": None,
-            }
-            if solver == "ddr":
-                out["near_stiffness"] = float(cal["ddr"]["near_stiffness"])
-        else:
-            out = calibrate(data, target, t_end=t, log=log)
-        near = f", near_stiffness {out['near_stiffness']:.6g}" if "near_stiffness" in out else ""
-        click.echo(
-            f"{solver}: stiffness {out['stiffness']:.6g}{near} (compression "
-            f"{100 * out['compression']:.3g} % on a column of {out['column_fluid']} "
-            f"{out['column_depth']:.4g} deep; target {100 * target:g} %)"
-        )
-        if not no_dt:
-            hi = "not found" if out["dt_unstable"] is None else f"{out['dt_unstable']:.4g}"
-            lo = "none found" if out["dt_stable"] is None else f"{out['dt_stable']:.4g}"
-            click.echo(f"largest stable dt: {lo} (unstable at {hi}; runs to t = {out['t_end']:g})")
-        if json_path is not None:
-            tmp = Path(json_path + ".part")
-            tmp.write_text(json.dumps(out, indent=1))
-            tmp.replace(json_path)
-
-    return calibrate_command
+    target = parse_fraction("--compression", compression, 0.0, 0.5)
+    t = None if t_end is None else parse_fraction("--time", t_end, 0.0, math.inf)
+    if json_path is not None and Path(json_path).is_dir():
+        raise InputError(f"--json: {json_path} is a directory")
+    data = load_scene(scene_path).model_dump()
+    solver = data["simulation"]["solver"]
+    if find_dt:
+        return calibrate(data, target, t_end=t, log=log)
+    cal, history = calibrate_stiffness(data, target, log=log)
+    out = {
+        "solver": solver,
+        "target": target,
+        "stiffness": get_stiffness(cal),
+        "compression": history[-1].compression,
+        "column_depth": history[-1].depth,
+        "column_fluid": history[-1].fluid,
+        "dt_stable": None,
+        "dt_unstable": None,
+    }
+    if solver == "ddr":
+        out["near_stiffness"] = float(cal["ddr"]["near_stiffness"])
+    return out
 
 
-calibrate_command = _calibrate_command()
+def summary_lines(out: dict) -> list[str]:
+    """The lines ``mfsim calibrate`` prints of :func:`calibrate_scene_file`'s result: the
+    stiffness, and the stable dt when it was searched for."""
+    near = f", near_stiffness {out['near_stiffness']:.6g}" if "near_stiffness" in out else ""
+    lines = [
+        f"{out['solver']}: stiffness {out['stiffness']:.6g}{near} (compression "
+        f"{100 * out['compression']:.3g} % on a column of {out['column_fluid']} "
+        f"{out['column_depth']:.4g} deep; target {100 * out['target']:g} %)"
+    ]
+    if "t_end" in out:  # the dt bisection ran
+        hi = "not found" if out["dt_unstable"] is None else f"{out['dt_unstable']:.4g}"
+        lo = "none found" if out["dt_stable"] is None else f"{out['dt_stable']:.4g}"
+        lines.append(f"largest stable dt: {lo} (unstable at {hi}; runs to t = {out['t_end']:g})")
+    return lines
+
+
+def write_json(json_path: str, out: dict) -> None:
+    """Every number of ``out`` into the JSON file ``json_path`` (through a temporary file)."""
+    import json
+    from pathlib import Path
+
+    tmp = Path(json_path + ".part")
+    tmp.write_text(json.dumps(out, indent=1))
+    tmp.replace(json_path)

@@ -1,8 +1,13 @@
-"""``mfsim sweep sweep.toml``: a parameter sweep, each variant one Dask task (docs/sweeps.md)."""
+"""``mfsim sweep sweep.toml``: a parameter sweep, each variant one Dask task (docs/sweeps.md).
+
+The work is :mod:`mfsim.sweep`; this command checks the Dask set-up and passes the options on.
+"""
 
 from __future__ import annotations
 
 import click
+
+from mfsim.cli.common import status_log
 
 
 @click.command("sweep")
@@ -57,7 +62,6 @@ def sweep_command(
     if scheduler is None:  # bad sizes fail before the variants are read
         local_shape(machine_cores(), None, workers, threads_per_worker)
     sweep = load_sweep(sweep_file)
-    log = None if quiet else (lambda msg: click.echo(msg, err=True))
     run_sweep(
         sweep,
         scheduler=scheduler,
@@ -65,5 +69,5 @@ def sweep_command(
         threads_per_worker=threads_per_worker,
         overwrite=overwrite,
         progress=not quiet,
-        log=log,
+        log=status_log(quiet),
     )

@@ -1,8 +1,9 @@
-"""``mfsim extract``: interface meshes from the frames of an ``mfsim run`` file.
+"""A run file's frames extracted into a folder of interface meshes: what ``mfsim extract``
+does (:func:`extract_run`).
 
 Everything is validated (file, frames, grid, formats, memory estimate) before the output folder
 is created or any file is written; bad input raises :class:`mfsim.errors.InputError`, which the
-``mfsim`` group turns into a one-line message with exit code 2.
+``mfsim`` command line turns into a one-line message with exit code 2.
 """
 
 from __future__ import annotations
@@ -12,12 +13,11 @@ import math
 import os
 import time
 from pathlib import Path
-
-import click
+from typing import Callable
 
 from mfsim.errors import InputError, MfsimError
 
-# numpy, numba and meshio are imported inside the command, so that ``mfsim --help`` and
+# numpy, numba and meshio are imported inside the functions, so that ``mfsim --help`` and
 # ``mfsim run`` do not pay for them
 
 FORMATS = ("obj", "vtk", "vtu")
@@ -74,7 +74,7 @@ def _build_grid(run, spacing, resolution):
     )
 
 
-def _write_pair(
+def write_pair(
     out_dir: Path, stem: str, fmts, ifaces, pair, names, material: str | None = None
 ) -> list[str]:
     """All requested files of one interface; returns the file names written.
@@ -226,133 +226,39 @@ def _finite_particles(fr, k: int, say) -> tuple:
     return pos, lab
 
 
-@click.command("extract")
-@click.argument("run_file", type=click.Path(path_type=str))
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=click.Path(path_type=str),
-    default=None,
-    help="Output folder [default: RUN_FILE without .h5 + '_meshes'].",
-)
-@click.option(
-    "--frames",
-    default=None,
-    metavar="SPEC",
-    help="Frames to extract: START:STOP:STEP (stop exclusive), N, or N,M,... [default: all].",
-)
-@click.option(
-    "--spacing",
-    type=float,
-    default=None,
-    metavar="DX",
-    help="Grid cell size (scene length units) [default: 64 cells on the longest axis].",
-)
-@click.option(
-    "--resolution",
-    default=None,
-    metavar="NX,NY[,NZ]",
-    help="Grid cells per axis over the padded domain (instead of --spacing).",
-)
-@click.option(
-    "--threshold",
-    default="auto",
-    metavar="T",
-    help="Free-surface threshold on the summed density, eq. (11); 'auto' = half the "
-    "bulk value of the run's frame 0, whatever frames are extracted (recorded "
-    "in extraction.json) [default: auto].",
-)
-@click.option(
-    "--format",
-    "formats",
-    default="obj,vtu",
-    metavar="LIST",
-    help="Comma list of obj, vtk (legacy binary), vtu (XML; indexed by "
-    "interfaces.pvd) [default: obj,vtu].",
-)
-@click.option(
-    "--vertices",
-    type=click.Choice(["interpolate", "midpoint"]),
-    default="interpolate",
-    help="Where an edge vertex goes: where the two labels' densities cross, or the "
-    "edge midpoint [default: interpolate].",
-)
-@click.option(
-    "--relax",
-    type=click.IntRange(min=0),
-    default=3,
-    metavar="N",
-    help="Tangential relaxation iterations (triangle quality, shape kept) [default: 3].",
-)
-@click.option(
-    "--smooth",
-    type=click.IntRange(min=0),
-    default=0,
-    metavar="N",
-    help="Taubin smoothing iterations on all interfaces at once [default: 0].",
-)
-@click.option(
-    "--check",
-    is_flag=True,
-    help="Verify closedness and junction sharing of every frame; fail if broken.",
-)
-@click.option("--quality", is_flag=True, help="Print the smallest-angle distribution per frame.")
-@click.option(
-    "--max-memory",
-    type=float,
-    default=None,
-    metavar="GB",
-    help="Memory the extraction may use [default: 90% of what is available].",
-)
-@click.option(
-    "--clean",
-    is_flag=True,
-    help="Remove mesh files of other frames from the output folder first (without "
-    "it, such files are refused: the new interfaces.pvd would not list them).",
-)
-@click.option("-q", "--quiet", is_flag=True, help="No per-frame summary lines.")
-@click.option(
-    "--workers",
-    type=int,
-    default=None,
-    metavar="N",
-    help="Extract frames in parallel on a local Dask cluster of N worker processes "
-    "(same meshes; needs mfsim[dask]).",
-)
-@click.option(
-    "--scheduler",
-    default=None,
-    metavar="ADDRESS",
-    help="Extract frames in parallel on a running Dask scheduler's workers (files on "
-    "storage they all see).",
-)
-def extract(
-    run_file,
-    out_dir,
-    frames,
-    spacing,
-    resolution,
-    threshold,
-    formats,
-    vertices,
-    relax,
-    smooth,
-    check,
-    quality,
-    max_memory,
-    clean,
-    quiet,
-    workers=None,
-    scheduler=None,
-):
-    """Extract the interface meshes between all fluids and empty space from RUN_FILE.
+def extract_run(
+    run_file: str,
+    out_dir: str | None = None,
+    *,
+    frames: str | None = None,
+    spacing: float | None = None,
+    resolution: str | None = None,
+    threshold: str = "auto",
+    formats: str = "obj,vtu",
+    vertices: str = "interpolate",
+    relax: int = 3,
+    smooth: int = 0,
+    check: bool = False,
+    quality: bool = False,
+    max_memory: float | None = None,
+    clean: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    log: Callable[[str], None] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> None:
+    """Extract the interface meshes between all fluids and empty space from ``run_file``.
 
     One mesh per interface pair and frame, e.g. 0040_water-oil.obj, 0040_water-air.vtu, all
     sharing their junction vertices exactly; normals point from the first-named side to the
     second (fluids in file order, empty space last). Particles that left the simulation
     through an open side (/frames/active) are left out. OBJ files use materials.mtl (one
     material per fluid in its colour, one for empty space) and their first side's material.
+
+    The options are those of ``mfsim extract`` (text as given on the command line for
+    ``frames``, ``resolution``, ``threshold`` and ``formats``), and so are the messages.
+    ``out_dir`` defaults to the run file's name without ``.h5`` and with ``_meshes``. ``log``
+    receives the per-frame summary lines (None: quiet); ``warn`` the warnings.
     """
 
     from mfsim.extract import writers
@@ -373,8 +279,8 @@ def extract(
     from mfsim.io.hdf5 import open_run
     from mfsim.memory import available_memory
 
-    say = (lambda msg: None) if quiet else (lambda msg: click.echo(msg, err=True))
-    warn = lambda msg: click.echo(msg, err=True)  # noqa: E731 - warnings even when quiet
+    say = log or (lambda msg: None)
+    warn = warn or (lambda msg: None)
     fmts = _parse_formats(formats)
     parallel = workers is not None or scheduler is not None
     if parallel:  # Dask present, sizes sane: before anything is read or written
@@ -500,7 +406,7 @@ def extract(
                 quality=quality,
                 scheduler=scheduler,
                 workers=workers,
-                echo=None if quiet else (lambda msg: click.echo(msg, err=True)),
+                echo=log,
             )
             return
         total_tris = 0
@@ -536,7 +442,7 @@ def extract(
             written = set()
             for pair in pairs:
                 nm = pair_name(pair, names, empty)
-                files = _write_pair(
+                files = write_pair(
                     out,
                     f"{k:0{width}d}_{nm}",
                     fmts,
@@ -571,12 +477,10 @@ def extract(
                 f"{tm['density']:.2f}, labels {tm['labels']:.2f}, mesh {tm['mesh']:.2f}, "
                 f"smooth {tm['smooth']:.2f}, write {t2 - t1:.2f})"
             )
-            if quality and ifaces.dimensions == 3 and not quiet:
+            if quality and ifaces.dimensions == 3 and log is not None:
                 q = quality_histogram(ifaces.points, ifaces.cells)
                 bins = ", ".join(f"{b}: {v:.1%}" for b, v in q["bins"].items())
-                click.echo(
-                    f"  smallest angle (deg) {bins}; under 10 deg {q['under_10deg']:.2%}", err=True
-                )
+                say(f"  smallest angle (deg) {bins}; under 10 deg {q['under_10deg']:.2%}")
         if empty_frames:
             shown = ", ".join(str(k) for k in empty_frames[:5]) + (
                 " ..." if len(empty_frames) > 5 else ""
