@@ -20,8 +20,9 @@ import pytest
 from click.testing import CliRunner
 
 import mfsim
+from mfsim.cli.files import xdmf_command
 from mfsim.errors import InputError
-from mfsim.io.xdmf import write_xdmf, xdmf_command
+from mfsim.io.xdmf import write_xdmf
 
 SCENE_3D = {
     "simulation": {
