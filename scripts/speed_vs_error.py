@@ -104,30 +104,10 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from mfsim.validation import calibration as C  # noqa: E402
+from mfsim.validation.cases import MARTIN_MOYCE  # noqa: E402
 
 #: Martin, J. C. and Moyce, W. J. (1952), "Part IV. An experimental study of the collapse of
 #: liquid columns on a rigid horizontal plane", Phil. Trans. R. Soc. Lond. A 244 (882), 312-324:
-#: the column of width a = 2.25 in and height 2a (n^2 = 2); surge front Z = x / a (steps of half
-#: an inch, 1 + k / 4.5) against T = t sqrt(2 g / a) (their n t sqrt(g / a), n^2 = 2).
-MARTIN_MOYCE = np.array(
-    [
-        (0.41, 1.11),
-        (0.84, 1.22),
-        (1.19, 1.44),
-        (1.43, 1.67),
-        (1.63, 1.89),
-        (1.83, 2.11),
-        (1.98, 2.33),
-        (2.20, 2.56),
-        (2.32, 2.78),
-        (2.51, 3.00),
-        (2.65, 3.22),
-        (2.83, 3.44),
-        (2.98, 3.67),
-        (3.11, 3.89),
-        (3.33, 4.11),
-    ]
-)
 MARTIN_MOYCE_A = 0.05715  #: m, their 2.25 in column
 G_PHYS = 9.81
 

@@ -26,7 +26,9 @@ from mfsim.validation.sim import Run, simulate
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs" / "validation"
 
-#: Martin and Moyce (1952), n^2 = 2: (T, Z), T = t sqrt(2 g / a), Z = x / a (the issue's table)
+#: Martin and Moyce (1952), the column of width a = 2.25 in and height 2a (n^2 = 2): the surge
+#: front Z = x / a (steps of half an inch, 1 + k / 4.5) against T = t sqrt(2 g / a) (their
+#: n t sqrt(g / a), n^2 = 2), as (T, Z) rows.
 MARTIN_MOYCE = np.array(
     [
         (0.41, 1.11),
