@@ -164,10 +164,10 @@ def test_docs_speak_only_of_mfsim(path):
 
 
 def test_shipped_sweep_file_checks_every_variant():
-    """The README's sweep example: configs/sweep_bubbles.toml names a shipped base scene and
+    """The README's sweep example: configs/sweeps/bubbles.toml names a shipped base scene and
     every one of its variants passes the scene checks (nothing runs)."""
     from mfsim.sweep import load_sweep
 
-    sweep = load_sweep(ROOT / "configs" / "sweep_bubbles.toml")
+    sweep = load_sweep(ROOT / "configs" / "sweeps" / "bubbles.toml")
     assert len(sweep.variants) == 4
-    assert "mfsim sweep configs/sweep_bubbles.toml" in README.read_text(encoding="utf-8")
+    assert "mfsim sweep configs/sweeps/bubbles.toml" in README.read_text(encoding="utf-8")

@@ -13,7 +13,9 @@ from mfsim.driver import run_scene
 from mfsim.errors import BlowUpError, InputError
 from mfsim.io import open_run
 
-CONFIGS = sorted(Path(__file__).resolve().parents[1].joinpath("configs").rglob("*.toml"))
+_CONFIG_DIR = Path(__file__).resolve().parents[1].joinpath("configs")
+#: every shipped scene; configs/sweeps/ holds sweep files, which test_docs checks
+CONFIGS = sorted(p for p in _CONFIG_DIR.rglob("*.toml") if "sweeps" not in p.parts)
 
 
 def datasets(path):
