@@ -264,9 +264,7 @@ def measure_compression(
 
     Raises :class:`BlowUpError` if the column blows up at the step used (``dt``, default
     :func:`column_dt`)."""
-    from mfsim.config import scene_from_dict
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
+    from mfsim.simulation import Simulation
     from mfsim.solvers.guards import Guard
 
     col = column_scene(data)
@@ -274,12 +272,12 @@ def measure_compression(
     dt = float(dt) if dt is not None else column_dt(col, k)
     col["simulation"]["dt"] = dt
     col["simulation"]["steps"] = 1
-    solver_name = col["simulation"].get("solver", "ddr")
-    arrays = build_arrays(scene_from_dict(col, "calibration column"))
-    solver = make_solver(arrays, solver_name)
+    # the one stepper, with this loop's own guard (its energy bound from the start given)
+    run = Simulation(col, guards=False, warm_up=False, source="calibration column")
+    arrays, solver = run.arrays, run.solver
     if start is not None and start.shape == solver.x.shape:
         solver.x[...] = start  # sequential order and a closed box: the seeding order
-    solver.warm_up()
+    run.warm_up()
     h, d = arrays.h, arrays.d
     fluid = col["blocks"][0]["fluid"]
     s = float(col["blocks"][0]["spacing"])
@@ -299,7 +297,7 @@ def measure_compression(
     step = 0
     while True:
         step += 1
-        solver.step()
+        run.step()
         guard.check(solver.x, solver.v, step)
         ke = float(np.einsum("ij,ij->", solver.v, solver.v))
         if ke < ke_prev:  # past a kinetic-energy peak: stop every particle (kinetic damping)
@@ -436,9 +434,7 @@ def run_checked(
     """Run ``data`` at step ``dt`` to time ``t_end`` under the one stability test (module
     docstring). ``sample(solver, t)`` is called every ``sample_every`` time units (and at the
     end when the run is stable); its values are kept in ``Checked.samples``."""
-    from mfsim.config import scene_from_dict
-    from mfsim.scene import build_arrays
-    from mfsim.solvers import make_solver
+    from mfsim.simulation import Simulation
     from mfsim.solvers.guards import Guard
 
     s = copy.deepcopy(data)
@@ -446,13 +442,14 @@ def run_checked(
     sim["dt"] = float(dt)
     sim.pop("end_time", None)
     sim["steps"] = max(1, int(round(t_end / dt)))
-    arrays = build_arrays(scene_from_dict(s, "stability run"))
-    solver = make_solver(arrays, sim.get("solver", "ddr"))
+    # the one stepper; this test checks every step itself (the guard below, energy, samples)
+    run = Simulation(s, guards=False, warm_up=False, source="stability run")
+    arrays, solver = run.arrays, run.solver
     if threads is not None:
         import numba
 
         numba.set_num_threads(int(threads))
-    solver.warm_up()
+    run.warm_up()
     lo, hi, h = arrays.domain_min, arrays.domain_max, arrays.h
     g = float(np.max(np.linalg.norm(arrays.gravity, axis=1))) if arrays.gravity.size else 0.0
     v_ff2 = 2.0 * g * float(hi[1] - lo[1])
@@ -462,7 +459,7 @@ def run_checked(
     n_steps = arrays.n_steps
     for step in range(1, n_steps + 1):
         t0, c0 = time.perf_counter(), time.process_time()
-        solver.step()
+        run.step()
         out.seconds += time.perf_counter() - t0
         out.cpu_seconds += time.process_time() - c0
         out.steps = step
