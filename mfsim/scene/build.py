@@ -110,18 +110,29 @@ _PALETTE = [
 ]
 
 
-def fluid_gravity(scene: Scene) -> np.ndarray:
-    """(f, d) gravity acting on each fluid: the scene's gravity, scaled by each fluid's rest
-    density over ``[ddr] reference_density`` (default: the densest fluid's) when
-    ``[ddr] gravity_scaling = "rest_density"`` with unit particle masses (Sakamoto sec. 4.1),
-    else the same for all (with ``particle_mass = "density"`` the masses carry the weight)."""
+def gravity_factors(scene: Scene) -> np.ndarray:
+    """(f,) the factor on the scene's gravity for each fluid: its rest density over ``[ddr]
+    reference_density`` (default: the densest fluid's) when ``[ddr] gravity_scaling =
+    "rest_density"`` with unit particle masses (Sakamoto sec. 4.1), else 1 for every fluid
+    (with ``particle_mass = "density"`` the masses carry the weight). The one place the
+    gravity-scaling rule is written."""
     rho0 = np.array([f.rest_density for f in scene.fluids], dtype=np.float64)
-    g = np.asarray(scene.gravity, dtype=np.float64)
     ddr = scene.ddr
     if ddr.gravity_scaling == "rest_density" and ddr.particle_mass == "unit":
         ref = ddr.reference_density if ddr.reference_density is not None else float(rho0.max())
-        return np.ascontiguousarray(g[None, :] * (rho0 / ref)[:, None])
-    return np.ascontiguousarray(np.repeat(g[None, :], len(rho0), axis=0))
+        return rho0 / ref
+    return np.ones_like(rho0)
+
+
+def fluid_gravity(scene: Scene) -> np.ndarray:
+    """(f, d) gravity acting on each fluid: the scene's gravity times
+    :func:`gravity_factors`."""
+    g = np.asarray(scene.gravity, dtype=np.float64)
+    factors = gravity_factors(scene)
+    ddr = scene.ddr
+    if ddr.gravity_scaling == "rest_density" and ddr.particle_mass == "unit":
+        return np.ascontiguousarray(g[None, :] * factors[:, None])
+    return np.ascontiguousarray(np.repeat(g[None, :], len(factors), axis=0))
 
 
 def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:

@@ -121,14 +121,12 @@ def weight_per_volume(data: dict) -> dict[str, float]:
         for f in data["fluids"]:
             out[f["name"]] = float(f.get("density", rho0[f["name"]])) * g
         return out
-    ref = ddr.get("reference_density") or max(rho0.values())
-    for name in rho0:
-        scale = (
-            rho0[name] / ref
-            if ddr.get("gravity_scaling", "rest_density") == "rest_density"
-            else 1.0
-        )
-        out[name] = scale * g / _spacing_of(data, name) ** d
+    from mfsim.config import scene_from_dict
+    from mfsim.scene.build import gravity_factors
+
+    factors = gravity_factors(scene_from_dict(data, "scene"))
+    for name, scale in zip(rho0, factors):
+        out[name] = float(scale) * g / _spacing_of(data, name) ** d
     return out
 
 

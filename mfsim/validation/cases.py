@@ -562,21 +562,19 @@ def mass_model_variant(data: dict) -> dict:
     and kernel-sum rest densities, gravity uniform, and each fluid's ``density`` the weight
     per volume the paper's model gives it, n_L rho0_L / rho0_ref with n_L = 1 / s_L^d (its
     first block's spacing; mfsim.validation.units), so both runs mean the same density ratio."""
+    from mfsim.config import scene_from_dict
+    from mfsim.scene.build import gravity_factors
+
     out = copy.deepcopy(data)
     ddr = out.setdefault("ddr", {})
     d = out["simulation"]["dimensions"]
     h = out["simulation"].get("kernel_radius", 1.0)
-    rho0 = {f["name"]: f.get("rest_density", 10.0) for f in out["fluids"]}
-    if ddr.get("gravity_scaling", "rest_density") == "rest_density":
-        ref = ddr.get("reference_density", max(rho0.values()))
-    else:
-        ref = None  # uniform gravity: weight per volume n_L
+    factors = gravity_factors(scene_from_dict(data, "free-fall scene"))
     spacing: dict = {}
     for b in out["blocks"]:
         spacing.setdefault(b["fluid"], b.get("spacing", 0.5 * h))
-    for f in out["fluids"]:
-        scale = rho0[f["name"]] / ref if ref is not None else 1.0
-        f["density"] = scale / spacing.get(f["name"], 0.5 * h) ** d
+    for f, scale in zip(out["fluids"], factors):
+        f["density"] = float(scale) / spacing.get(f["name"], 0.5 * h) ** d
     ddr.pop("gravity_scaling", None)
     ddr.pop("reference_density", None)
     ddr["particle_mass"] = "density"
