@@ -210,6 +210,10 @@ def parse_obj(text: str):
     return v, f
 
 
+def obj_text(pts, cells, **kw) -> str:
+    return b"".join(bytes(v) for v in writers._obj_text(pts, cells, 102, **kw)).decode()
+
+
 def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
     rng = np.random.default_rng(7)
     bits = rng.integers(0, 2**32, 3000, dtype=np.uint64).astype(np.uint32)
@@ -236,11 +240,10 @@ def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
     )
     pts = np.concatenate([vals, special])[: 3 * 1000].reshape(-1, 3)
     cells = rng.integers(0, pts.shape[0], (777, 3))
-    texts = []
-    for nch in (1, 5, 64):
-        buf, start, stop = writers._obj_chunks(pts, cells, 102, nch)
-        texts.append(b"".join(buf[a:b].tobytes() for a, b in zip(start, stop)).decode())
-    assert texts[0] == texts[1] == texts[2]
+    texts = [obj_text(pts, cells, plain=True)]
+    for lines, chunks in ((1000, 1), (37, 5), (3, 64)):
+        texts.append(obj_text(pts, cells, lines=lines, chunks=chunks))
+    assert all(t == texts[0] for t in texts[1:])
     v, f = parse_obj(texts[0])
     nonzero = pts != 0  # -0.0 is written as 0
     assert np.array_equal(v[nonzero].view(np.uint32), pts[nonzero].view(np.uint32))
@@ -250,6 +253,45 @@ def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
         for word in line.split()[1:]:
             mant = word.split("e")[0].replace("-", "").replace(".", "").lstrip("0")
             assert len(mant) <= 9  # at most 9 significant digits
+
+
+def float32_cases(rng) -> np.ndarray:
+    """Random bit patterns (every decade, subnormals, both signs) and the float32 values
+    within 40 ulps of every power of ten a float32 can be near: where the fast formatter's
+    decade and the reference's log10 could part."""
+    rand = rng.integers(0, 2**32, 400_000, dtype=np.uint64).astype(np.uint32).view(np.float32)
+    near = []
+    for k in range(-45, 39):
+        c = np.float32(float(f"1e{k}"))
+        if not np.isfinite(c) or c == 0:
+            continue
+        u = np.array([c], np.float32).view(np.int32)[0]
+        near.append((u + np.arange(-40, 41)).astype(np.int32).view(np.float32))
+    x = np.concatenate([rand, *near])
+    x = x[np.isfinite(x)]
+    return np.concatenate([x, -x])
+
+
+def test_fast_float_text_equals_reference():
+    """The OBJ number formatter against its plain reference (log10 and ** per number), byte
+    for byte; integers likewise (the face indices)."""
+    x = float32_cases(np.random.default_rng(3))
+    pts = np.resize(x, (x.size // 3) * 3).reshape(-1, 3)
+    assert obj_text(pts, np.zeros((0, 3), np.int64)) == obj_text(
+        pts, np.zeros((0, 3), np.int64), plain=True
+    )
+    ints = np.concatenate(
+        [
+            np.arange(0, 20000),
+            np.array([10**k + d for k in range(1, 19) for d in (-2, -1, 0)]),
+            np.random.default_rng(4).integers(0, 2**62, 20000),
+        ]
+    )
+    cells = np.resize(ints, (ints.size // 3) * 3).reshape(-1, 3)
+    fast = obj_text(np.zeros((0, 3), np.float32), cells)
+    assert fast == obj_text(np.zeros((0, 3), np.float32), cells, plain=True)
+    words = [w for w in fast.split() if w != "f"]
+    assert words == [str(i + 1) for i in cells.ravel()]
 
 
 def test_vtu_reads_back_through_meshio(tmp_path):

@@ -39,8 +39,9 @@ from mfsim.jit import kernel
 
 
 @kernel
-def _put_uint(buf, pos, m):
-    """Decimal digits of m >= 0 at buf[pos:], returns the new position."""
+def _put_uint_plain(buf, pos, m):
+    """Decimal digits of m >= 0 at buf[pos:], returns the new position (the reference form of
+    ``_put_uint``)."""
     if m == 0:
         buf[pos] = 48
         return pos + 1
@@ -56,12 +57,12 @@ def _put_uint(buf, pos, m):
 
 
 @kernel
-def _put_float32(buf, pos, x, digits):
-    """x (a float32 value held in a float64) with 9 significant digits, shortest trailing zeros.
+def _put_float32_plain(buf, pos, x, digits):
+    """x (a float32 value held in a float64) with 9 significant digits, trailing zeros dropped.
 
     9 significant digits identify every float32 uniquely, so the text reads back exactly.
     digits: (9,) uint8 scratch (one per thread: an allocation per number would cost more
-    than the formatting).
+    than the formatting). The reference form: ``_put_float32`` gives the same bytes faster.
     """
     if x == 0.0:
         buf[pos] = 48
@@ -75,6 +76,63 @@ def _put_float32(buf, pos, x, digits):
         m = int(np.rint(x * 10.0 ** (8 - e)))
     else:
         m = int(np.rint(x / 10.0 ** (e - 8)))
+    return _put_decimal_plain(buf, pos, m, e, digits)
+
+
+@kernel
+def _pow10_table():
+    """(54,) float64: entry n is ``10.0 ** n`` exactly as ``_put_float32_plain`` computes it at
+    run time (numba's float ** int), for the exponents 8 - e and e - 8 it can use."""
+    out = np.empty(54)
+    for n in range(54):
+        out[n] = 10.0**n
+    return out
+
+
+#: 10^k correctly rounded to float64, k = -46..39 (entry k + 46): the decade bounds of float32
+_P10 = np.array([float(f"1e{k}") for k in range(-46, 40)])
+
+
+@kernel(inline="always")
+def _put_float32(buf, pos, x, bits, pw, p10, digits):
+    """``_put_float32_plain`` without its log10 and power: the same bytes.
+
+    bits: x's float32 bit pattern (uint32); pw from ``_pow10_table``, p10 = ``_P10``. The decade
+    e = floor(log10 |x|) comes from the binary exponent (floor(k log10 2) = (78913 k) >> 18
+    for |k| < 1000; x in [2^k, 2^(k+1)) lies in decade e or e + 1, told by one comparison).
+    Subnormals and values within 1e-9 (relative) of a power of ten, where a rounded table
+    entry or log10's rounding could tell another decade, take the plain path.
+    """
+    if x == 0.0:
+        buf[pos] = 48
+        return pos + 1
+    be = (bits >> 23) & 0xFF
+    if be == 0:
+        return _put_float32_plain(buf, pos, x, digits)
+    if x < 0:
+        buf[pos] = 45  # '-'
+        pos += 1
+        x = -x
+    k = np.int64(be) - 127
+    e = (k * 78913) >> 18
+    if x >= p10[e + 47]:
+        e += 1
+    lo = p10[e + 46]
+    hi = p10[e + 47]
+    if x - lo < 1e-9 * x or hi - x < 1e-9 * x:
+        e = int(np.floor(np.log10(x)))
+    if e <= 8:
+        m = int(np.rint(x * pw[8 - e]))
+    else:
+        m = int(np.rint(x / pw[e - 8]))
+    return _put_decimal(buf, pos, m, e, digits)
+
+
+@kernel(inline="always")
+def _put_decimal_plain(buf, pos, m, e, digits):
+    """m (about 9 digits) x 10^(e - 8) as text at buf[pos:]: fixed for -5 <= e < 9, else
+    d.ddde<exp>; trailing zeros dropped. Returns the new position (the reference form of
+    ``_put_decimal``)."""
     if m >= 1000000000:
         m = (m + 5) // 10
         e += 1
@@ -119,8 +177,100 @@ def _put_float32(buf, pos, x, digits):
             buf[pos] = 45
             pos += 1
             e = -e
-        pos = _put_uint(buf, pos, e)
+        pos = _put_uint_plain(buf, pos, e)
     return pos
+
+
+#: "00" "01" ... "99": two decimal digits per table lookup
+_PAIRS = np.frombuffer(b"".join(b"%02d" % i for i in range(100)), np.uint8).copy()
+
+
+@kernel(inline="always")
+def _put_uint(buf, pos, m):
+    """``_put_uint_plain`` two digits at a time: the same bytes."""
+    n = 1
+    t = 10
+    while n < 19 and m >= t:
+        n += 1
+        t *= 10
+    i = pos + n
+    while m >= 100:
+        q = m // 100
+        r = 2 * (m - 100 * q)
+        buf[i - 1] = _PAIRS[r + 1]
+        buf[i - 2] = _PAIRS[r]
+        i -= 2
+        m = q
+    if m >= 10:
+        buf[i - 1] = _PAIRS[2 * m + 1]
+        buf[i - 2] = _PAIRS[2 * m]
+    else:
+        buf[i - 1] = 48 + m
+    return pos + n
+
+
+@kernel(inline="always")
+def _put_decimal(buf, pos, m, e, digits):
+    """``_put_decimal_plain`` with the digits taken two at a time and the trailing zeros
+    dropped after writing: the same bytes."""
+    if m >= 1000000000:
+        m = (m + 5) // 10
+        e += 1
+    elif m < 100000000:
+        m *= 10
+        e -= 1
+    d0 = m // 100000000
+    r = m - 100000000 * d0
+    q = r // 10000
+    r -= 10000 * q
+    digits[0] = 48 + d0
+    a = q // 100
+    digits[1] = _PAIRS[2 * a]
+    digits[2] = _PAIRS[2 * a + 1]
+    a = q - 100 * a
+    digits[3] = _PAIRS[2 * a]
+    digits[4] = _PAIRS[2 * a + 1]
+    a = r // 100
+    digits[5] = _PAIRS[2 * a]
+    digits[6] = _PAIRS[2 * a + 1]
+    a = r - 100 * a
+    digits[7] = _PAIRS[2 * a]
+    digits[8] = _PAIRS[2 * a + 1]
+    if -5 <= e < 0:  # 0.000ddd
+        buf[pos] = 48
+        buf[pos + 1] = 46
+        pos += 2
+        for _ in range(-e - 1):
+            buf[pos] = 48
+            pos += 1
+        for i in range(9):
+            buf[pos + i] = digits[i]
+        pos += 9
+        while buf[pos - 1] == 48:  # digits[0] is not 0
+            pos -= 1
+        return pos
+    lead = e + 1 if 0 <= e < 9 else 1  # digits before the point
+    for i in range(lead):
+        buf[pos + i] = digits[i]
+    pos += lead
+    if lead < 9:
+        buf[pos] = 46
+        for i in range(lead, 9):
+            buf[pos + 1 + i - lead] = digits[i]
+        pos += 10 - lead
+        while buf[pos - 1] == 48:
+            pos -= 1
+        if buf[pos - 1] == 46:
+            pos -= 1
+    if lead == e + 1:
+        return pos
+    buf[pos] = 101  # 'e'
+    pos += 1
+    if e < 0:
+        buf[pos] = 45
+        pos += 1
+        e = -e
+    return _put_uint(buf, pos, e)
 
 
 #: Upper bounds of the OBJ text of one vertex ('v' and three floats of at most 16 characters)
@@ -128,60 +278,101 @@ def _put_float32(buf, pos, x, digits):
 _VERTEX_BYTES = 1 + 3 * 17 + 1
 _INDEX_BYTES = 21
 
+#: Lines per chunk of the OBJ text: the chunks of one batch (two per thread) are formatted in
+#: parallel into one reused buffer, then written (the bytes do not depend on it).
+OBJ_LINES = 16384
+
 
 @kernel(parallel=True)
-def _obj_chunks(points, cells, tag, nch):
-    """'v x y z' lines, then one 'f'/'l' line per cell (1-based), as bytes in chunks.
+def _obj_vertex_lines(points, bits, first, step, plain, pw, p10, buf, stop):
+    """'v x y z' lines of points[first + c step : first + (c + 1) step] into buf stretch c.
 
-    points (P, 3) float32; cells (C, k) int; tag 102 ('f') or 108 ('l'). The lines are cut
-    into nch >= 1 chunks of vertices and nch of cells, formatted in parallel, each into its
-    own stretch of one buffer (sized by the per-line bounds); returns (buf uint8, start (2 nch,),
-    stop (2 nch,)): the text is the concatenation of buf[start[i]:stop[i]].
+    points (P, 3) float32, bits the same array viewed as uint32; plain: the reference
+    formatter ``_put_float32_plain`` instead of ``_put_float32`` (same bytes). Stretch c is
+    buf[c w : (c + 1) w], w = step x _VERTEX_BYTES, for c < stop.shape[0]; stop[c] gets the
+    end of its text.
     """
     n = points.shape[0]
-    c = cells.shape[0]
+    width = step * _VERTEX_BYTES
+    for c in numba.prange(stop.shape[0]):
+        pos = c * width
+        digits = np.empty(9, np.uint8)
+        for i in range(first + c * step, min(first + (c + 1) * step, n)):
+            buf[pos] = 118  # 'v'
+            pos += 1
+            for j in range(3):
+                buf[pos] = 32
+                x = np.float64(points[i, j])
+                if plain:
+                    pos = _put_float32_plain(buf, pos + 1, x, digits)
+                else:
+                    pos = _put_float32(buf, pos + 1, x, bits[i, j], pw, p10, digits)
+            buf[pos] = 10
+            pos += 1
+        stop[c] = pos
+
+
+@kernel(parallel=True)
+def _obj_cell_lines(cells, tag, first, step, plain, buf, stop):
+    """'f a b c' (tag 102) or 'l a b' (tag 108) lines, 1-based, of cells[first + c step :
+    first + (c + 1) step] (C, k) into buf stretch c (width step x (k _INDEX_BYTES + 2)), for
+    c < stop.shape[0]; stop[c] gets the end of its text. plain: ``_put_uint_plain`` instead
+    of ``_put_uint`` (same bytes)."""
+    n = cells.shape[0]
     k = cells.shape[1]
-    vstep = (n + nch - 1) // nch
-    cstep = (c + nch - 1) // nch
-    cell_bytes = k * _INDEX_BYTES + 2
-    start = np.empty(2 * nch, np.int64)
-    stop = np.empty(2 * nch, np.int64)
-    for ch in range(nch):
-        start[ch] = ch * vstep * _VERTEX_BYTES
-        start[nch + ch] = n * _VERTEX_BYTES + ch * cstep * cell_bytes
-    buf = np.empty(n * _VERTEX_BYTES + c * cell_bytes, np.uint8)
-    for it in numba.prange(2 * nch):
-        pos = start[it]
-        if it < nch:
-            digits = np.empty(9, np.uint8)
-            for i in range(it * vstep, min((it + 1) * vstep, n)):
-                buf[pos] = 118  # 'v'
-                pos += 1
-                for j in range(3):
-                    buf[pos] = 32
-                    pos = _put_float32(buf, pos + 1, np.float64(points[i, j]), digits)
-                buf[pos] = 10
-                pos += 1
-        else:
-            ch = it - nch
-            for i in range(ch * cstep, min((ch + 1) * cstep, c)):
-                buf[pos] = tag
-                pos += 1
-                for j in range(k):
-                    buf[pos] = 32
+    width = step * (k * _INDEX_BYTES + 2)
+    for c in numba.prange(stop.shape[0]):
+        pos = c * width
+        for i in range(first + c * step, min(first + (c + 1) * step, n)):
+            buf[pos] = tag
+            pos += 1
+            for j in range(k):
+                buf[pos] = 32
+                if plain:
+                    pos = _put_uint_plain(buf, pos + 1, cells[i, j] + 1)
+                else:
                     pos = _put_uint(buf, pos + 1, cells[i, j] + 1)
-                buf[pos] = 10
-                pos += 1
-        stop[it] = pos
-    return buf, start, stop
+            buf[pos] = 10
+            pos += 1
+        stop[c] = pos
 
 
-def _write_chunks(f, points, cells, tag) -> None:
-    buf, start, stop = _obj_chunks(points, cells, tag, 4 * numba.get_num_threads())
+_PW = None
+
+
+def _obj_text(points, cells, tag, plain=False, lines=None, chunks=None):
+    """The OBJ vertex lines of points (P, 3) float32, then the element lines of cells (C, k),
+    as a sequence of byte views (valid until the next one is taken).
+
+    Batches of ``chunks`` chunks (default two per thread) of ``lines`` lines (default
+    OBJ_LINES) are formatted in parallel into one buffer reused for every batch. plain=True:
+    the reference float formatter, one chunk of every line at a time (the same bytes).
+    """
+    global _PW
+    if _PW is None:
+        _PW = _pow10_table()
+    pts = np.ascontiguousarray(points, np.float32)
+    cells = np.ascontiguousarray(cells, np.int64)
+    lines = OBJ_LINES if lines is None else int(lines)
+    chunks = 1 if plain else (2 * numba.get_num_threads() if chunks is None else int(chunks))
+    width = max(_VERTEX_BYTES, cells.shape[1] * _INDEX_BYTES + 2) * lines
+    buf = np.empty(chunks * width, np.uint8)
     view = memoryview(buf)
-    for a, b in zip(start.tolist(), stop.tolist()):
-        if b > a:
-            f.write(view[a:b])
+    bits = pts.view(np.uint32)
+    for first in range(0, pts.shape[0], chunks * lines):
+        nch = min(chunks, -(-(pts.shape[0] - first) // lines))
+        stop = np.empty(nch, np.int64)
+        _obj_vertex_lines(pts, bits, first, lines, plain, _PW, _P10, buf, stop)
+        w = lines * _VERTEX_BYTES
+        for c in range(nch):
+            yield view[c * w : int(stop[c])]
+    for first in range(0, cells.shape[0], chunks * lines):
+        nch = min(chunks, -(-(cells.shape[0] - first) // lines))
+        stop = np.empty(nch, np.int64)
+        _obj_cell_lines(cells, tag, first, lines, plain, buf, stop)
+        w = lines * (cells.shape[1] * _INDEX_BYTES + 2)
+        for c in range(nch):
+            yield view[c * w : int(stop[c])]
 
 
 MTL_NAME = "materials.mtl"
@@ -196,12 +387,14 @@ def write_obj(
     *,
     mtllib: str | None = None,
     material: str | None = None,
+    plain: bool = False,
 ) -> None:
     """Wavefront OBJ of triangles (cells (T, 3)) or polylines/segments (cells (S, 2)).
 
     points (P, 2 or 3) float32 (2D gets z = 0); ``name`` becomes the ``o`` line. ``mtllib``:
     the material library file (relative to the OBJ) named by a ``mtllib`` line; ``material``:
-    the ``usemtl`` name put before the faces.
+    the ``usemtl`` name put before the faces. ``plain``: the serial reference formatting
+    (the same bytes, for tests).
     """
     pts = np.asarray(points, np.float32)
     if pts.shape[1] == 2:
@@ -216,10 +409,12 @@ def write_obj(
     with open(path, "wb") as f:
         f.write(head.encode())
         # the vertices, then 'usemtl' right before the first face (or line) element
-        _write_chunks(f, pts, cells[:0], tag)
+        for piece in _obj_text(pts, cells[:0], tag, plain=plain):
+            f.write(piece)
         if material is not None:
             f.write(f"usemtl {material}\n".encode())
-        _write_chunks(f, pts[:0], cells, tag)
+        for piece in _obj_text(pts[:0], cells, tag, plain=plain):
+            f.write(piece)
 
 
 def write_mtl(
