@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 
@@ -22,6 +23,30 @@ def test_density_matches_bruteforce(dims):
     assert fast.shape == grid.shape + (3,)
     assert np.max(np.abs(fast - slow)) < 1e-5
     assert slow.max() > 1.0  # the test exercised overlapping kernels
+
+
+@pytest.mark.parametrize("cells_per_h", [1.3, 4.0, 9.5])
+def test_vector_density_equals_plain_kernel(cells_per_h):
+    """The windowed vector kernel gives the serial reference's float32 sums bit for bit, on
+    one thread and on all, for windows shorter than a kernel row and for rows needing
+    several windows (9.5 cells per h: 20 vertices across)."""
+    rng = np.random.default_rng(int(cells_per_h * 10))
+    h = 0.2
+    grid = make_grid(np.zeros(3), np.array([1.0, 0.7, 0.9]), h, spacing=h / cells_per_h)
+    lo = grid.origin
+    hi = grid.origin + grid.spacing * (np.array(grid.shape) - 1)
+    pos = rng.uniform(lo - 0.1, hi + 0.1, (4000, 3))  # some outside, some near the edges
+    lab = rng.integers(0, 3, 4000)
+    ref = sample_density(pos, lab, 3, h, grid, plain=True)
+    assert ref.max() > 1.0
+    threads = numba.get_num_threads()
+    try:
+        for n in sorted({1, threads}):
+            numba.set_num_threads(n)
+            fast = sample_density(pos, lab, 3, h, grid)
+            assert np.array_equal(fast.view(np.uint32), ref.view(np.uint32)), n
+    finally:
+        numba.set_num_threads(threads)
 
 
 def test_single_particle_profile():

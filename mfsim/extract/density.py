@@ -123,6 +123,10 @@ def footprints(positions, origin, spacing, h, shape, out):
             out[p, 2 * a - 1] = min(int(np.floor((x + h - origin[a]) / spacing[a])), shape[a] - 1)
 
 
+#: z vertices summed per vector step of ``density_3d`` (the results do not depend on it)
+LANES = 16
+
+
 @kernel(parallel=True)
 def density_3d(positions, labels, order, start, foot, origin, spacing, h, n_threads, out):
     """Sakamoto eq. (9) on a 3D grid, parallel over x-slabs.
@@ -131,22 +135,83 @@ def density_3d(positions, labels, order, start, foot, origin, spacing, h, n_thre
     foot (n, 4) from ``footprints``; origin, spacing (3,); h kernel radius; n_threads the
     number of threads slabs are dealt to; out (nx, ny, nz, n_fluids) float32 (vertex-major,
     so the meshing reads all fluids of a vertex from one cache line), overwritten with D_L.
+
+    Each slab sums into a scratch plane (n_fluids, ny, nz) of its thread, so the innermost
+    loop runs over LANES consecutive z vertices with no branch and vectorizes; the plane is
+    then copied into out. Every vertex adds the same terms in the same order, in float32,
+    as a direct sum into out (plus exact zeros).
     """
     nx, ny, nz, nf = out.shape
     reach = int(np.ceil(h / spacing[0]))
     h2 = h * h
+    o1 = origin[1]
+    o2 = origin[2]
+    s1 = spacing[1]
+    s2 = spacing[2]
     # slabs dealt round-robin to the threads (prange chunks are contiguous), so a fluid filling
     # one side of the domain still keeps every core busy
     nt = max(n_threads, 1)
     chunk = (nx + nt - 1) // nt
-    for it in numba.prange(chunk * nt):
-        i = (it % chunk) * nt + it // chunk
-        if i >= nx:
-            continue
+    for t in numba.prange(nt):
+        acc = np.empty(nf * ny * nz + LANES, np.float32)  # a window may run past the end
+        for it in range(t * chunk, (t + 1) * chunk):
+            i = (it % chunk) * nt + it // chunk
+            if i >= nx:
+                continue
+            acc[:] = 0.0
+            xi = origin[0] + spacing[0] * i
+            # particles in bins i - reach .. i + reach (bin = slab index + 1)
+            b0 = max(i + 1 - reach - 1, 0)
+            b1 = min(i + 1 + reach + 1, start.shape[0] - 1)
+            for idx in range(start[b0], start[b1]):
+                pj = order[idx]
+                dx = xi - positions[pj, 0]
+                rx2 = dx * dx
+                if rx2 >= h2:
+                    continue
+                f = labels[pj]
+                if f < 0 or f >= nf:
+                    continue
+                py = positions[pj, 1]
+                pz = positions[pj, 2]
+                k0 = foot[pj, 2]
+                k1 = foot[pj, 3]
+                for j in range(foot[pj, 0], foot[pj, 1] + 1):
+                    dy = o1 + s1 * j - py
+                    rxy2 = rx2 + dy * dy
+                    if rxy2 >= h2:
+                        continue
+                    # a fixed window of LANES consecutive z vertices (vector code): lanes past
+                    # k1 or outside the kernel add +0.0, which leaves a float32 sum as it is
+                    row = (f * ny + j) * nz
+                    for kb in range(k0, k1 + 1, LANES):
+                        seg = acc[row + kb : row + kb + LANES]
+                        last = k1 - kb
+                        for q in range(LANES):
+                            dz = o2 + s2 * (kb + q) - pz
+                            r2 = rxy2 + dz * dz
+                            w = 1.0 - np.sqrt(r2) / h
+                            keep = (r2 < h2) & (q <= last)
+                            seg[q] += w * w if keep else 0.0
+            plane = out[i]
+            for j in range(ny):
+                for k in range(nz):
+                    for f in range(nf):
+                        plane[j, k, f] = np.sqrt(acc[(f * ny + j) * nz + k])
+
+
+@kernel
+def density_3d_plain(positions, labels, order, start, foot, origin, spacing, h, out):
+    """``density_3d`` the plain way, serial, summing into out directly with a test per
+    vertex: the reference the tests compare it with bit for bit (same arguments, no
+    n_threads)."""
+    nx, ny, nz, nf = out.shape
+    reach = int(np.ceil(h / spacing[0]))
+    h2 = h * h
+    for i in range(nx):
         plane = out[i]
         plane[:] = 0.0
         xi = origin[0] + spacing[0] * i
-        # particles in bins i - reach .. i + reach (bin = slab index + 1)
         b0 = max(i + 1 - reach - 1, 0)
         b1 = min(i + 1 + reach + 1, start.shape[0] - 1)
         for idx in range(start[b0], start[b1]):
@@ -160,16 +225,12 @@ def density_3d(positions, labels, order, start, foot, origin, spacing, h, n_thre
                 continue
             py = positions[pj, 1]
             pz = positions[pj, 2]
-            j0 = foot[pj, 0]
-            j1 = foot[pj, 1]
-            k0 = foot[pj, 2]
-            k1 = foot[pj, 3]
-            for j in range(j0, j1 + 1):
+            for j in range(foot[pj, 0], foot[pj, 1] + 1):
                 dy = origin[1] + spacing[1] * j - py
                 rxy2 = rx2 + dy * dy
                 if rxy2 >= h2:
                     continue
-                for k in range(k0, k1 + 1):
+                for k in range(foot[pj, 2], foot[pj, 3] + 1):
                     dz = origin[2] + spacing[2] * k - pz
                     r2 = rxy2 + dz * dz
                     if r2 < h2:
@@ -224,12 +285,18 @@ def density_2d(positions, labels, order, start, foot, origin, spacing, h, n_thre
 
 
 def sample_density(
-    positions: np.ndarray, labels: np.ndarray, n_fluids: int, h: float, grid: Grid
+    positions: np.ndarray,
+    labels: np.ndarray,
+    n_fluids: int,
+    h: float,
+    grid: Grid,
+    plain: bool = False,
 ) -> np.ndarray:
     """Per-fluid density D_L (eq. (9)) at every grid vertex.
 
     positions (n, d) float, labels (n,) int 0-based fluid index, h the kernel radius.
-    Returns (*grid.shape, n_fluids) float32.
+    Returns (*grid.shape, n_fluids) float32. plain=True (3D): the serial reference kernel,
+    the same values bit for bit.
     """
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     lab = np.ascontiguousarray(labels, dtype=np.int64)
@@ -239,6 +306,9 @@ def sample_density(
     order, start = slab_sort(pos, origin[0], spacing[0], grid.shape[0])
     foot = np.empty((pos.shape[0], 2 * (grid.dimensions - 1)), np.int32)
     footprints(pos, origin, spacing, float(h), np.asarray(grid.shape, np.int64), foot)
+    if plain and grid.dimensions == 3:
+        density_3d_plain(pos, lab, order, start, foot, origin, spacing, float(h), out)
+        return out
     kernel = density_3d if grid.dimensions == 3 else density_2d
     kernel(pos, lab, order, start, foot, origin, spacing, float(h), numba.get_num_threads(), out)
     return out
