@@ -101,6 +101,18 @@ def test_pair_mesh_matches_unique(dims):
             assert np.array_equal(x, y)
 
 
+def test_cells_grouped_by_pair_in_any_chunking():
+    rng = np.random.default_rng(11)
+    pair = rng.integers(0, 5, (5000, 2)).astype(np.uint8)
+    pair[:, 1] = np.where(pair[:, 1] == 4, 255, pair[:, 1])  # keys above 1024 too
+    key = pair[:, 0].astype(np.int64) * 256 + pair[:, 1]
+    ref_order = np.argsort(key, kind="stable")
+    ref_start = np.searchsorted(key[ref_order], np.arange(65538))
+    for nch in (1, 3, 16):
+        order, start = mesh_mod._group_by_pair(pair, nch, np.zeros(0, np.int32))
+        assert np.array_equal(order, ref_order) and np.array_equal(start, ref_start)
+
+
 def rows_reference(n, a, b):
     """Serial counting sort: rows of a -> b in entry order (stable argsort)."""
     order = np.argsort(a, kind="stable")

@@ -43,6 +43,7 @@ class Interfaces:
     cell_pair: np.ndarray
     junctions: np.ndarray
     stats: dict = field(default_factory=dict)
+    _split: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_cells(self) -> int:
@@ -63,65 +64,114 @@ class Interfaces:
         """Mesh of one interface: (points (m, d), cells (c, k) local ids, global point ids (m,)).
 
         Cells keep their order; local ids number the used points by increasing global id.
+        The cells are grouped by pair once (on the first call) for all pairs.
         """
+        g = self._grouping()
+        key = int(pair[0]) * 256 + int(pair[1])
+        if not (0 <= key < 65536):
+            key = 65536  # no such pair: an empty group
+        sel = g["order"][g["start"][key] : g["start"][key + 1]]
+        g["stamp_id"] += 1
+        if g["stamp_id"] >= 2**31 - 1:  # every id once: start the stamps again
+            g["stamp"][:] = 0
+            g["stamp_id"] = 1
         return _pair_submesh(
             self.cells,
-            self.cell_pair,
-            int(pair[0]),
-            int(pair[1]),
+            sel,
             self.points,
+            g["stamp"],
+            g["stamp_id"],
+            g["local"],
             4 * numba.get_num_threads(),
         )
 
+    def _grouping(self) -> dict:
+        """The cells grouped by pair key and the per-point scratch of ``pair_mesh``, built for
+        the current cells (rebuilt if cells or cell_pair are replaced)."""
+        ident = (id(self.cells), id(self.cell_pair), self.cells.shape, self.points.shape[0])
+        g = self._split
+        if g is None or g["ident"] != ident:
+            n_cells = self.cells.shape[0]
+            n = self.points.shape[0]
+            proto = np.zeros(0, np.int32 if max(n, n_cells) < 2**31 else np.int64)
+            order, start = _group_by_pair(
+                np.ascontiguousarray(self.cell_pair), 4 * numba.get_num_threads(), proto
+            )
+            g = dict(
+                ident=ident,
+                order=order,
+                start=start,
+                stamp=np.zeros(n, np.int32),
+                stamp_id=0,
+                local=np.empty(n, proto.dtype),
+            )
+            self._split = g
+        return g
+
 
 @kernel(parallel=True)
-def _pair_submesh(cells, cell_pair, a, b, points, nch):
-    """The cells of pair (a, b) on their own points: (points (m, d), cells (c, k), ids (m,)).
+def _group_by_pair(cell_pair, nch, proto):
+    """Cell ids grouped by pair key a * 256 + b, each group in cell order.
 
-    An order-keeping parallel compaction of the pair's cells, a mark of every point they use
-    and a prefix sum over the marks (the ids of ``np.unique`` over the cells, in time linear
-    in cells + points), in nch >= 1 chunks dealt to the threads; the result does not depend
-    on nch or on the number of threads.
+    cell_pair (T, 2) uint8. Returns (order (T,) of proto's integer type, start (65538,)
+    int64): the cells of key q are order[start[q]:start[q + 1]] (start[65536:] = T, so key
+    65536 is an empty group). A stable counting sort in nch >= 1 chunks counted and placed
+    in parallel; the result does not depend on nch.
     """
-    n_cells = cells.shape[0]
+    n = cell_pair.shape[0]
+    step = (n + nch - 1) // nch
+    cnt = np.zeros((nch, 65536), np.int64)
+    for ch in numba.prange(nch):
+        for t in range(ch * step, min((ch + 1) * step, n)):
+            cnt[ch, np.int64(cell_pair[t, 0]) * 256 + cell_pair[t, 1]] += 1
+    start = np.empty(65538, np.int64)
+    s = 0
+    for q in range(65536):
+        start[q] = s
+        for ch in range(nch):
+            c = cnt[ch, q]
+            cnt[ch, q] = s  # where chunk ch's cells of key q go
+            s += c
+    start[65536] = s
+    start[65537] = s
+    order = np.empty(n, proto.dtype)
+    for ch in numba.prange(nch):
+        for t in range(ch * step, min((ch + 1) * step, n)):
+            q = np.int64(cell_pair[t, 0]) * 256 + cell_pair[t, 1]
+            order[cnt[ch, q]] = t
+            cnt[ch, q] += 1
+    return order, start
+
+
+@kernel(parallel=True)
+def _pair_submesh(cells, sel, points, stamp, stamp_id, local, nch):
+    """The cells sel (in order) on their own points: (points (m, d), cells (c, k), ids (m,)).
+
+    A stamp on every point they use (stamp (P,) int32 set to stamp_id, an id not used
+    before, so no clearing between pairs), a prefix sum over the stamps in nch >= 1 chunks
+    (the ids of ``np.unique`` over the cells, in time linear in cells + points) and the
+    local ids in local (P,) (scratch); the result does not depend on nch or on the number
+    of threads.
+    """
     k = cells.shape[1]
     n_points = points.shape[0]
-    step = (n_cells + nch - 1) // nch
-    count = np.zeros(nch + 1, np.int64)
-    for ch in numba.prange(nch):
-        m = 0
-        for t in range(ch * step, min((ch + 1) * step, n_cells)):
-            if cell_pair[t, 0] == a and cell_pair[t, 1] == b:
-                m += 1
-        count[ch + 1] = m
-    for ch in range(nch):
-        count[ch + 1] += count[ch]
-    sel = np.empty(count[nch], np.int64)
-    for ch in numba.prange(nch):
-        m = count[ch]
-        for t in range(ch * step, min((ch + 1) * step, n_cells)):
-            if cell_pair[t, 0] == a and cell_pair[t, 1] == b:
-                sel[m] = t
-                m += 1
-    mark = np.zeros(n_points, np.uint8)
     for i in numba.prange(sel.shape[0]):
         for j in range(k):
-            mark[cells[sel[i], j]] = 1  # every writer stores the same value
+            stamp[cells[sel[i], j]] = stamp_id  # every writer stores the same value
     pstep = (n_points + nch - 1) // nch
     pcount = np.zeros(nch + 1, np.int64)
     for ch in numba.prange(nch):
         m = 0
         for v in range(ch * pstep, min((ch + 1) * pstep, n_points)):
-            m += mark[v]
+            m += stamp[v] == stamp_id
         pcount[ch + 1] = m
     for ch in range(nch):
         pcount[ch + 1] += pcount[ch]
     used = np.empty(pcount[nch], np.int64)
-    local = np.empty(n_points, np.int64)
     for ch in numba.prange(nch):
         m = pcount[ch]
         for v in range(ch * pstep, min((ch + 1) * pstep, n_points)):
-            if mark[v]:
+            if stamp[v] == stamp_id:
                 local[v] = m
                 used[m] = v
                 m += 1
