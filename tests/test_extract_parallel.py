@@ -113,6 +113,21 @@ def test_cells_grouped_by_pair_in_any_chunking():
         assert np.array_equal(order, ref_order) and np.array_equal(start, ref_start)
 
 
+@pytest.mark.parametrize("nf", [1, 3, 8])
+def test_sampled_totals_equal_numpy_sum(nf):
+    """The automatic threshold's parallel summed densities are numpy's float64 sums bit for
+    bit (so the threshold is too)."""
+    from mfsim.extract import labels as labels_mod
+
+    rng = np.random.default_rng(nf)
+    d = rng.uniform(0, 3, (30001, nf)) * (rng.uniform(0, 1, (30001, 1)) > 0.3)
+    d = d.astype(np.float32)
+    for step in (1, 7):
+        got = labels_mod._sampled_totals(d, step)
+        ref = d[::step].sum(axis=-1, dtype=np.float64)
+        assert np.array_equal(got.view(np.uint64), ref.view(np.uint64))
+
+
 def rows_reference(n, a, b):
     """Serial counting sort: rows of a -> b in entry order (stable argsort)."""
     order = np.argsort(a, kind="stable")

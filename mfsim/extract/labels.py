@@ -54,6 +54,21 @@ def label_vertices(dens: np.ndarray, threshold: float) -> np.ndarray:
     return out
 
 
+@kernel(parallel=True)
+def _sampled_totals(dens, step):
+    """sum_L D_L in float64 of every step-th row of dens (n, F) float32, in parallel: the
+    values of ``dens[::step].sum(axis=-1, dtype=np.float64)`` (the F terms added in order)."""
+    n, nf = dens.shape
+    m = (n + step - 1) // step
+    out = np.empty(m)
+    for i in numba.prange(m):
+        s = np.float64(dens[i * step, 0])
+        for f in range(1, nf):
+            s += np.float64(dens[i * step, f])
+        out[i] = s
+    return out
+
+
 def auto_threshold(dens: np.ndarray, fraction: float = 0.5) -> float:
     """Default free-surface threshold: ``fraction`` x the bulk summed density.
 
@@ -63,7 +78,11 @@ def auto_threshold(dens: np.ndarray, fraction: float = 0.5) -> float:
     """
     flat = dens.reshape(-1, dens.shape[-1])
     step = max(1, flat.shape[0] // 2_000_000)  # a regular subsample is plenty for a percentile
-    total = flat[::step].sum(axis=-1, dtype=np.float64)
+    # numpy adds up to 8 terms in order (pairwise summation starts above 8), as the kernel does
+    if flat.dtype == np.float32 and flat.flags.c_contiguous and flat.shape[1] <= 8:
+        total = _sampled_totals(flat, step)
+    else:
+        total = flat[::step].sum(axis=-1, dtype=np.float64)
     pos = total[total > 0]
     if pos.size == 0:
         return 1.0
