@@ -147,3 +147,39 @@ def _up_to_mount(group: str, root: str, mountpoint: Path) -> list[Path]:
 def _inside(path: str, root: str) -> bool:
     path, root = path.rstrip("/") or "/", root.rstrip("/") or "/"
     return root == "/" or path == root or path.startswith(root + "/")
+
+
+#: glibc ``mallopt`` parameters
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+
+_kept = False
+
+
+def keep_freed_memory() -> bool:
+    """Let this process keep the memory it frees for its own later allocations (glibc).
+
+    Large arrays are otherwise mapped for each allocation and unmapped when freed, so every
+    frame of ``mfsim extract`` pays again for the first touch of all its arrays (page faults;
+    on virtual machines that hand freed pages back to the host, far more). With every block
+    taken from the heap (``mallopt(M_MMAP_MAX, 0)``) and the heap never trimmed
+    (``M_TRIM_THRESHOLD`` at its largest), the next frame reuses the pages the last one
+    freed: the resident memory stays at the largest frame's peak until the process ends.
+    Returns True where the C library took both settings (glibc), False elsewhere (no
+    change). Idempotent.
+    """
+    global _kept
+    if _kept:
+        return True
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    _kept = bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    return _kept

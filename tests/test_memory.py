@@ -1,9 +1,12 @@
 """available_memory: MemAvailable, lowered to the room under every cgroup memory limit (v1 and
-v2) above the process, read from a fake proc file system and fake cgroup folders."""
+v2) above the process, read from a fake proc file system and fake cgroup folders; and
+keep_freed_memory, the reuse of freed pages."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import pytest
 
 from mfsim.memory import available_memory, cgroup_limits
 
@@ -91,3 +94,37 @@ def test_without_limits_it_is_memavailable(tmp_path):
     _write(v2 / "user.slice" / "memory.current", str(5 * GiB))
     assert cgroup_limits(proc) == []
     assert available_memory(proc) == 1234567 * 1024
+
+
+def test_kept_memory_is_reused_without_page_faults():
+    """After keep_freed_memory, a large array freed and allocated again is served from the
+    pages already mapped: (almost) no new page faults; without it, each allocation faults
+    its pages in again. In child processes: the setting holds for the whole process."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, numpy as np\n"
+        "from mfsim.memory import keep_freed_memory\n"
+        "kept = keep_freed_memory() if KEEP else False\n"
+        "def touch():\n"
+        "    a = np.empty(64 * 2**20, np.uint8); a.fill(1)\n"
+        "touch()\n"
+        "f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "touch()\n"
+        "print(kept, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)\n"
+    )
+    out = {}
+    for keep in (True, False):
+        r = subprocess.run(
+            [sys.executable, "-c", code.replace("KEEP", str(keep))],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        kept, faults = r.stdout.split()
+        out[keep] = (kept == "True", int(faults))
+    if not out[True][0]:
+        pytest.skip("the C library has no mallopt (not glibc)")
+    assert out[True][1] < 50  # 64 MiB is 16384 pages of 4 KiB (or 32 huge pages)
+    assert out[False][1] > out[True][1]

@@ -258,7 +258,9 @@ def extract_run(
     The options are those of ``mfsim extract`` (text as given on the command line for
     ``frames``, ``resolution``, ``threshold`` and ``formats``), and so are the messages.
     ``out_dir`` defaults to the run file's name without ``.h5`` and with ``_meshes``. ``log``
-    receives the per-frame summary lines (None: quiet); ``warn`` the warnings.
+    receives the per-frame summary lines (None: quiet); ``warn`` the warnings. From the first
+    frame on, the process keeps the memory it frees for its later allocations
+    (:func:`mfsim.memory.keep_freed_memory`).
     """
 
     from mfsim.extract import writers
@@ -277,7 +279,7 @@ def extract_run(
         run_threshold,
     )
     from mfsim.io.hdf5 import open_run
-    from mfsim.memory import available_memory
+    from mfsim.memory import available_memory, keep_freed_memory
 
     say = log or (lambda msg: None)
     warn = warn or (lambda msg: None)
@@ -411,6 +413,7 @@ def extract_run(
             return
         total_tris = 0
         empty_frames = []
+        keep_freed_memory()  # each frame reuses the pages of the last
         for k in indices:
             fr = run.frame(k)
             t0 = time.perf_counter()

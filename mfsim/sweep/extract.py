@@ -61,7 +61,9 @@ def extract_one(
         pair_name,
     )
     from mfsim.io.hdf5 import open_run
+    from mfsim.memory import keep_freed_memory
 
+    keep_freed_memory()  # a worker's frames reuse each other's pages
     out = Path(out_dir)
     with open_run(run_file) as run:
         fr = run.frame(k)
