@@ -16,7 +16,9 @@ then the OBJ and VTU file of every interface through the command's own writer: d
 (eq. (9)), labels (threshold and eqs. (10)-(11)), mesh, relax, write (the split of the shared
 point set into one mesh per interface and the files), frame (their sum), the process CPU time
 of the frame (cpu/wall near the thread count means the cores were ours) and the peak resident
-memory of the stages. With ``pysplashsurf`` installed (``pip install mfsim[compare]``),
+memory of the stages. As in the command, the process keeps the memory it frees
+(``keep_freed_memory``), so its resident memory only grows: the peak shown is the first
+round's (frames in the order given, smallest first by default). With ``pysplashsurf`` installed (``pip install mfsim[compare]``),
 splashsurf's ``reconstruct_surface`` once per fluid on the same particles (same kernel support
 h, cube size h/4, iso-surface threshold 0.6; no post-processing), and the ratio of its time to
 mfsim's whole frame and to mfsim's density + labels + mesh. pysplashsurf 0.14 takes
@@ -328,6 +330,10 @@ def main() -> None:
     args.frames_dir.mkdir(parents=True, exist_ok=True)
     import numba
 
+    from mfsim.memory import keep_freed_memory
+
+    keep_freed_memory()  # as mfsim extract does
+
     from mfsim.extract.density import make_grid, sample_density
     from mfsim.extract.labels import auto_threshold, label_vertices
 
@@ -415,8 +421,9 @@ def main() -> None:
             rs = rows[(size, t, "mfsim")]
             r = {
                 k: med(rs, k)
-                for k in ("density", "labels", "mesh", "relax", "write", "frame", "cpu", "peak_mb")
+                for k in ("density", "labels", "mesh", "relax", "write", "frame", "cpu")
             }
+            r["peak_mb"] = rs[0]["peak_mb"]  # the first round's: resident memory only grows
             r.update(particles=n, threads=t, cells=rs[0]["cells"], triangles=rs[0]["triangles"])
             cells = [f"{n:,}", r["cells"], str(t)] + [
                 f"{r[k]:.3f}" for k in ("density", "labels", "mesh", "relax", "write", "frame")
