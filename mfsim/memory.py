@@ -161,8 +161,8 @@ def keep_freed_memory() -> bool:
 
     Large arrays are otherwise mapped for each allocation and unmapped when freed, so every
     frame of ``mfsim extract`` pays again for the first touch of all its arrays (page faults;
-    on virtual machines that hand freed pages back to the host, far more). With every block
-    taken from the heap (``mallopt(M_MMAP_MAX, 0)``) and the heap never trimmed
+    far more on virtual machines whose hypervisor reclaims the pages a guest frees). With
+    every block taken from the heap (``mallopt(M_MMAP_MAX, 0)``) and the heap never trimmed
     (``M_TRIM_THRESHOLD`` at its largest), the next frame reuses the pages the last one
     freed: the resident memory stays at the largest frame's peak until the process ends.
     Returns True where the C library took both settings (glibc), False elsewhere (no
