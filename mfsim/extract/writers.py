@@ -278,9 +278,10 @@ def _put_decimal(buf, pos, m, e, digits):
 _VERTEX_BYTES = 1 + 3 * 17 + 1
 _INDEX_BYTES = 21
 
-#: Lines per chunk of the OBJ text: the chunks of one batch (two per thread) are formatted in
-#: parallel into one reused buffer, then written (the bytes do not depend on it).
-OBJ_LINES = 16384
+#: Most lines per chunk of the OBJ text: the chunks of one batch (two per thread) are formatted
+#: in parallel into one reused buffer, then written (the bytes do not depend on it). Large, so
+#: that a file takes few parallel regions: each waits for its slowest thread.
+OBJ_LINES = 131072
 
 
 @kernel(parallel=True)
@@ -344,17 +345,21 @@ def _obj_text(points, cells, tag, plain=False, lines=None, chunks=None):
     """The OBJ vertex lines of points (P, 3) float32, then the element lines of cells (C, k),
     as a sequence of byte views (valid until the next one is taken).
 
-    Batches of ``chunks`` chunks (default two per thread) of ``lines`` lines (default
-    OBJ_LINES) are formatted in parallel into one buffer reused for every batch. plain=True:
-    the reference float formatter, one chunk of every line at a time (the same bytes).
+    Batches of ``chunks`` chunks (default two per thread) of ``lines`` lines (default: as
+    many as fill the chunks once, at most OBJ_LINES) are formatted in parallel into one
+    buffer reused for every batch. plain=True: the reference float formatter, one chunk of
+    every line at a time (the same bytes).
     """
     global _PW
     if _PW is None:
         _PW = _pow10_table()
     pts = np.ascontiguousarray(points, np.float32)
     cells = np.ascontiguousarray(cells, np.int64)
-    lines = OBJ_LINES if lines is None else int(lines)
     chunks = 1 if plain else (2 * numba.get_num_threads() if chunks is None else int(chunks))
+    if lines is None:
+        most = max(pts.shape[0], cells.shape[0])
+        lines = min(OBJ_LINES, max(1, -(-most // chunks)))
+    lines = int(lines)
     width = max(_VERTEX_BYTES, cells.shape[1] * _INDEX_BYTES + 2) * lines
     buf = np.empty(chunks * width, np.uint8)
     view = memoryview(buf)
