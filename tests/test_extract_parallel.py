@@ -338,3 +338,32 @@ def test_vtu_reads_back_through_meshio(tmp_path):
     writers.write_vtu(tmp_path / "s.vtu", pts[:, :2], segs, (2, 3), kind)
     m = meshio.read(tmp_path / "s.vtu")
     assert np.array_equal(m.cells_dict["line"], segs) and np.all(m.points[:, 2] == 0)
+
+
+def test_write_pair_files_and_errors_with_the_helper_thread(tmp_path):
+    """OBJ in the calling thread and VTU/VTK in the helper thread give the files one thread
+    gives; a format that cannot be written is named in the error, the others are written."""
+    from mfsim.errors import InputError
+    from mfsim.extract.batch import write_pair
+
+    dens, lab, grid = random_field((21, 19, 23), 4, 6, blobs=9)
+    m = extract_interfaces(dens, lab, grid, 0.6)
+    pair = m.pairs()[0]
+    both = tmp_path / "both"
+    alone = tmp_path / "alone"
+    both.mkdir()
+    alone.mkdir()
+    names = write_pair(both, "0000_a-b", ["obj", "vtu", "vtk"], m, pair, "a-b", "a")
+    assert names == ["0000_a-b.obj", "0000_a-b.vtu", "0000_a-b.vtk"]
+    for fmt in ("obj", "vtu", "vtk"):
+        write_pair(alone, "0000_a-b", [fmt], m, pair, "a-b", "a")
+        assert (both / f"0000_a-b.{fmt}").read_bytes() == (alone / f"0000_a-b.{fmt}").read_bytes()
+    assert not list(both.glob(".*"))  # no temporary file left
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / ".0000_a-b.vtu.part").mkdir()  # the VTU's temporary name cannot be opened
+    with pytest.raises(InputError, match=r"0000_a-b\.vtu: cannot write it"):
+        write_pair(bad, "0000_a-b", ["obj", "vtu"], m, pair, "a-b", "a")
+    assert (bad / "0000_a-b.obj").read_bytes() == (alone / "0000_a-b.obj").read_bytes()
+    with pytest.raises(InputError, match=r"0000_a-b\.obj: cannot write it"):
+        write_pair(tmp_path / "missing", "0000_a-b", ["obj", "vtu"], m, pair, "a-b", "a")

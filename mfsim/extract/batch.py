@@ -74,12 +74,28 @@ def _build_grid(run, spacing, resolution):
     )
 
 
+_WRITER = None
+
+
+def _writer_thread():
+    """The one helper thread that writes the binary mesh files (started on first use)."""
+    global _WRITER
+    if _WRITER is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _WRITER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mfsim-write")
+    return _WRITER
+
+
 def write_pair(
     out_dir: Path, stem: str, fmts, ifaces, pair, names, material: str | None = None
 ) -> list[str]:
     """All requested files of one interface; returns the file names written.
 
     ``material``: the OBJ's ``usemtl`` (its first side's material in ``materials.mtl``).
+    With OBJ and a binary format (VTK, VTU) requested, the binary files are written by a
+    helper thread while this one formats the OBJ text (file writes leave the cores free);
+    the files are the same.
     """
     import numpy as np
 
@@ -93,8 +109,9 @@ def write_pair(
         f"mfsim-interface labels {pair[0]} {pair[1]} ({names}); normals from "
         f"{names.split('-')[0]} to {names.split('-')[1]}"
     )
-    written = []
-    for fmt in fmts:
+
+    def one(fmt):
+        """Write one format; None, or (path, the OSError)."""
         path = out_dir / f"{stem}.{fmt}"
         tmp = out_dir / f".{stem}.{fmt}.part"
         try:
@@ -119,9 +136,25 @@ def write_pair(
             os.replace(tmp, path)
         except OSError as exc:
             _unlink_quietly(tmp)
+            return path, exc
+        return None
+
+    binary = [f for f in fmts if f != "obj"]
+    errors = {}
+    if "obj" in fmts and binary:
+        job = _writer_thread().submit(lambda: [one(f) for f in binary])
+        errors["obj"] = one("obj")
+        errors.update(zip(binary, job.result()))
+    else:
+        for fmt in fmts:
+            errors[fmt] = one(fmt)
+            if errors[fmt] is not None:
+                break
+    for fmt in fmts:
+        if errors.get(fmt) is not None:
+            path, exc = errors[fmt]
             raise InputError(f"{path}: cannot write it ({exc.strerror or exc})") from None
-        written.append(path.name)
-    return written
+    return [f"{stem}.{fmt}" for fmt in fmts]
 
 
 def _unlink_quietly(path: Path) -> None:

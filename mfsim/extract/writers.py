@@ -284,7 +284,7 @@ _INDEX_BYTES = 21
 OBJ_LINES = 131072
 
 
-@kernel(parallel=True)
+@kernel(parallel=True, nogil=True)
 def _obj_vertex_lines(points, bits, first, step, plain, pw, p10, buf, stop):
     """'v x y z' lines of points[first + c step : first + (c + 1) step] into buf stretch c.
 
@@ -313,7 +313,7 @@ def _obj_vertex_lines(points, bits, first, step, plain, pw, p10, buf, stop):
         stop[c] = pos
 
 
-@kernel(parallel=True)
+@kernel(parallel=True, nogil=True)
 def _obj_cell_lines(cells, tag, first, step, plain, buf, stop):
     """'f a b c' (tag 102) or 'l a b' (tag 108) lines, 1-based, of cells[first + c step :
     first + (c + 1) step] (C, k) into buf stretch c (width step x (k _INDEX_BYTES + 2)), for
