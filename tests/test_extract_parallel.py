@@ -101,6 +101,33 @@ def test_pair_mesh_matches_unique(dims):
             assert np.array_equal(x, y)
 
 
+def test_cells_grouped_by_pair_in_any_chunking():
+    rng = np.random.default_rng(11)
+    pair = rng.integers(0, 5, (5000, 2)).astype(np.uint8)
+    pair[:, 1] = np.where(pair[:, 1] == 4, 255, pair[:, 1])  # keys above 1024 too
+    key = pair[:, 0].astype(np.int64) * 256 + pair[:, 1]
+    ref_order = np.argsort(key, kind="stable")
+    ref_start = np.searchsorted(key[ref_order], np.arange(65538))
+    for nch in (1, 3, 16):
+        order, start = mesh_mod._group_by_pair(pair, nch, np.zeros(0, np.int32))
+        assert np.array_equal(order, ref_order) and np.array_equal(start, ref_start)
+
+
+@pytest.mark.parametrize("nf", [1, 3, 8])
+def test_sampled_totals_equal_numpy_sum(nf):
+    """The automatic threshold's parallel summed densities are numpy's float64 sums bit for
+    bit (so the threshold is too)."""
+    from mfsim.extract import labels as labels_mod
+
+    rng = np.random.default_rng(nf)
+    d = rng.uniform(0, 3, (30001, nf)) * (rng.uniform(0, 1, (30001, 1)) > 0.3)
+    d = d.astype(np.float32)
+    for step in (1, 7):
+        got = labels_mod._sampled_totals(d, step)
+        ref = d[::step].sum(axis=-1, dtype=np.float64)
+        assert np.array_equal(got.view(np.uint64), ref.view(np.uint64))
+
+
 def rows_reference(n, a, b):
     """Serial counting sort: rows of a -> b in entry order (stable argsort)."""
     order = np.argsort(a, kind="stable")
@@ -210,6 +237,10 @@ def parse_obj(text: str):
     return v, f
 
 
+def obj_text(pts, cells, **kw) -> str:
+    return b"".join(bytes(v) for v in writers._obj_text(pts, cells, 102, **kw)).decode()
+
+
 def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
     rng = np.random.default_rng(7)
     bits = rng.integers(0, 2**32, 3000, dtype=np.uint64).astype(np.uint32)
@@ -236,11 +267,10 @@ def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
     )
     pts = np.concatenate([vals, special])[: 3 * 1000].reshape(-1, 3)
     cells = rng.integers(0, pts.shape[0], (777, 3))
-    texts = []
-    for nch in (1, 5, 64):
-        buf, start, stop = writers._obj_chunks(pts, cells, 102, nch)
-        texts.append(b"".join(buf[a:b].tobytes() for a, b in zip(start, stop)).decode())
-    assert texts[0] == texts[1] == texts[2]
+    texts = [obj_text(pts, cells, plain=True)]
+    for lines, chunks in ((1000, 1), (37, 5), (3, 64)):
+        texts.append(obj_text(pts, cells, lines=lines, chunks=chunks))
+    assert all(t == texts[0] for t in texts[1:])
     v, f = parse_obj(texts[0])
     nonzero = pts != 0  # -0.0 is written as 0
     assert np.array_equal(v[nonzero].view(np.uint32), pts[nonzero].view(np.uint32))
@@ -250,6 +280,45 @@ def test_obj_text_reads_back_exactly_in_any_chunking(tmp_path):
         for word in line.split()[1:]:
             mant = word.split("e")[0].replace("-", "").replace(".", "").lstrip("0")
             assert len(mant) <= 9  # at most 9 significant digits
+
+
+def float32_cases(rng) -> np.ndarray:
+    """Random bit patterns (every decade, subnormals, both signs) and the float32 values
+    within 40 ulps of every power of ten a float32 can be near: where the fast formatter's
+    decade and the reference's log10 could part."""
+    rand = rng.integers(0, 2**32, 400_000, dtype=np.uint64).astype(np.uint32).view(np.float32)
+    near = []
+    for k in range(-45, 39):
+        c = np.float32(float(f"1e{k}"))
+        if not np.isfinite(c) or c == 0:
+            continue
+        u = np.array([c], np.float32).view(np.int32)[0]
+        near.append((u + np.arange(-40, 41)).astype(np.int32).view(np.float32))
+    x = np.concatenate([rand, *near])
+    x = x[np.isfinite(x)]
+    return np.concatenate([x, -x])
+
+
+def test_fast_float_text_equals_reference():
+    """The OBJ number formatter against its plain reference (log10 and ** per number), byte
+    for byte; integers likewise (the face indices)."""
+    x = float32_cases(np.random.default_rng(3))
+    pts = np.resize(x, (x.size // 3) * 3).reshape(-1, 3)
+    assert obj_text(pts, np.zeros((0, 3), np.int64)) == obj_text(
+        pts, np.zeros((0, 3), np.int64), plain=True
+    )
+    ints = np.concatenate(
+        [
+            np.arange(0, 20000),
+            np.array([10**k + d for k in range(1, 19) for d in (-2, -1, 0)]),
+            np.random.default_rng(4).integers(0, 2**62, 20000),
+        ]
+    )
+    cells = np.resize(ints, (ints.size // 3) * 3).reshape(-1, 3)
+    fast = obj_text(np.zeros((0, 3), np.float32), cells)
+    assert fast == obj_text(np.zeros((0, 3), np.float32), cells, plain=True)
+    words = [w for w in fast.split() if w != "f"]
+    assert words == [str(i + 1) for i in cells.ravel()]
 
 
 def test_vtu_reads_back_through_meshio(tmp_path):
@@ -269,3 +338,32 @@ def test_vtu_reads_back_through_meshio(tmp_path):
     writers.write_vtu(tmp_path / "s.vtu", pts[:, :2], segs, (2, 3), kind)
     m = meshio.read(tmp_path / "s.vtu")
     assert np.array_equal(m.cells_dict["line"], segs) and np.all(m.points[:, 2] == 0)
+
+
+def test_write_pair_files_and_errors_with_the_helper_thread(tmp_path):
+    """OBJ in the calling thread and VTU/VTK in the helper thread give the files one thread
+    gives; a format that cannot be written is named in the error, the others are written."""
+    from mfsim.errors import InputError
+    from mfsim.extract.batch import write_pair
+
+    dens, lab, grid = random_field((21, 19, 23), 4, 6, blobs=9)
+    m = extract_interfaces(dens, lab, grid, 0.6)
+    pair = m.pairs()[0]
+    both = tmp_path / "both"
+    alone = tmp_path / "alone"
+    both.mkdir()
+    alone.mkdir()
+    names = write_pair(both, "0000_a-b", ["obj", "vtu", "vtk"], m, pair, "a-b", "a")
+    assert names == ["0000_a-b.obj", "0000_a-b.vtu", "0000_a-b.vtk"]
+    for fmt in ("obj", "vtu", "vtk"):
+        write_pair(alone, "0000_a-b", [fmt], m, pair, "a-b", "a")
+        assert (both / f"0000_a-b.{fmt}").read_bytes() == (alone / f"0000_a-b.{fmt}").read_bytes()
+    assert not list(both.glob(".*"))  # no temporary file left
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / ".0000_a-b.vtu.part").mkdir()  # the VTU's temporary name cannot be opened
+    with pytest.raises(InputError, match=r"0000_a-b\.vtu: cannot write it"):
+        write_pair(bad, "0000_a-b", ["obj", "vtu"], m, pair, "a-b", "a")
+    assert (bad / "0000_a-b.obj").read_bytes() == (alone / "0000_a-b.obj").read_bytes()
+    with pytest.raises(InputError, match=r"0000_a-b\.obj: cannot write it"):
+        write_pair(tmp_path / "missing", "0000_a-b", ["obj", "vtu"], m, pair, "a-b", "a")
