@@ -253,6 +253,24 @@ def interface_virial(x: np.ndarray, labels: np.ndarray, interface: np.ndarray, h
     return out
 
 
+def formula_virial(x: np.ndarray, arrays) -> np.ndarray:
+    """(n, d) the diagonal virial of the dt -> 0 pair forces (:func:`pair_forces`, viscosity
+    left out) on one configuration x (n, d) of a scene's arrays, each pair's share split
+    evenly, h^2 / time^2: what (M21) would give without the replay of the step."""
+    a = arrays
+    i, j, r, fr, fi = pair_forces(
+        x, a.labels, a.rest_density, a.tension, a.interface, a.stiffness, a.near_stiffness, a.h
+    )
+    n, d = x.shape
+    rv = x[j] - x[i]
+    out = np.zeros((n, d))
+    f = fr + fi
+    for k in range(d):
+        half = 0.5 * f * rv[:, k] * rv[:, k] / r
+        out[:, k] = np.bincount(i, half, n) + np.bincount(j, half, n)
+    return out
+
+
 def _visit_order(solver) -> np.ndarray:
     """The order in which the solver's relaxation visits its particles (current order):
     0..n-1 in the sequential order (M9); in the parallel order (M10) every even slab, then
@@ -393,6 +411,7 @@ class Column:
     pressure: list  #: measured pressure, the mean normal stress (M21)
     weight: list  #: the weight above each height per unit width (area): the known p_yy
     samples: int
+    p_yy_formula: list = field(default_factory=list)  #: p_yy without the replay
 
     @property
     def ratio(self) -> float:
@@ -410,9 +429,12 @@ def column_scene(
     depth: float = 10.0,
     gravity: float = 0.05,
     fluid: Fluid | None = None,
+    empty_fluid: bool = False,
 ) -> dict:
     """A scene dict: one fluid filling a closed box ``width`` wide (and deep in 3D) to
-    ``depth``, seeded on its lattice, with 3 h of air above, under gravity."""
+    ``depth``, seeded on its lattice, with 3 h of air above, under gravity. ``empty_fluid``:
+    the scene also names a second fluid with no particles (the solver then runs its
+    multi-fluid kernels, the same physics)."""
     f = fluid or Fluid(dims=dims, spacing=_at_rest_spacing(dims), interface_strength=0.0)
     d = dims
     lo = [0.0] * d
@@ -436,12 +458,13 @@ def column_scene(
         "domain": {"min": lo, "max": hi_dom},
         "fluids": [
             {
-                "name": "liquid",
+                "name": name,
                 "rest_density": f.rho0,
                 "tension": f.tension,
                 "viscosity": f.viscosity,
                 "quadratic_viscosity": f.quadratic_viscosity,
             }
+            for name in (["liquid", "unused"] if empty_fluid else ["liquid"])
         ],
         "blocks": [{"fluid": "liquid", "min": lo, "max": hi_blk, "spacing": f.spacing}],
     }
@@ -457,18 +480,19 @@ def hydrostatic_column(
     t_avg: float = 60.0,
     window: float = 0.75,
     fluid: Fluid | None = None,
+    empty_fluid: bool = False,
 ) -> Column:
     """Settle :func:`column_scene` (kinetic damping for all but the last 30 time units), then
     measure (:func:`measured_step`, one sample per time unit) the stresses in Gaussian windows
     (standard deviation ``window``) over the full width, at heights from 2 h above the floor to
     2 h below the surface, against the weight above per unit width, g N_above / W^(d-1),
     smoothed by the same window: the exact p_yy of a column at rest, since the walls are
-    frictionless and hold it up from below only."""
+    frictionless and hold it up from below only. ``empty_fluid``: see :func:`column_scene`."""
     from mfsim.simulation import Simulation
 
     width = width if width is not None else (8.0 if dims == 2 else 5.0)
     depth = depth if depth is not None else (10.0 if dims == 2 else 8.0)
-    data = column_scene(dims, dt, width, depth, gravity, fluid)
+    data = column_scene(dims, dt, width, depth, gravity, fluid, empty_fluid)
     sim = Simulation(data, source="hydrostatic column")
     ke = 0.0
     for _ in range(int(round((t_settle - 30.0) / dt))):
@@ -483,20 +507,21 @@ def hydrostatic_column(
             sim.step()
             continue
         kin, wv = measured_step(sim)
-        samples.append((np.array(sim.frame()[0]), kin, wv))
-    top = float(np.median([np.sort(x[:, 1])[-max(1, len(x) // 50)] for x, _, _ in samples]))
+        x = np.array(sim.frame()[0])
+        samples.append((x, kin, wv, formula_virial(x, sim.arrays)))
+    top = float(np.median([np.sort(x[:, 1])[-max(1, len(x) // 50)] for x, *_ in samples]))
     centres = np.arange(2.0, top - 2.0 + 1e-9, 0.5)
     every_p = np.ones(sim.arrays.n, dtype=bool)
-    pyy, pm, ref = [], [], []
-    for x, kin, wv in samples:
+    pyy, pm, ref, pyf = [], [], [], []
+    for x, kin, wv, wf in samples:
         y = x[:, 1]
         ys = np.sort(y)
-        rows_s, rows_r = [], []
+        rows_s, rows_r, rows_f = [], [], []
         for c in centres:
             phi = np.exp(-0.5 * ((y - c) / window) ** 2)
-            rows_s.append(
-                region_stress(kin, wv, every_p, section * math.sqrt(2 * math.pi) * window, phi)
-            )
+            vol = section * math.sqrt(2 * math.pi) * window
+            rows_s.append(region_stress(kin, wv, every_p, vol, phi))
+            rows_f.append(region_stress(kin, wf, every_p, vol, phi)[1])
             yy = np.linspace(c - 5 * window, c + 5 * window, 401)
             ph = np.exp(-0.5 * ((yy - c) / window) ** 2)
             above = len(ys) - np.searchsorted(ys, yy)
@@ -505,6 +530,7 @@ def hydrostatic_column(
         pyy.append(st[:, 1])
         pm.append(st.mean(axis=1))
         ref.append(rows_r)
+        pyf.append(rows_f)
     return Column(
         dims,
         dt,
@@ -514,6 +540,7 @@ def hydrostatic_column(
         np.mean(pm, axis=0).tolist(),
         np.mean(ref, axis=0).tolist(),
         len(samples),
+        np.mean(pyf, axis=0).tolist(),
     )
 
 
@@ -738,22 +765,27 @@ class Laplace:
     chi2: float
     points: list  #: per radius: R, dp, dp_err, sigma_R = dp R / (d - 1), densities, runs
     runs: list = field(default_factory=list)
-    offset_fit: dict = field(
-        default_factory=dict
-    )  #: Delta p = (d-1) sigma / R + c, for the record
+    #: the fit Delta p = (d - 1) sigma / R + c, for the record
+    offset_fit: dict = field(default_factory=dict)
+    scatter: float | None = None  #: the pooled relative scatter of dp between seeds
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
-def combine_seeds(runs: list[DropRun]) -> tuple[float, float, float, float, float]:
+def combine_seeds(runs: list[DropRun], rel_scatter: float | None = None):
     """(R, dp, dp_err, density_in, density_out) over the runs of one radius: means, and the
-    error of the mean dp from the spread between seeds and the runs' own errors."""
+    standard error of the mean dp. Its variance is the seeds' scatter (the pooled relative
+    ``rel_scatter`` times |dp|, when given, else this radius' own sample variance) plus the
+    runs' own block errors, over the number of runs."""
     ok = [r for r in runs if r.failed is None]
     dp = np.array([r.dp for r in ok])
     own = np.array([r.dp_err for r in ok])
     n = len(ok)
-    spread = float(np.var(dp, ddof=1)) if n > 1 else 0.0
+    if rel_scatter is not None:
+        spread = (rel_scatter * float(dp.mean())) ** 2
+    else:
+        spread = float(np.var(dp, ddof=1)) if n > 1 else 0.0
     err = math.sqrt((spread + float(np.mean(own**2))) / n)
     return (
         float(np.mean([r.r_eq for r in ok])),
@@ -762,6 +794,22 @@ def combine_seeds(runs: list[DropRun]) -> tuple[float, float, float, float, floa
         float(np.mean([r.density_in for r in ok])),
         float(np.mean([r.density_out for r in ok])),
     )
+
+
+def pooled_scatter(groups: list[list[DropRun]]) -> float | None:
+    """The relative scatter of dp between seeds, pooled over radii: sqrt of the sum over radii
+    and seeds of ((dp - mean) / mean)^2 over the sum of (seeds - 1). The settled drops are
+    amorphous solids whose frozen structure differs from seed to seed, a scatter much larger
+    than one run's time fluctuations and about the same fraction of dp at every radius; pooled,
+    a few seeds per radius estimate it. None with one seed per radius."""
+    num, dof = 0.0, 0
+    for g in groups:
+        dp = np.array([r.dp for r in g if r.failed is None])
+        if len(dp) < 2 or dp.mean() == 0.0:
+            continue
+        num += float(np.sum(((dp - dp.mean()) / dp.mean()) ** 2))
+        dof += len(dp) - 1
+    return math.sqrt(num / dof) if dof else None
 
 
 def laplace(
@@ -774,11 +822,12 @@ def laplace(
     **times,
 ) -> Laplace:
     """Run :func:`measure_drop` for every radius and seed and fit Laplace's law
-    (:func:`fit_sigma`) on the per-radius means (:func:`combine_seeds`). ``times``: t_damp,
+    (:func:`fit_sigma`) on the per-radius means (:func:`combine_seeds`, with the seeds' scatter
+    pooled over the radii, :func:`pooled_scatter`). ``times``: t_damp,
     t_skip, t_avg, t_sample of :func:`measure_drop`. ``progress(run)`` is called after each
     run."""
     d = fluid.dims
-    runs, points = [], []
+    runs, groups, points = [], [], []
     for R in radii:
         these = []
         for s in seeds:
@@ -787,9 +836,11 @@ def laplace(
             runs.append(run)
             if progress is not None:
                 progress(run)
-        if all(r.failed is not None for r in these):
-            continue
-        r_eq, dp, err, n_in, n_out = combine_seeds(these)
+        if any(r.failed is None for r in these):
+            groups.append((float(R), these))
+    rel = pooled_scatter([g for _, g in groups])
+    for R, these in groups:
+        r_eq, dp, err, n_in, n_out = combine_seeds(these, rel)
         points.append(
             {
                 "R_seeded": float(R),
@@ -822,7 +873,7 @@ def laplace(
             "c_err": float(math.sqrt(cov[1, 1])),
         }
     return Laplace(
-        asdict(fluid), surface, dt, sigma, unc, chi2, points, [asdict(r) for r in runs], off
+        asdict(fluid), surface, dt, sigma, unc, chi2, points, [asdict(r) for r in runs], off, rel
     )
 
 
@@ -1149,6 +1200,11 @@ def oscillation(
     t_pred_err = 0.5 * t_pred * sigma_err / sigma if sigma > 0 else float("nan")
     q = np.array(qs)
     fit = fit_damped_cosine(np.array(ts), q, w_pred) if len(ts) > 10 else None
+    # an oscillation the run saw: more than one cycle within it, damped less than critically
+    if fit is not None and not (
+        fit["omega"] * ts[-1] > 3.0 * math.pi and abs(fit["gamma"]) < fit["omega"]
+    ):
+        fit = None
     nan = float("nan")
     om = fit["omega"] if fit else nan
     ga = fit["gamma"] if fit else nan
