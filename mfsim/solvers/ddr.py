@@ -75,6 +75,7 @@ from mfsim.solvers.neighbours import (
     seeding_order,
 )
 from mfsim.solvers.plan import Pass, PlanSolver
+from mfsim.solvers.timestep import ddr_stable_dt
 
 
 def masses_differ(mass: np.ndarray | None) -> bool:
@@ -111,6 +112,7 @@ class DDRSolver(PlanSolver):
         self._tmp_labels = np.empty(a.n, dtype=np.int32)
         self.step_index = 0
         self.time = 0.0
+        self.dt = float(a.dt)  # the step's dt: the passes read it when they run
         self.n_active = a.n
         self._perm = np.empty(a.n if a.has_open_sides else 0, dtype=np.int64)
         self.mass = a.mass.astype(np.float64, copy=True) if masses_differ(a.mass) else None
@@ -157,16 +159,21 @@ class DDRSolver(PlanSolver):
             np.take(self.arrays.mass, self.ids, out=self.mass, mode="clip")
 
     def _pairs(self, name: str, detail: str, kernel, slab_kernel, args: tuple, upper: bool):
-        """A pair pass: the sequential kernel over [0, n) or its slab driver."""
+        """A pair pass: the sequential kernel over [0, n) or its slab driver. ``args``: the
+        kernel's arguments before dt; dt (``self.dt``, the step's) is read when the pass runs."""
         nb, n = self.neighbours, self.n_active
         if self.order == "parallel":
             if upper:  # the listed pairs (cut to h) by slabs, then (in order, one thread) the
                 # patched ones
                 def run():
-                    slab_kernel(*args, nb.near_ends, nb.near_indices, nb.upper, nb.slabs, nb.tasks)
+                    dt = self.dt
+                    slab_kernel(
+                        *args, dt, nb.near_ends, nb.near_indices, nb.upper, nb.slabs, nb.tasks
+                    )
                     if nb.n_extra:
                         kernel(
                             *args,
+                            dt,
                             nb.extra_offsets,
                             nb.extra_indices,
                             nb.extra_offsets,
@@ -176,17 +183,22 @@ class DDRSolver(PlanSolver):
                 # warm_up compiles the patched pairs' kernel too (over no particle)
                 self._warm.append(
                     lambda: kernel(
-                        *args, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, 0
+                        *args, self.dt, nb.extra_offsets, nb.extra_indices, nb.extra_offsets, 0, 0
                     )
                 )
             else:
 
                 def run():
-                    slab_kernel(*args, nb.offsets, nb.indices, nb.slabs, nb.tasks)
+                    slab_kernel(*args, self.dt, nb.offsets, nb.indices, nb.slabs, nb.tasks)
         elif upper:
-            run = lambda: kernel(*args, nb.near_ends, nb.near_indices, nb.upper, 0, n)  # noqa: E731
+
+            def run():
+                kernel(*args, self.dt, nb.near_ends, nb.near_indices, nb.upper, 0, n)
         else:
-            run = lambda: kernel(*args, nb.offsets, nb.indices, 0, n)  # noqa: E731
+
+            def run():
+                kernel(*args, self.dt, nb.offsets, nb.indices, 0, n)
+
         return Pass(name, detail, run)
 
     # -- the plan -------------------------------------------------------------------------
@@ -195,7 +207,7 @@ class DDRSolver(PlanSolver):
         a = self.arrays
         na = self.n_active  # the active prefix (all particles unless some left)
         x, v, lab = self.x[:na], self.v[:na], self.labels[:na]
-        h, dt = a.h, a.dt
+        h = a.h  # dt: self.dt, read by every pass when it runs (adaptive steps change it)
         one = a.n_fluids == 1
         # pair passes: the 3D forms (same results, x_i in registers, branch-free relaxation)
         # or the dimension-generic reference kernels
@@ -210,14 +222,16 @@ class DDRSolver(PlanSolver):
         if np.any(a.gravity != 0.0):
             if one or np.all(a.gravity == a.gravity[0]):
                 g = np.ascontiguousarray(a.gravity[0])
-                plan.append(Pass("gravity", "uniform", lambda: K.apply_gravity_uniform(v, g, dt)))
+                plan.append(
+                    Pass("gravity", "uniform", lambda: K.apply_gravity_uniform(v, g, self.dt))
+                )
             else:
                 grav = a.gravity
                 plan.append(
                     Pass(
                         "gravity",
                         "per fluid (rest-density scaling)",
-                        lambda: K.apply_gravity(v, lab, grav, dt),
+                        lambda: K.apply_gravity(v, lab, grav, self.dt),
                     )
                 )
 
@@ -249,7 +263,7 @@ class DDRSolver(PlanSolver):
                         "eqs. (5)-(6), split by mass",
                         P.interface_impulses_mass,
                         P.interface_impulses_mass_slabs,
-                        (x, v, lab, mass, kint, h, dt),
+                        (x, v, lab, mass, kint, h),
                         upper=True,
                     )
                 )
@@ -261,7 +275,7 @@ class DDRSolver(PlanSolver):
                         f"cohesion, eq. (5), k={k0:g}",
                         P.cohesion_impulses,
                         P.cohesion_impulses_slabs,
-                        (x, v, k0, h, dt),
+                        (x, v, k0, h),
                         upper=True,
                     )
                 )
@@ -272,7 +286,7 @@ class DDRSolver(PlanSolver):
                         "attract like / repel unlike, eqs. (5)-(6)",
                         P.interface_impulses,
                         P.interface_impulses_slabs,
-                        (x, v, lab, kint, h, dt),
+                        (x, v, lab, kint, h),
                         upper=True,
                     )
                 )
@@ -284,7 +298,7 @@ class DDRSolver(PlanSolver):
                         "per-fluid alpha, beta, eqs. (7)-(8), split by mass",
                         P.viscosity_impulses_mass,
                         P.viscosity_impulses_mass_slabs,
-                        (x, v, lab, mass, a.viscosity, a.quadratic_viscosity, h, dt),
+                        (x, v, lab, mass, a.viscosity, a.quadratic_viscosity, h),
                         upper=True,
                     )
                 )
@@ -296,7 +310,7 @@ class DDRSolver(PlanSolver):
                         f"eqs. (7)-(8), alpha={al:g} beta={be:g}",
                         P.viscosity_impulses_single,
                         P.viscosity_impulses_single_slabs,
-                        (x, v, al, be, h, dt),
+                        (x, v, al, be, h),
                         upper=True,
                     )
                 )
@@ -307,14 +321,14 @@ class DDRSolver(PlanSolver):
                         "per-fluid alpha, beta, eqs. (7)-(8)",
                         P.viscosity_impulses,
                         P.viscosity_impulses_slabs,
-                        (x, v, lab, a.viscosity, a.quadratic_viscosity, h, dt),
+                        (x, v, lab, a.viscosity, a.quadratic_viscosity, h),
                         upper=True,
                     )
                 )
 
         # 3. prediction
         xp = self.x_prev[:na]
-        plan.append(Pass("predict", "x_prev = x; x += dt v", lambda: K.predict(x, xp, v, dt)))
+        plan.append(Pass("predict", "x_prev = x; x += dt v", lambda: K.predict(x, xp, v, self.dt)))
 
         # 4. double density relaxation
         plan.append(refresh)
@@ -327,7 +341,7 @@ class DDRSolver(PlanSolver):
                     "fluid(s), displacements split by mass",
                     P.relax_multi_mass,
                     P.relax_multi_mass_slabs,
-                    (x, lab, mass, a.rest_density, a.tension, k, kn, h, dt),
+                    (x, lab, mass, a.rest_density, a.tension, k, kn, h),
                     upper=False,
                 )
             )
@@ -339,7 +353,7 @@ class DDRSolver(PlanSolver):
                     "Clavet double density relaxation (one fluid)",
                     P.relax_single,
                     P.relax_single_slabs,
-                    (x, float(a.rest_density[0]), kt * k, kt * kn, h, dt),
+                    (x, float(a.rest_density[0]), kt * k, kt * kn, h),
                     upper=False,
                 )
             )
@@ -350,7 +364,7 @@ class DDRSolver(PlanSolver):
                     f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} fluids",
                     P.relax_multi,
                     P.relax_multi_slabs,
-                    (x, lab, a.rest_density, a.tension, k, kn, h, dt),
+                    (x, lab, a.rest_density, a.tension, k, kn, h),
                     upper=False,
                 )
             )
@@ -370,7 +384,7 @@ class DDRSolver(PlanSolver):
                 Pass(
                     "obstacles",
                     f"{ob[0].shape[0]} solid(s), friction, restitution",
-                    lambda: K.obstacle_collisions(x, xp, dt, *ob),
+                    lambda: K.obstacle_collisions(x, xp, self.dt, *ob),
                 )
             )
         if a.has_open_sides:
@@ -383,7 +397,7 @@ class DDRSolver(PlanSolver):
         else:
             plan.append(Pass("walls", "closed box", lambda: K.box_walls(x, lo, hi)))
         plan.append(
-            Pass("velocity", "v = (x - x_prev) / dt", lambda: K.update_velocity(x, xp, v, dt))
+            Pass("velocity", "v = (x - x_prev) / dt", lambda: K.update_velocity(x, xp, v, self.dt))
         )
         if a.has_open_sides:
             plan.append(Pass("outflow", f"particles beyond {sides} leave", self._outflow))
@@ -434,7 +448,7 @@ class DDRSolver(PlanSolver):
         x, v (n, d), labels (n,), ids (n,) (current index -> seeding index), x_ref (n, d) (the
         positions the neighbour lists were built from, as rebuild times depend on it),
         lists_built (0 before the first build, when x_ref is just a copy of x), n_active, step,
-        time.
+        time, dt (the last step's).
         """
         nb = self.neighbours
         built = nb._x_ref is not None
@@ -449,6 +463,7 @@ class DDRSolver(PlanSolver):
             "n_active": self.n_active,
             "step": self.step_index,
             "time": self.time,
+            "dt": self.dt,
         }
 
     def set_state(self, state: dict) -> None:
@@ -474,6 +489,31 @@ class DDRSolver(PlanSolver):
         self.x_prev[...] = self.x
         self.step_index = int(state["step"])
         self.time = float(state["time"])
+        self.dt = float(state.get("dt", self.arrays.dt))  # absent: written before adaptive steps
+
+    def stable_dt(self, v_max: float) -> float:
+        """The relaxation's and viscosity's bound on dt at fastest speed ``v_max``
+        (:func:`mfsim.solvers.timestep.ddr_stable_dt`)."""
+        a = self.arrays
+        share = 0.5
+        if self.mass is not None:  # the lighter particle of a pair takes the larger share
+            share = float(a.mass.max() / (a.mass.min() + a.mass.max()))
+        return ddr_stable_dt(
+            a.h,
+            a.stiffness,
+            a.near_stiffness,
+            a.tension,
+            a.rest_density,
+            a.viscosity,
+            a.quadratic_viscosity,
+            v_max,
+            share,
+        )
+
+    def gravity_max(self) -> float:
+        """The largest |g| any fluid feels."""
+        g = self.arrays.gravity
+        return float(np.sqrt(np.max(np.einsum("ij,ij->i", g, g)))) if g.size else 0.0
 
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel of the plan without changing the state."""

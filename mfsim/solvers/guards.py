@@ -57,12 +57,18 @@ class Guard:
         self.last_kinetic_energy = kinetic_energy(v)
 
     def check(
-        self, x: np.ndarray, v: np.ndarray, step: int, names: np.ndarray | None = None
+        self,
+        x: np.ndarray,
+        v: np.ndarray,
+        step: int,
+        names: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> None:
         """Raise :class:`BlowUpError` if the state after ``step`` is not sane.
 
         x, v (m, d): the particles to check (the active ones); ``names`` (m,) the index each
-        is reported by (default: its row).
+        is reported by (default: its row); ``dt`` the step's length (default: the run's dt;
+        adaptive steps pass each step's).
         """
         ke, bad, out, vmax2, fastest = state_check(x, v, self.lo, self.hi)
         self.last_kinetic_energy = ke
@@ -80,7 +86,7 @@ class Guard:
         if out >= 0:
             ids = name(_first(np.any((x < self.lo) | (x > self.hi), axis=1)))
             raise BlowUpError(f"step {step}: {_names(ids)} outside the domain", step, ids)
-        motion = np.sqrt(vmax2) * self.dt / self.h
+        motion = np.sqrt(vmax2) * (self.dt if dt is None else dt) / self.h
         if motion > MAX_STEP_MOTION:
             raise BlowUpError(
                 f"step {step}: particle {fastest} moved {motion:.3g} kernel radii in one step "

@@ -36,7 +36,8 @@ class Solver(Protocol):
     State, in the solver's current order: ``x``, ``v`` (n, d) float64, ``labels`` (n,) int32,
     ``ids`` (n,) int64 (current index -> seeding index); the particles still in the simulation
     are the first ``n_active`` (fewer than n only when the box has open sides). Progress:
-    ``step_index`` (steps done), ``time`` (step_index dt). ``pass_seconds``: wall seconds per
+    ``step_index`` (steps done), ``time`` (step_index dt with fixed steps, the sum of the steps'
+    dt with adaptive ones), ``dt`` (the last step's; the passes read it as they run). ``pass_seconds``: wall seconds per
     pass name, summed over the steps timed so far (``step(timed=True)``; callers add their own
     entries beside the passes). ``plan``: the passes one step runs. ``neighbours``: the
     neighbour lists, for their statistics (``builds``, ``offsets``), or None for a solver
@@ -52,13 +53,23 @@ class Solver(Protocol):
     n_active: int
     step_index: int
     time: float
+    dt: float
     pass_seconds: dict[str, float]
     plan: list[Pass]
     neighbours: NeighbourList | None
 
-    def step(self, timed: bool = False) -> None:
+    def step(
+        self, timed: bool = False, dt: float | None = None, t_after: float | None = None
+    ) -> None:
         """Advance one time step (adding each pass's wall time to ``pass_seconds`` if
-        ``timed``)."""
+        ``timed``): of the scene's dt, or of ``dt`` with ``t_after`` the time after it."""
+
+    def stable_dt(self, v_max: float) -> float:
+        """The solver's own bound on dt (stability) when the fastest particle moves at
+        ``v_max`` (:mod:`mfsim.solvers.timestep`)."""
+
+    def gravity_max(self) -> float:
+        """The largest |g| a particle feels (for the CFL bound)."""
 
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel the plan may call; the state is left as
@@ -126,8 +137,16 @@ class PlanSolver:
         passes = " -> ".join(f"{p.name} ({p.detail})" for p in self.plan if p.name != "neighbours")
         return f"{passes}; {self._summary()}" if self._summary() else passes
 
-    def step(self, timed: bool = False) -> None:
-        """Advance one time step by running the plan in order (timing each pass if asked)."""
+    def step(
+        self, timed: bool = False, dt: float | None = None, t_after: float | None = None
+    ) -> None:
+        """Advance one time step by running the plan in order (timing each pass if asked).
+
+        Without ``dt`` the step is the scene's dt and the time after it ``step_index`` dt (fixed
+        steps); with it (adaptive steps) the step is ``dt`` long and the time after it
+        ``t_after`` (default: time + dt), so that a step ending on a frame ends there exactly.
+        """
+        self.dt = self.arrays.dt if dt is None else float(dt)
         if timed:
             for p in self.plan:
                 t0 = time.perf_counter()
@@ -139,4 +158,7 @@ class PlanSolver:
             for p in self.plan:
                 p.run()
         self.step_index += 1
-        self.time = self.step_index * self.arrays.dt
+        if dt is None:
+            self.time = self.step_index * self.arrays.dt
+        else:
+            self.time = self.time + self.dt if t_after is None else float(t_after)

@@ -36,6 +36,7 @@ from mfsim.solvers.ddr_kernels import apply_gravity_uniform, state_check
 from mfsim.solvers.neighbours import NeighbourList, seeding_order
 from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.sph_params import SPHArrays
+from mfsim.solvers.timestep import sph_stable_dt
 
 
 class SPHSolver(PlanSolver):
@@ -76,6 +77,7 @@ class SPHSolver(PlanSolver):
         self._lap_l = np.zeros(nf)
         self.step_index = 0
         self.time = 0.0
+        self.dt = float(a.dt)  # the step's dt: the passes read it when they run
         self.n_active = n
         if a.has_open_sides:  # work arrays of the outflow pass
             self._perm = np.empty(n, dtype=np.int64)
@@ -92,7 +94,7 @@ class SPHSolver(PlanSolver):
         a, s = self.arrays, self.params
         na = self.n_active  # the active prefix (all particles unless some left)
         x, v, lab, nb = self.x[:na], self.v[:na], self.labels[:na], self.neighbours
-        h, dt, d = a.h, a.dt, a.d
+        h, d = a.h, a.d  # dt: self.dt, read by the passes when they run
         c_poly, c_pgrad, c_plap, lap_a, lap_b, c_spiky, c_visc = K.kernel_constants(d, h)
         m, rest, mu = self.mass[:na], self.rest[:na], self.mu[:na]
         rho, p, vol, f = self.rho[:na], self.p[:na], self.vol[:na], self.f[:na]
@@ -180,7 +182,7 @@ class SPHSolver(PlanSolver):
                 Pass(
                     "gravity",
                     "rho g (uniform acceleration)",
-                    lambda: apply_gravity_uniform(v, g, dt),
+                    lambda: apply_gravity_uniform(v, g, self.dt),
                 )
             )
 
@@ -188,7 +190,7 @@ class SPHSolver(PlanSolver):
             Pass(
                 "integrate",
                 "symplectic Euler, a = f / rho (eq. (8))",
-                lambda: K.integrate(x, v, f, rho, dt),
+                lambda: K.integrate(x, v, f, rho, self.dt),
             )
         )
         lo, hi, e = a.domain_min, a.domain_max, s.wall_restitution
@@ -255,7 +257,7 @@ class SPHSolver(PlanSolver):
         """Everything needed to continue this run bit for bit (copies): x, v (n, d), labels
         (n,), ids (n,), x_ref (n_active, d) the positions the neighbour lists were built from
         ((0, d) before the first build; a step does not depend on it, as every pass tests
-        r < h and rows are sorted), n_active, step, time."""
+        r < h and rows are sorted), n_active, step, time, dt (the last step's)."""
         nb = self.neighbours
         x_ref = nb._x_ref.copy() if nb._x_ref is not None else np.empty((0, self.arrays.d))
         return {
@@ -267,6 +269,7 @@ class SPHSolver(PlanSolver):
             "n_active": self.n_active,
             "step": self.step_index,
             "time": self.time,
+            "dt": self.dt,
         }
 
     def set_state(self, state: dict) -> None:
@@ -277,6 +280,7 @@ class SPHSolver(PlanSolver):
         self.ids[...] = state["ids"]
         self.step_index = int(state["step"])
         self.time = float(state["time"])
+        self.dt = float(state.get("dt", self.arrays.dt))  # absent: written before adaptive steps
         n_active = int(state.get("n_active", self.arrays.n))  # absent: written before outflow
         if n_active != self.n_active:
             self._set_active(n_active)
@@ -289,6 +293,24 @@ class SPHSolver(PlanSolver):
             self.neighbours.build(
                 np.ascontiguousarray(x_ref) if x_ref.shape[0] else self.x[:n_active]
             )
+
+    def stable_dt(self, v_max: float) -> float:
+        """The acoustic, viscous and capillary bounds on dt at fastest speed ``v_max``
+        (:func:`mfsim.solvers.timestep.sph_stable_dt`)."""
+        s = self.params
+        return sph_stable_dt(
+            self.arrays.h,
+            s.stiffness,
+            s.rest_density,
+            s.viscosity,
+            s.surface_tension,
+            s.interface_tension,
+            v_max,
+        )
+
+    def gravity_max(self) -> float:
+        """|g| (the same for every particle)."""
+        return float(np.linalg.norm(self.params.gravity))
 
     def warm_up(self) -> None:
         """Compile (or load from cache) every kernel of the plan without changing the state."""
