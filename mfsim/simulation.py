@@ -53,8 +53,21 @@ dt, say) steps through the same loop and reads the solver's own arrays::
         t0 = time.perf_counter()
     rho = sim.solver.rho                     # solver-specific state (SPH: densities)
 
+Adaptive time steps (``[simulation] time_step = "adaptive"``, :mod:`mfsim.solvers.timestep`):
+before each step :meth:`Simulation.next_step` takes the smallest of the scene's dt, the CFL
+bound of the fastest particle and the solver's stability bound, shortened to land on the next
+frame time (``[output] interval``) exactly; :meth:`Simulation.iter_steps` and
+:meth:`Simulation.run` go to ``end_time``, and :attr:`Simulation.frame_times` says when frames
+fall::
+
+    sim = Simulation(scene)                  # time_step = "adaptive"
+    for step in sim.iter_steps():            # to end_time
+        if sim.frame_times.index(sim.time) is not None:
+            x, v, labels = sim.frame()       # a frame time: 0, interval, ..., end_time
+    sim.dt_bounds()                          # {"dt": 0.2, "cfl": 0.9, "stability": 0.29, ...}
+
 The solver is any :class:`~mfsim.solvers.plan.Solver`; ``sim.arrays`` holds the scene's
-parameters and ``sim.step_index``, ``sim.time`` the progress.
+parameters and ``sim.step_index``, ``sim.time``, ``sim.dt`` (the last step's) the progress.
 """
 
 from __future__ import annotations
@@ -72,6 +85,8 @@ from mfsim.solvers import make_solver
 from mfsim.solvers.guards import Guard
 from mfsim.solvers.neighbours import SortedNeighbourList
 from mfsim.solvers.plan import Solver
+from mfsim.solvers.timestep import FrameTimes, cfl_dt, max_speed
+from mfsim.solvers.timestep import next_step as _next_step
 
 
 class Simulation:
@@ -115,6 +130,8 @@ class Simulation:
             if guards
             else None
         )
+        #: adaptive steps: the frame times the steps land on (None with fixed steps)
+        self.frame_times = FrameTimes(a.interval, a.end_time) if self.adaptive else None
         self.compile_seconds = 0.0
         self.timed_steps = 0
         if warm_up:
@@ -138,8 +155,14 @@ class Simulation:
         return self
 
     def iter_steps(self, until: int | None = None, timed: bool = False) -> Iterator[int]:
-        """Step up to step index ``until`` (default: the scene's :attr:`n_steps`), yielding
-        the step index after each guarded step (none if the simulation is there already)."""
+        """Step up to step index ``until`` (default: the scene's :attr:`n_steps`; adaptive
+        steps: to ``end_time``, and never past it), yielding the step index after each guarded
+        step (none if the simulation is there already)."""
+        if self.adaptive:
+            while not self.finished and (until is None or self.solver.step_index < until):
+                self._step(timed)
+                yield self.solver.step_index
+            return
         end = self.n_steps if until is None else int(until)
         while self.solver.step_index < end:
             self._step(timed)
@@ -152,18 +175,70 @@ class Simulation:
         every: int = 1,
         timed: bool = False,
     ) -> float:
-        """Step ``steps`` more steps (default: up to the scene's :attr:`n_steps`), calling
-        ``callback(self)`` after every step whose index is a multiple of ``every``, and after
-        the last. Returns the wall seconds of the loop, callbacks included."""
-        end = self.n_steps if steps is None else self.solver.step_index + int(steps)
+        """Step ``steps`` more steps (default: up to the scene's :attr:`n_steps`; adaptive
+        steps: to ``end_time``), calling ``callback(self)`` after every step whose index is a
+        multiple of ``every``, and after the last. Returns the wall seconds of the loop,
+        callbacks included."""
+        if steps is None:
+            end = None if self.adaptive else self.n_steps
+        else:
+            end = self.solver.step_index + int(steps)
         t0 = time.perf_counter()
+        last = None
         for s in self.iter_steps(end, timed=timed):
-            if callback is not None and (s % every == 0 or s == end):
+            last = s
+            if callback is not None and s % every == 0:
                 callback(self)
+        if callback is not None and last is not None and last % every != 0:
+            callback(self)  # after the last step
         return time.perf_counter() - t0
 
+    @property
+    def adaptive(self) -> bool:
+        """Whether steps are adaptive (``[simulation] time_step = "adaptive"``)."""
+        return self.arrays.time_step == "adaptive"
+
+    @property
+    def finished(self) -> bool:
+        """Whether the run is at its end: the scene's steps done (fixed), end_time reached
+        (adaptive)."""
+        if self.adaptive:
+            return self.solver.time >= self.arrays.end_time
+        return self.solver.step_index >= self.n_steps
+
+    def dt_bounds(self) -> dict[str, float]:
+        """The bounds on the next adaptive step, from the current state: ``dt`` (the
+        scene's, the largest), ``cfl`` (the fastest particle's), ``stability`` (the solver's)
+        and ``frame`` (the time to the next frame); ``v_max`` the fastest speed."""
+        s, a = self.solver, self.arrays
+        v_max = max_speed(s.active_state()[1])
+        out = {
+            "dt": float(a.dt),
+            "cfl": cfl_dt(v_max, s.gravity_max(), a.h, a.cfl),
+            "stability": float(s.stable_dt(v_max)),
+            "v_max": v_max,
+        }
+        if self.frame_times is not None:
+            out["frame"] = self.frame_times.next_after(s.time) - s.time
+        return out
+
+    def next_step(self) -> tuple[float, float]:
+        """(dt, time after it) of the next adaptive step: the smallest of the scene's dt,
+        the CFL and the stability bound, ending on the next frame time exactly when it
+        reaches it (:func:`mfsim.solvers.timestep.next_step`)."""
+        b = self.dt_bounds()
+        bound = min(b["dt"], b["cfl"], b["stability"])
+        return _next_step(self.solver.time, bound, self.frame_times)
+
     def _step(self, timed: bool) -> None:
-        self.solver.step(timed=timed)
+        if self.adaptive:
+            t0 = time.perf_counter()
+            dt, t_after = self.next_step()
+            if timed:
+                self.add_seconds("timestep", time.perf_counter() - t0)
+            self.solver.step(timed=timed, dt=dt, t_after=t_after)
+        else:
+            self.solver.step(timed=timed)
         if timed:
             self.timed_steps += 1
             if self.guard is not None:
@@ -181,7 +256,7 @@ class Simulation:
             return
         s = self.solver
         try:
-            self.guard.check(*s.active_state(), s.step_index)
+            self.guard.check(*s.active_state(), s.step_index, dt=s.dt)
         except BlowUpError as exc:
             # the guard names rows of the solver's current order; say it again by seeding index
             x, v, _ = s.frame_arrays()
@@ -190,7 +265,7 @@ class Simulation:
                 names = np.flatnonzero(s.active_mask())
                 x, v = x[names], v[names]
             try:
-                self.guard.check(x, v, exc.step, names)
+                self.guard.check(x, v, exc.step, names, dt=s.dt)
             except BlowUpError as again:
                 raise again from None
             raise
@@ -250,7 +325,8 @@ class Simulation:
 
     @property
     def n_steps(self) -> int:
-        """The scene's planned steps."""
+        """The scene's planned steps (adaptive steps: the fewest the run can take; it runs
+        to end_time)."""
         return self.arrays.n_steps
 
     @property
@@ -260,6 +336,11 @@ class Simulation:
     @property
     def time(self) -> float:
         return self.solver.time
+
+    @property
+    def dt(self) -> float:
+        """The last step's dt (the scene's before the first step)."""
+        return self.solver.dt
 
     @property
     def positions(self) -> np.ndarray:

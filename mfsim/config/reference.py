@@ -24,9 +24,11 @@ EXAMPLE = """\
 [simulation]
 solver = "ddr"                 # "ddr": multi-fluid double density relaxation; "sph": the SPH baseline
 dimensions = 3                 # 2 or 3
-dt = 0.2                       # time step (scene time units)
+time_step = "fixed"            # "fixed": every step dt; "adaptive": each step as long as the flow allows
+dt = 0.2                       # time step (scene time units); with "adaptive": the largest step
 steps = 400                    # number of steps; or end_time = T (steps = round(T / dt)); default 400
-# end_time = 80.0              # instead of steps
+# end_time = 80.0              # instead of steps; required with "adaptive" (which takes no steps)
+# cfl = 0.4                    # "adaptive" only: largest displacement per step, fraction of h (0..1]
 kernel_radius = 1.0            # h, the interaction radius
 gravity = [0.0, -0.02, 0.0]    # default: -0.02 along the second axis (y up)
 seed = 0                       # seeds the block jitter (numpy PCG64)
@@ -117,6 +119,7 @@ normal = [0.0, 1.0, 0.0]
 [output]
 path = "out.h5"                # the command line's -o overrides it
 every = 10                     # steps per stored frame (the last step is always stored)
+# interval = 2.0               # "adaptive" only, instead of every: simulated time between frames
 precision = "float32"          # or "float64": type of stored positions and velocities
 velocities = true              # store velocities in each frame
 checkpoint_every = 50          # steps per checkpoint (0: only at step 0, on SIGINT/SIGTERM, at the end)

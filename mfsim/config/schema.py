@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -38,12 +38,30 @@ class Simulation(_Strict):
         '"sph": the Müller et al. 2005 fluid-fluid SPH baseline (parameters in [sph]).',
     )
     dimensions: Literal[2, 3] = Field(3, description="2 or 3; every vector has this many entries.")
-    dt: PositiveFloat = Field(0.2, description="Time step, in scene time units.")
+    time_step: Literal["fixed", "adaptive"] = Field(
+        "fixed",
+        description='"fixed": every step is dt long; "adaptive": each step is as long as the '
+        "fastest particle (cfl), the solver's stability bound and dt allow, and shortened to "
+        "land on the next frame (output.interval); runs to end_time (docs/time_steps.md).",
+    )
+    dt: PositiveFloat = Field(
+        0.2,
+        description='Time step, in scene time units (with time_step = "adaptive": the '
+        "largest step allowed).",
+    )
+    cfl: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = Field(
+        0.4,
+        description='With time_step = "adaptive": the largest displacement of a particle in '
+        "one step, as a fraction of h (dt <= cfl h / v_max).",
+    )
     steps: Annotated[int, Field(ge=0)] | None = Field(
-        None, description="Number of steps (give this or end_time; default 400)."
+        None,
+        description="Number of steps (give this or end_time; default 400; fixed steps only).",
     )
     end_time: NonNegFloat | None = Field(
-        None, description="Simulated time to reach; steps = round(end_time / dt)."
+        None,
+        description="Simulated time to reach; fixed steps: steps = round(end_time / dt); "
+        'required with time_step = "adaptive".',
     )
     kernel_radius: PositiveFloat = Field(1.0, description="h, the interaction radius.")
     gravity: Vector | None = Field(
@@ -70,11 +88,39 @@ class Simulation(_Strict):
     def _steps_or_end_time(self) -> "Simulation":
         if self.steps is not None and self.end_time is not None:
             raise ValueError("simulation: give steps or end_time, not both")
+        if self.time_step == "adaptive":
+            if self.steps is not None:
+                raise ValueError(
+                    'simulation.steps: not used with time_step = "adaptive" (the step count '
+                    "follows the flow); give end_time, the simulated time to reach"
+                )
+            if self.end_time is None:
+                raise ValueError(
+                    'simulation.end_time: required with time_step = "adaptive" (the simulated '
+                    "time to reach)"
+                )
+            if self.end_time <= 0.0:
+                raise ValueError(
+                    'simulation.end_time: must be greater than 0 with time_step = "adaptive"'
+                )
+        elif "cfl" in self.model_fields_set:
+            raise ValueError(
+                'simulation.cfl: only used with time_step = "adaptive" (fixed steps are dt long)'
+            )
         return self
 
     @property
+    def adaptive(self) -> bool:
+        """Whether each step's length is chosen as the run goes (``time_step = "adaptive"``)."""
+        return self.time_step == "adaptive"
+
+    @property
     def n_steps(self) -> int:
-        """Number of steps to run (``steps``, else ``round(end_time / dt)``, else 400)."""
+        """Number of steps to run (``steps``, else ``round(end_time / dt)``, else 400). With
+        adaptive steps: the fewest the run can take, ``ceil(end_time / dt)`` (every step at
+        the largest dt); the run itself goes to ``end_time``."""
+        if self.adaptive:
+            return max(1, int(math.ceil(self.end_time / self.dt - 1e-9)))
         if self.steps is not None:
             return self.steps
         if self.end_time is not None:
@@ -276,7 +322,15 @@ class Output(_Strict):
     path: Annotated[str, Field(min_length=1)] = Field(
         "out.h5", description="HDF5 frame file; the command line's -o overrides it."
     )
-    every: Annotated[int, Field(ge=1)] = Field(10, description="Steps per stored frame.")
+    every: Annotated[int, Field(ge=1)] = Field(
+        10, description="Steps per stored frame (fixed steps; the last step is always stored)."
+    )
+    interval: PositiveFloat | None = Field(
+        None,
+        description="Simulated time between stored frames, required with simulation.time_step "
+        '= "adaptive" (instead of every): frames land on 0, interval, 2 interval, ... and on '
+        "end_time.",
+    )
     precision: Literal["float32", "float64"] = Field(
         "float32", description="Floating type of stored frames."
     )
@@ -299,6 +353,24 @@ class Scene(_Strict):
     blocks: Annotated[list[Block], Field(min_length=1)]
     obstacles: list[Obstacle] = Field(default_factory=list)
     output: Output = Field(default_factory=Output)
+
+    @model_serializer(mode="wrap")
+    def _drop_unused(self, handler):
+        """Dumps leave out the keys the time-step mode does not use (``output.every`` with
+        adaptive steps; ``simulation.cfl`` and ``output.interval`` with fixed ones), so that a
+        dumped scene validates again (they are errors when given)."""
+        data = handler(self)
+        if isinstance(data, dict):
+            sim, out = data.get("simulation"), data.get("output")
+            if self.simulation.adaptive:
+                if isinstance(out, dict):
+                    out.pop("every", None)
+            else:
+                if isinstance(sim, dict):
+                    sim.pop("cfl", None)
+                if isinstance(out, dict):
+                    out.pop("interval", None)
+        return data
 
     # -- cross-field rules -------------------------------------------------------------
     @model_validator(mode="after")
@@ -415,6 +487,23 @@ class Scene(_Strict):
                         raise ValueError(f"{p}.max[{a}]: must be greater than {p}.min[{a}]")
             if obs.shape == "plane" and not any(c != 0.0 for c in obs.normal):
                 raise ValueError(f"{p}.normal: must not be the zero vector")
+
+        out, adaptive = self.output, self.simulation.adaptive
+        if adaptive and "every" in out.model_fields_set:
+            raise ValueError(
+                'output.every: not used with simulation.time_step = "adaptive" (steps differ in '
+                "length); give output.interval, the simulated time between frames"
+            )
+        if adaptive and out.interval is None:
+            raise ValueError(
+                'output.interval: required with simulation.time_step = "adaptive" (the '
+                "simulated time between frames)"
+            )
+        if not adaptive and out.interval is not None:
+            raise ValueError(
+                'output.interval: only used with simulation.time_step = "adaptive" (fixed '
+                "steps store a frame every output.every steps)"
+            )
 
         ddr = self.ddr
         if ddr.particle_mass == "density":

@@ -188,9 +188,13 @@ def frames_bytes(scene: Scene, n: int) -> int:
         n * (d * item * (2 if scene.output.velocities else 1) + 1 + (1 if store_active else 0))
         + 16
     )
-    return frames_planned(scene.simulation.n_steps, scene.output.every) * per_frame + 2 * n * (
-        d * 32 + 32
-    )
+    if scene.simulation.adaptive:
+        from mfsim.solvers.timestep import FrameTimes
+
+        frames = FrameTimes(scene.output.interval, scene.simulation.end_time).count
+    else:
+        frames = frames_planned(scene.simulation.n_steps, scene.output.every)
+    return frames * per_frame + 2 * n * (d * 32 + 32)
 
 
 def check_disk(path: Path, need: int) -> None:
@@ -203,7 +207,7 @@ def check_disk(path: Path, need: int) -> None:
         raise InputError(
             f"{path}: the run's frames need about {need / 2**30:.3g} GiB, but only "
             f"{free / 2**30:.3g} GiB are free there (store fewer frames: raise "
-            'output.every, or use output.precision = "float32")'
+            'output.every or output.interval, or use output.precision = "float32")'
         )
 
 
@@ -302,10 +306,18 @@ def validation_report(
     )
     sim = Simulation(scene, arrays=build_arrays(scene, progress=True), warm_up=False)
     a = sim.arrays
-    out = [
-        f"{scene_path}: valid ({scene.simulation.solver}, {a.d}D, {a.n_steps} steps of "
-        f"dt = {a.dt:g}, h = {a.h:g})"
-    ]
+    if sim.adaptive:
+        steps = (
+            f"adaptive steps of dt <= {a.dt:g} to t = {a.end_time:g}, a frame every {a.interval:g}"
+        )
+        b = sim.dt_bounds()
+        bounds = (
+            f"  first step: dt {min(b['dt'], b['cfl'], b['stability']):.4g} (dt {b['dt']:g}, "
+            f"cfl {b['cfl']:.4g}, {sim.solver.name} stability {b['stability']:.4g})"
+        )
+    else:
+        steps, bounds = f"{a.n_steps} steps of dt = {a.dt:g}", None
+    out = [f"{scene_path}: valid ({scene.simulation.solver}, {a.d}D, {steps}, h = {a.h:g})"]
     for k, name in enumerate(a.fluid_names):
         out.append(f"  {name}: {int((a.labels == k).sum())} particles")
     out.append(f"  total: {a.n} particles; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
@@ -321,6 +333,8 @@ def validation_report(
         out.append(f"  output: {pre.out} ({state}; frames and checkpoints about {_mb(pre.disk)})")
     out.append(f"  plan: {sim.describe()}")
     out.append(f"  {dt_hint(a)}")
+    if bounds is not None:
+        out.append(bounds)
     for hint in seeding_hints(scene) + mass_hints(scene):
         out.append(f"  {hint}")
     return out

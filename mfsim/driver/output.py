@@ -29,16 +29,25 @@ def _fluid_columns(a: SceneArrays) -> dict:
 
 
 def _frames_at(step: int, steps: int, every: int) -> int:
-    """Frames a run has stored once ``step`` is done."""
+    """Frames a run of fixed steps has stored once ``step`` is done."""
     if step >= steps:
         return frames_planned(steps, every)
     return step // every + 1
 
 
+def planned_frames(sim: Simulation, steps: int) -> int:
+    """Frames a run stores: by steps (fixed), by frame times (adaptive)."""
+    if sim.frame_times is not None:
+        return sim.frame_times.count
+    return frames_planned(steps, sim.scene.output.every)
+
+
 def run_metadata(sim: Simulation, steps: int, scene_path: str = "") -> dict:
     """The attributes of a run's frame file: its scene (with the defaults filled in), solver,
-    plan, box and sizes. ``steps``: the run's last step."""
+    plan, box and sizes. ``steps``: the run's last step (-1 with adaptive steps, whose count
+    is not known in advance)."""
     scene, a = sim.scene, sim.arrays
+    adaptive = sim.adaptive
     return {
         "scene_json": json.dumps(effective_scene(scene), sort_keys=True),
         "scene_path": str(scene_path),
@@ -47,8 +56,12 @@ def run_metadata(sim: Simulation, steps: int, scene_path: str = "") -> dict:
         "dimensions": a.d,
         "kernel_radius": a.h,
         "dt": a.dt,
-        "steps_planned": steps,
-        "every": scene.output.every,
+        "time_step": a.time_step,
+        "cfl": a.cfl if adaptive else 0.0,
+        "end_time": a.end_time,
+        "interval": a.interval if adaptive else 0.0,
+        "steps_planned": -1 if adaptive else steps,
+        "every": 0 if adaptive else scene.output.every,
         "checkpoint_every": scene.output.checkpoint_every,
         "domain_min": a.domain_min,
         "domain_max": a.domain_max,
@@ -61,7 +74,8 @@ class FrameOutput:
     """What ``mfsim run`` stores of a :class:`Simulation` as it steps, in one frame file.
 
     After step s (:meth:`store`): a frame when ``[output] every`` divides s and after the
-    last step ``steps``; the XDMF index (ParaView's) at most once a second and after the last
+    last step ``steps`` (adaptive steps: when the step ends on a frame time, a multiple of
+    ``[output] interval`` or end_time); the XDMF index (ParaView's) at most once a second and after the last
     frame; a checkpoint when ``[output] checkpoint_every`` divides s. Made by :meth:`create`
     (a new file, under a temporary name until :meth:`start` publishes it) or :meth:`resume`
     (an existing file: the simulation continues from its newest checkpoint). A context
@@ -78,6 +92,7 @@ class FrameOutput:
     ):
         self.sim, self.writer, self.path, self.steps = sim, writer, Path(path), int(steps)
         self.every = sim.scene.output.every
+        self.frame_times = sim.frame_times  # adaptive steps: frames by time
         self.checkpoint_every = sim.scene.output.checkpoint_every
         self.store_active = writer.active is not None
         self.last_checkpoint = last_checkpoint  #: step of the newest checkpoint written (-1: none)
@@ -96,7 +111,7 @@ class FrameOutput:
             _fluid_columns(a),
             n_particles=a.n,
             dimensions=a.d,
-            frames=frames_planned(steps, out.every),
+            frames=planned_frames(sim, steps),
             precision=out.precision,
             store_velocities=out.velocities,
             store_active=a.has_open_sides,  # can leave
@@ -116,7 +131,11 @@ class FrameOutput:
         state, _extra = got
         sim.solver.set_state(state)
         start = sim.step_index
-        writer.discard_frames_from(_frames_at(start, sim.n_steps, sim.scene.output.every))
+        if sim.frame_times is not None:
+            kept = sim.frame_times.done_by(sim.time)
+        else:
+            kept = _frames_at(start, sim.n_steps, sim.scene.output.every)
+        writer.discard_frames_from(kept)
         write_xdmf(path, h5file=writer.file)  # ParaView index of the frames kept
         writer.set_status("running")
         return cls(sim, writer, Path(path), sim.n_steps, last_checkpoint=start)
@@ -130,10 +149,15 @@ class FrameOutput:
 
     def store(self, step: int) -> None:
         """What is due after ``step``: a frame (and the index), a checkpoint."""
-        if frame_index(step, self.steps, self.every) is not None:
+        if self.frame_times is not None:
+            k = self.frame_times.index(self.sim.time)
+            due, last = k is not None, k == self.frame_times.count - 1
+        else:
+            due, last = frame_index(step, self.steps, self.every) is not None, step == self.steps
+        if due:
             self._frame(step)
             now = time.perf_counter()
-            if step == self.steps or now - self._t_index > 1.0:  # at most once a second
+            if last or now - self._t_index > 1.0:  # at most once a second
                 self.index()
         if self.checkpoint_every and step % self.checkpoint_every == 0:
             self.checkpoint(step)
@@ -141,7 +165,13 @@ class FrameOutput:
     def _frame(self, step: int) -> None:
         x, v, lab = self.sim.frame(self.writer.dtype)
         self.writer.write_frame(
-            step, self.sim.time, x, v, lab, active=self.sim.active if self.store_active else None
+            step,
+            self.sim.time,
+            x,
+            v,
+            lab,
+            active=self.sim.active if self.store_active else None,
+            dt=self.sim.dt if step > 0 else 0.0,  # frame 0: no step made it
         )
 
     def index(self) -> None:

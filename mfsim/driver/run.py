@@ -41,15 +41,17 @@ class RunResult:
 def step_and_store(
     sim: Simulation,
     output: FrameOutput,
-    until: int,
+    until: int | None,
     *,
     stop: StopSignals | None = None,
     progress: bool = False,
     after_step: Callable[[int], None] | None = None,
     timed: bool = False,
 ) -> float:
-    """The stepping loop of ``mfsim run``: step ``sim`` up to step ``until``, storing what is
-    due after each step (:meth:`FrameOutput.store`), with a progress bar if asked.
+    """The stepping loop of ``mfsim run``: step ``sim`` up to step ``until`` (None: to the
+    scene's end, end_time with adaptive steps), storing what is due after each step
+    (:meth:`FrameOutput.store`), with a progress bar if asked (of steps; of frames with
+    adaptive steps, whose count is not known in advance).
 
     ``after_step(step)`` runs after each step is stored; a signal number it returns stops the
     run as that signal would (how Dask workers stop a run). ``timed``: time every pass, the
@@ -59,15 +61,32 @@ def step_and_store(
     ``stop`` checkpoints the step just done and raises :class:`RunInterrupted`.
     """
     start, n, out, writer = sim.step_index, sim.arrays.n, output.path, output.writer
-    bar = progress_bar(until, initial=start, unit="step", enabled=progress, desc="run")
+    adaptive = sim.adaptive
+    if adaptive:
+        bar = progress_bar(
+            writer.frames_planned,
+            initial=writer.n_frames,
+            unit="frame",
+            enabled=progress,
+            desc="run",
+        )
+        of = f" (t = {{t:.6g}} of {sim.arrays.end_time:g})"
+    else:
+        until = sim.n_steps if until is None else until
+        bar = progress_bar(until, initial=start, unit="step", enabled=progress, desc="run")
+        of = f" of {until}"
     t_loop = t_post = time.perf_counter()
     try:
         for s in sim.iter_steps(until, timed=timed):
             t_out = time.perf_counter()
+            frames = writer.n_frames
             output.store(s)
             if timed:  # beside the solver's passes and the guards: frames with checkpoints
                 sim.add_seconds("output", time.perf_counter() - t_out)
-            bar.update(1)
+            if not adaptive:
+                bar.update(1)
+            elif writer.n_frames > frames:
+                bar.update(writer.n_frames - frames)
             if after_step is not None:
                 asked = after_step(s)  # a signal number: stop as that signal does
                 if asked and stop is not None and stop.signum is None:
@@ -76,8 +95,8 @@ def step_and_store(
                 output.checkpoint(s)
                 name = signal.Signals(stop.signum).name
                 msg = (
-                    f"interrupted by {name} after step {s} of {until}; checkpoint written "
-                    f"to {out}; resume with: mfsim resume {out}"
+                    f"interrupted by {name} after step {s}{of.format(t=sim.time)}; checkpoint "
+                    f"written to {out}; resume with: mfsim resume {out}"
                 )
                 output.index()
                 writer.set_status(f"interrupted: by {name} after step {s}")
@@ -102,8 +121,8 @@ def step_and_store(
         writer.set_status(f"interrupted: after step {s} (checkpoint of step {ck})")
         signum = (stop.signum if stop is not None else None) or signal.SIGINT
         raise RunInterrupted(
-            f"interrupted after step {s} of {until}; the last checkpoint (step {ck}) is in "
-            f"{out}; resume with: mfsim resume {out}",
+            f"interrupted after step {s}{of.format(t=sim.time)}; the last checkpoint (step "
+            f"{ck}) is in {out}; resume with: mfsim resume {out}",
             signum,
             s,
         ) from None
@@ -166,9 +185,11 @@ def _run_locked(
     """:func:`run_scene` once the checks have passed and the output is locked."""
     out, resuming = pre.out, pre.resuming
     steps = scene.simulation.n_steps
+    adaptive = scene.simulation.adaptive
     if resuming and pre.done is not None:
-        say(f"{out} is already complete ({steps} steps, {pre.done} frames); nothing to do")
-        return RunResult(out, 0, 0, pre.done, 0.0, 0.0, resumed_from=steps)
+        what = "" if adaptive else f"{steps} steps, "
+        say(f"{out} is already complete ({what}{pre.done} frames); nothing to do")
+        return RunResult(out, 0, 0, pre.done, 0.0, 0.0, resumed_from=None if adaptive else steps)
 
     # seeded, solver built, guards set (the one stepper)
     sim = Simulation(scene, arrays=build_arrays(scene, progress=progress), warm_up=False)
@@ -178,7 +199,14 @@ def _run_locked(
     counts = ", ".join(
         f"{name} {int((arrays.labels == k).sum())}" for k, name in enumerate(arrays.fluid_names)
     )
-    say(f"{n} particles ({counts}), {arrays.d}D, {steps} steps of dt = {arrays.dt:g}")
+    if adaptive:
+        say(
+            f"{n} particles ({counts}), {arrays.d}D, adaptive steps of dt <= {arrays.dt:g} "
+            f"(cfl {arrays.cfl:g}) to t = {arrays.end_time:g}, a frame every "
+            f"{arrays.interval:g}"
+        )
+    else:
+        say(f"{n} particles ({counts}), {arrays.d}D, {steps} steps of dt = {arrays.dt:g}")
     say(f"plan: {sim.describe()}")
     for hint in seeding_hints(scene) + mass_hints(scene):
         say(hint)
@@ -193,20 +221,26 @@ def _run_locked(
         if resuming:
             store = FrameOutput.resume(sim, out)
             start = sim.step_index
+            to_go = (
+                f"t = {sim.time:.6g} of {arrays.end_time:g}"
+                if adaptive
+                else f"{steps - start} steps to go"
+            )
             say(
                 f"resuming {out} from the checkpoint of step {start} "
-                f"({steps - start} steps to go, {store.writer.n_frames} frames kept)"
+                f"({to_go}, {store.writer.n_frames} frames kept)"
             )
         else:
             store = FrameOutput.create(sim, out, scene_path=scene_path)
             start = 0
+        t_start = sim.time
         with store:
             if not resuming:
                 store.start()
             seconds = step_and_store(
                 sim,
                 store,
-                steps,
+                None if adaptive else steps,
                 stop=stop,
                 progress=progress,
                 after_step=after_step,
@@ -214,7 +248,13 @@ def _run_locked(
             )
             frames = store.finish()
     result = RunResult(
-        out, n, steps - start, frames, seconds, compile_s, resumed_from=start if resuming else None
+        out,
+        n,
+        sim.step_index - start,
+        frames,
+        seconds,
+        compile_s,
+        resumed_from=start if resuming else None,
     )
     say(
         f"wrote {frames} frames to {out} in {seconds:.1f} s "
@@ -226,7 +266,13 @@ def _run_locked(
             f"outflow: {left} of {n} particles left through {', '.join(arrays.open_side_names())}"
             f"; {n - left} remain"
         )
-    if verbose and steps > start:
+    if adaptive:
+        taken = sim.step_index - start
+        say(
+            f"adaptive steps: {taken} steps to t = {sim.time:g}"
+            + (f", mean dt {(sim.time - t_start) / taken:.4g}" if taken else "")
+        )
+    if verbose and sim.step_index > start:
         say(f"time per step by pass: {sim.pass_split()}")
         if sim.neighbour_summary():
             say(sim.neighbour_summary())

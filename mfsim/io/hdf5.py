@@ -6,7 +6,10 @@ Layout (all readable with plain h5py)::
                           numba_version, h5py_version, hdf5_version, python_version, created,
                           scene_json (the validated scene, defaults filled in), scene_path,
                           solver, plan (the passes run each step), dimensions, kernel_radius,
-                          dt, steps_planned, every, checkpoint_every, frames_planned,
+                          dt, time_step ("fixed" or "adaptive"), cfl, end_time, interval
+                          (cfl, interval: 0 with fixed steps), steps_planned (-1 with
+                          adaptive steps), every (0 with adaptive steps), checkpoint_every,
+                          frames_planned,
                           domain_min, domain_max, n_particles, particle_mass (the mass
                           model: DDR "unit" or "density", SPH "spacing" or "lattice")
     /status               scalar |S1024: "running" (or killed), "complete", "failed: ...",
@@ -22,6 +25,8 @@ Layout (all readable with plain h5py)::
                           side (frozen where it left); only when the scene has open sides
                           ([domain] open); absent: every particle is active
     /frames/time          (F,) float64
+    /frames/dt            (F,) float64: the length of the step that ended at the frame (0
+                          for frame 0); absent in files written before it
     /frames/step          (F,) int64: -1 until frame k is complete (written last)
 
 Each dataset carries attributes saying what it holds (:data:`DATASET_ATTRS`): ``units`` of
@@ -146,6 +151,11 @@ DATASET_ATTRS = {
         "(position and velocity frozen where it left)"
     },
     "frames/time": {"units": "scene time"},
+    "frames/dt": {
+        "units": "scene time",
+        "description": "length of the step that ended at the frame (0 for frame 0); with "
+        "adaptive steps a step that reaches a frame time is shortened to end on it",
+    },
     "frames/step": {
         "description": "step of each frame; -1: the frame is not complete (not "
         "written yet, or discarded by a resume)"
@@ -268,7 +278,7 @@ def recoverable_frames(path: str | Path) -> list[int] | None:
             out = []
             parts = [
                 g[name]
-                for name in ("positions", "velocities", "labels", "active", "time")
+                for name in ("positions", "velocities", "labels", "active", "time", "dt")
                 if name in g
             ]
             for k in range(int(steps.shape[0])):
@@ -358,6 +368,7 @@ class FrameWriter:
         self.labels = self.frames["labels"]
         self.active = self.frames.get("active")
         self.time = self.frames["time"]
+        self.dts = self.frames.get("dt")  # absent in files written before it
         self.step = self.frames["step"]
         self.dtype = self.positions.dtype
         self.store_velocities = self.velocities is not None
@@ -414,6 +425,7 @@ class FrameWriter:
             if store_active:
                 contiguous_dataset(g, "active", (frames, n), np.uint8)
             contiguous_dataset(g, "time", (frames,), np.float64, fill=np.nan)
+            contiguous_dataset(g, "dt", (frames,), np.float64, fill=np.nan)
             contiguous_dataset(g, "step", (frames,), np.int64, fill=-1)
             _describe(f)
             if state_template is not None:
@@ -476,9 +488,11 @@ class FrameWriter:
         v: np.ndarray | None,
         labels: np.ndarray,
         active: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> None:
-        """Store frame ``self.n_frames``: positions x (n, d), velocities v, labels (n,), and
-        (files with ``/frames/active``) ``active`` (n,) bool, None meaning all active."""
+        """Store frame ``self.n_frames``: positions x (n, d), velocities v, labels (n,),
+        (files with ``/frames/active``) ``active`` (n,) bool, None meaning all active, and
+        ``dt`` the length of the step that ended at it (files with ``/frames/dt``)."""
         k = self.n_frames
         if k >= self.frames_planned:
             raise ValueError(f"frame {k} beyond the {self.frames_planned} planned")
@@ -494,6 +508,8 @@ class FrameWriter:
             )
         self.file.flush()
         self.time[k] = float(time)
+        if self.dts is not None and dt is not None:
+            self.dts[k] = float(dt)
         self.file.flush()
         self.step[k] = int(step)  # last: marks the frame complete
         self.file.flush()
@@ -543,6 +559,9 @@ class Frame:
     velocities: np.ndarray | None
     labels: np.ndarray
     active: np.ndarray | None = None
+    #: length of the step that ended at this frame (0 for frame 0); None in files without
+    #: ``/frames/dt``
+    dt: float | None = None
 
     def __post_init__(self) -> None:
         if self.active is None:
@@ -656,7 +675,7 @@ class RunFile:
             self.status = _decode(f["status"][()])
             g = f["frames"]
             nf = int(g["step"].shape[0])
-            for name in ("positions", "velocities", "labels", "active", "time"):
+            for name in ("positions", "velocities", "labels", "active", "time", "dt"):
                 if name in g and (g[name].ndim < 1 or int(g[name].shape[0]) != nf):
                     raise InputError(
                         f"{self.path}: damaged mfsim frame file: /frames/{name} "
@@ -783,6 +802,7 @@ class RunFile:
                 velocities=g["velocities"][k] if "velocities" in g else None,
                 labels=g["labels"][k].astype(np.int32),
                 active=g["active"][k].astype(np.bool_) if "active" in g else None,
+                dt=float(g["dt"][k]) if "dt" in g else None,
             )
         g = self.file["frames"][self._names[k]]
         return Frame(

@@ -54,8 +54,14 @@ def run_summary(path: str) -> list[str]:
             first = run.frame(0)
             out.append(
                 f"  frames: {run.n_frames}, steps {first.step}..{last.step}, "
-                f"time {first.time:g}..{last.time:g} (planned {at.get('steps_planned')} "
-                f"steps, every {at.get('every')})"
+                f"time {first.time:g}..{last.time:g} ("
+                + (
+                    f"adaptive steps, a frame every {at.get('interval')} to t = "
+                    f"{at.get('end_time')}"
+                    if str(at.get("time_step", "fixed")) == "adaptive"
+                    else f"planned {at.get('steps_planned')} steps, every {at.get('every')}"
+                )
+                + ")"
             )
         else:
             out.append("  frames: none")

@@ -37,13 +37,19 @@ class SceneArrays:
     domain_min: np.ndarray  #: (d,)
     domain_max: np.ndarray  #: (d,)
     h: float  #: kernel radius
-    dt: float  #: time step
+    dt: float  #: time step (adaptive steps: the largest)
     stiffness: float  #: k, eq. (3)
     near_stiffness: float  #: k_near, eq. (4)
     skin: float  #: neighbour-list skin, absolute length
-    n_steps: int
+    n_steps: int  #: steps to run (adaptive steps: the fewest the run can take)
     every: int
     order: str = "parallel"  #: "parallel" (cell-sorted slabs) or "sequential" (index order)
+    #: ``[simulation] time_step``: "fixed" (every step dt) or "adaptive" (cfl, end_time and
+    #: ``[output] interval`` set each step's dt: :mod:`mfsim.solvers.timestep`)
+    time_step: str = "fixed"
+    cfl: float = 0.4  #: adaptive: largest displacement per step, fraction of h
+    end_time: float = 0.0  #: simulated time the run reaches (fixed: n_steps dt)
+    interval: float | None = None  #: adaptive: simulated time between frames
     #: obstacles, m of them: kind (m,) int64 (0 sphere, 1 box, 2 plane); a, b (m, d): sphere
     #: centre / box min / plane point and box max / plane unit normal; radius, friction and
     #: restitution (m,)
@@ -195,6 +201,10 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         n_steps=sim.n_steps,
         every=scene.output.every,
         order=sim.order,
+        time_step=sim.time_step,
+        cfl=float(sim.cfl),
+        end_time=float(sim.end_time) if sim.adaptive else sim.n_steps * float(sim.dt),
+        interval=scene.output.interval,
         obstacle_kind=np.array([kinds[o.shape] for o in scene.obstacles], dtype=np.int64),
         obstacle_a=oa,
         obstacle_b=ob,
