@@ -132,6 +132,10 @@ class Simulation:
         )
         #: adaptive steps: the frame times the steps land on (None with fixed steps)
         self.frame_times = FrameTimes(a.interval, a.end_time) if self.adaptive else None
+        #: adaptive steps: the largest acceleration of the last step, max_i |dv_i| / dt (0
+        #: before the first), and the velocities before a step by seeding index (to take it)
+        self.accel_max = 0.0
+        self._v_before = np.zeros((a.n, a.d)) if self.adaptive else None
         self.compile_seconds = 0.0
         self.timed_steps = 0
         if warm_up:
@@ -208,13 +212,16 @@ class Simulation:
 
     def dt_bounds(self) -> dict[str, float]:
         """The bounds on the next adaptive step, from the current state: ``dt`` (the
-        scene's, the largest), ``cfl`` (the fastest particle's), ``stability`` (the solver's)
-        and ``frame`` (the time to the next frame); ``v_max`` the fastest speed."""
+        scene's, the largest), ``cfl`` (dt (v_max + a dt) <= cfl h: the fastest particle's
+        speed and the largest acceleration a, gravity's or the last step's, :attr:`accel_max`),
+        ``stability`` (the solver's) and ``frame`` (the time to the next frame); ``v_max`` the
+        fastest speed."""
         s, a = self.solver, self.arrays
         v_max = max_speed(s.active_state()[1])
+        accel = max(s.gravity_max(), self.accel_max)
         out = {
             "dt": float(a.dt),
-            "cfl": cfl_dt(v_max, s.gravity_max(), a.h, a.cfl),
+            "cfl": cfl_dt(v_max, accel, a.h, a.cfl),
             "stability": float(s.stable_dt(v_max)),
             "v_max": v_max,
         }
@@ -223,9 +230,9 @@ class Simulation:
         return out
 
     def next_step(self) -> tuple[float, float]:
-        """(dt, time after it) of the next adaptive step: the smallest of the scene's dt,
-        the CFL and the stability bound, ending on the next frame time exactly when it
-        reaches it (:func:`mfsim.solvers.timestep.next_step`)."""
+        """(dt, time after it) of the next adaptive step: under the smallest of the scene's
+        dt, the CFL and the stability bound, one of the fewest equal steps to the next frame
+        time, the last of which ends on it exactly (:func:`mfsim.solvers.timestep.next_step`)."""
         b = self.dt_bounds()
         bound = min(b["dt"], b["cfl"], b["stability"])
         return _next_step(self.solver.time, bound, self.frame_times)
@@ -233,10 +240,19 @@ class Simulation:
     def _step(self, timed: bool) -> None:
         if self.adaptive:
             t0 = time.perf_counter()
+            s = self.solver
             dt, t_after = self.next_step()
+            na, vb = s.n_active, self._v_before
+            vb[s.ids[:na]] = s.v[:na]  # by seeding index: a step may re-order the particles
             if timed:
                 self.add_seconds("timestep", time.perf_counter() - t0)
-            self.solver.step(timed=timed, dt=dt, t_after=t_after)
+            s.step(timed=timed, dt=dt, t_after=t_after)
+            t0 = time.perf_counter()
+            na = s.n_active  # those still in: particles that left do not count
+            dv = s.v[:na] - vb[s.ids[:na]]
+            self.accel_max = max_speed(dv) / s.dt
+            if timed:
+                self.add_seconds("timestep", time.perf_counter() - t0)
         else:
             self.solver.step(timed=timed)
         if timed:
@@ -314,6 +330,20 @@ class Simulation:
         )
 
     # -- state ----------------------------------------------------------------------------
+    def state(self) -> dict:
+        """What a checkpoint holds to continue exactly: the solver's :meth:`state` and, with
+        adaptive steps, :attr:`accel_max` (the last step's acceleration, which bounds the
+        next step)."""
+        st = self.solver.state()
+        if self.adaptive:
+            st["accel_max"] = self.accel_max
+        return st
+
+    def set_state(self, state: dict) -> None:
+        """Restore a :meth:`state`."""
+        self.solver.set_state(state)
+        self.accel_max = float(state.get("accel_max", 0.0))
+
     def frame(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x (n, d), v (n, d), labels (n,)) in seeding order, without copying where the
         solver keeps that order (do not change them); x and v of float type ``dtype``."""

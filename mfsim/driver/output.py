@@ -115,7 +115,7 @@ class FrameOutput:
             precision=out.precision,
             store_velocities=out.velocities,
             store_active=a.has_open_sides,  # can leave
-            state_template=sim.solver.state(),
+            state_template=sim.state(),
         )
         return cls(sim, writer, Path(path), steps)
 
@@ -129,7 +129,7 @@ class FrameOutput:
             writer.close()
             raise InputError(f"{path}: cannot resume: no complete checkpoint in the file")
         state, _extra = got
-        sim.solver.set_state(state)
+        sim.set_state(state)
         start = sim.step_index
         if sim.frame_times is not None:
             kept = sim.frame_times.done_by(sim.time)
@@ -182,7 +182,7 @@ class FrameOutput:
     def checkpoint(self, step: int) -> None:
         """The simulation's state, unless the checkpoint of ``step`` is written already."""
         if self.last_checkpoint != step:
-            self.writer.checkpoint(self.sim.solver.state(), {"frames": self.writer.n_frames})
+            self.writer.checkpoint(self.sim.state(), {"frames": self.writer.n_frames})
             self.last_checkpoint = step
 
     def finish(self) -> int:

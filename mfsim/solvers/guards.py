@@ -5,12 +5,13 @@ Checked after every step, in one O(n) pass (:func:`mfsim.solvers.ddr_kernels.sta
 * a non-finite position or velocity;
 * a particle outside the domain (walls project every particle inside, so this means a bug or
   a NaN that slipped through);
-* a particle moving more than ``MAX_STEP_MOTION`` = 2 kernel radii in one step: the method
-  cannot resolve that (a particle jumps over its neighbours), so it is an explosion, not a flow;
+* a particle moving more than ``MAX_STEP_MOTION`` = 2 kernel radii in one step (with adaptive
+  time steps, each step's own dt): the method cannot resolve that (a particle jumps over its
+  neighbours), so it is an explosion, not a flow;
 * runaway kinetic energy: KE > 10 (KE_0 + PE_max) + n (h / dt)^2 / 2, where PE_max is the most
   potential energy gravity could release (every particle falling to the lowest wall) and the
   last term is what every particle moving one kernel radius per step would carry (unit
-  particle mass, the scene's units).
+  particle mass, the scene's units; dt the scene's, with adaptive steps the largest).
 
 Only particles still in the simulation are checked: with open sides (``[domain] open``) the
 callers pass the active particles alone (those that left sit beyond the domain, frozen), and

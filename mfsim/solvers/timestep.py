@@ -4,21 +4,27 @@ and the frame times the steps land on.
 Before every step the stepper (:class:`mfsim.simulation.Simulation`) takes the smallest of
 
 * ``dt`` of the scene, the largest step allowed;
-* the CFL bound, from the fastest particle still in the simulation: dt (v_max + g dt) <= cfl h,
-  so that no particle moves more than ``cfl`` h in the step (gravity included, which a
-  particle at rest picks up within the step);
+* the CFL bound, from the fastest particle still in the simulation: dt (v_max + a dt) <=
+  cfl h, so that no particle moves more than ``cfl`` h in the step, with a the larger of
+  gravity (which a particle at rest picks up within the step) and the largest acceleration
+  of the last step, max_i |v_i - v_i before| / dt (where particles collide, the relaxation's
+  push shows there a step before it would throw them: :attr:`Simulation.accel_max`, kept in
+  checkpoints);
 * the solver's own stability bound (:meth:`stable_dt` of the solver, below);
-* the time left to the next frame: a step that would pass the next frame time ends on it
-  exactly, and when the frame is less than two steps away the two steps split the time left
-  evenly (no sliver of a step before a frame).
+* the time left to the next frame: it is cut into the fewest equal steps under the other
+  bounds, n = ceil(left / bound), recounted before every step, so the steps to a frame take
+  no more steps than the bounds need, leave no sliver before it and the last one ends on the
+  frame time exactly.
 
 DDR (:func:`ddr_stable_dt`), docs/time_steps.md: Clavet's relaxation displaces a pair by
 dt^2 (P (1 - q) + P_near (1 - q)^2) with P = k_tension k (rho - rho0) and P_near = k_tension
-k_near rho_near, so a step is stable while k dt^2 (and k_near dt^2) stay below constants that
-scale with h / rho0. Measured (``scripts/relax_stability.py``: the largest stable dt of
-hydrostatic columns at rest density 2-10, k_near / k 0.5-5, in 2D and 3D) the limit is
-k_tension k rho0 dt^2 / h between 0.28 and 0.48, and with the near pressure alone (k_near /
-k = 20, 100) k_tension k_near rho0 dt^2 / h near 1; the bound keeps below both:
+k_near rho_near, and a free surface or wall, where rho is far below rho0, pulls with P near
+-k rho0, so a step is stable while k rho0 dt^2 (and k_near rho0 dt^2) stay below constants
+times h. Measured (``scripts/relax_stability.py``: the largest stable dt of hydrostatic
+columns at rest density 2-10, k_near / k 0.5-5, in 2D and 3D) the limit is k_tension k rho0
+dt^2 / h between 0.16 (3D, rest density 10) and 0.48, and with the near pressure alone
+(k_near / k = 20, 100) k_tension k_near rho0 dt^2 / h between 0.96 and 1.9; the bound keeps
+below the smallest of each:
 
     dt <= sqrt(RELAX_K h / (k_tension k rho0)),  dt <= sqrt(RELAX_NEAR h / (k_tension k_near rho0))
 
@@ -43,16 +49,19 @@ import math
 
 import numpy as np
 
-#: DDR relaxation: k_tension k rho0 dt^2 / h below this (measured limits 0.28-0.48)
-RELAX_K = 0.25
-#: DDR near pressure alone: k_tension k_near rho0 dt^2 / h below this (measured near 1)
+#: DDR relaxation: k_tension k rho0 dt^2 / h below this (measured limits 0.16-0.48)
+RELAX_K = 0.15
+#: DDR near pressure alone: k_tension k_near rho0 dt^2 / h below this (measured 0.96-1.9)
 RELAX_NEAR = 0.8
 #: SPH: acoustic CFL number, viscous and capillary factors
 SOUND_CFL = 0.4
 VISCOUS = 0.125
 CAPILLARY = 0.25
-#: the next frame is this close (a fraction of the interval): the step ends on it
+#: a multiple of the interval this close to end_time (a fraction of the interval) is end_time
 FRAME_TOLERANCE = 1e-9
+#: steps to the next frame are counted as ceil(left / bound (1 - this)): a frame a whole
+#: number of bounds away, up to rounding, takes that many steps
+STEP_TOLERANCE = 1e-9
 
 
 def max_speed(v: np.ndarray) -> float:
@@ -160,14 +169,17 @@ def next_step(
     frames: FrameTimes,
 ) -> tuple[float, float]:
     """The step from ``time`` under ``bound`` (the smallest of the scene's dt, CFL and
-    stability bounds): (dt, time after it). A step that reaches the next frame time ends on
-    it exactly; when the frame is less than two bounds away the step takes half the time
-    left."""
+    stability bounds): (dt, time after it). The time left to the next frame is cut into the
+    fewest equal steps under the bound, n = ceil(left / bound), and this step is one of them
+    (the last ends on the frame time exactly). A step may exceed the bound by rounding, by at
+    most ``STEP_TOLERANCE`` of it, where the frame is a whole number of bounds away. At or
+    after end_time (a caller stepping on past the end) the step is the bound."""
     target = frames.next_after(time)
     left = target - time
-    if left <= bound:
+    if left <= 0.0:  # at or past end_time (stepping on by hand): steps of the bound
+        return bound, time + bound
+    n = max(1, math.ceil(left / bound * (1.0 - STEP_TOLERANCE)))
+    if n == 1:
         return left, target
-    if left < 2.0 * bound:
-        dt = 0.5 * left
-        return dt, time + dt
-    return bound, time + bound
+    dt = left / n
+    return dt, time + dt
