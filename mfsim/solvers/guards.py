@@ -5,12 +5,13 @@ Checked after every step, in one O(n) pass (:func:`mfsim.solvers.ddr_kernels.sta
 * a non-finite position or velocity;
 * a particle outside the domain (walls project every particle inside, so this means a bug or
   a NaN that slipped through);
-* a particle moving more than ``MAX_STEP_MOTION`` = 2 kernel radii in one step: the method
-  cannot resolve that (a particle jumps over its neighbours), so it is an explosion, not a flow;
+* a particle moving more than ``MAX_STEP_MOTION`` = 2 kernel radii in one step (with adaptive
+  time steps, each step's own dt): the method cannot resolve that (a particle jumps over its
+  neighbours), so it is an explosion, not a flow;
 * runaway kinetic energy: KE > 10 (KE_0 + PE_max) + n (h / dt)^2 / 2, where PE_max is the most
   potential energy gravity could release (every particle falling to the lowest wall) and the
   last term is what every particle moving one kernel radius per step would carry (unit
-  particle mass, the scene's units).
+  particle mass, the scene's units; dt the scene's, with adaptive steps the largest).
 
 Only particles still in the simulation are checked: with open sides (``[domain] open``) the
 callers pass the active particles alone (those that left sit beyond the domain, frozen), and
@@ -57,12 +58,18 @@ class Guard:
         self.last_kinetic_energy = kinetic_energy(v)
 
     def check(
-        self, x: np.ndarray, v: np.ndarray, step: int, names: np.ndarray | None = None
+        self,
+        x: np.ndarray,
+        v: np.ndarray,
+        step: int,
+        names: np.ndarray | None = None,
+        dt: float | None = None,
     ) -> None:
         """Raise :class:`BlowUpError` if the state after ``step`` is not sane.
 
         x, v (m, d): the particles to check (the active ones); ``names`` (m,) the index each
-        is reported by (default: its row).
+        is reported by (default: its row); ``dt`` the step's length (default: the run's dt;
+        adaptive steps pass each step's).
         """
         ke, bad, out, vmax2, fastest = state_check(x, v, self.lo, self.hi)
         self.last_kinetic_energy = ke
@@ -80,7 +87,7 @@ class Guard:
         if out >= 0:
             ids = name(_first(np.any((x < self.lo) | (x > self.hi), axis=1)))
             raise BlowUpError(f"step {step}: {_names(ids)} outside the domain", step, ids)
-        motion = np.sqrt(vmax2) * self.dt / self.h
+        motion = np.sqrt(vmax2) * (self.dt if dt is None else dt) / self.h
         if motion > MAX_STEP_MOTION:
             raise BlowUpError(
                 f"step {step}: particle {fastest} moved {motion:.3g} kernel radii in one step "
