@@ -22,6 +22,7 @@ nav:
       - The SPH baseline: sph.md
   - Results:
       - Validation: validation.md
+      - Surface tension: surface_tension.md
       - Performance: performance.md
       - Vector code paths: simd.md
       - Stability of the two orders: order_stability.md

@@ -303,19 +303,27 @@ def point_lines(res: dict) -> list[str]:
 def oscillation_lines(res: dict) -> list[str]:
     lines = [
         "| drop | R / h | sigma used | densities in, out | predicted period | fitted period "
-        "| damping rate | q_end / q_0 | passes through round | spin |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| damping rate | q / q_0 at a quarter period (inviscid: 0) | q_end / q_0 "
+        "| passes through round | spin |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for o in res.get("oscillation", []):
+        quarter = float(np.interp(0.25 * o["period_pred"], o["t"], o["q"])) / o["q0"]
         lines.append(
             f"| {o['dims']}D {o['surface']}, k_int {o['interface_strength']:g} | "
             f"{o['radius']:.2f} | {pm(o['sigma'], o['sigma_err'])} | "
             f"{o['density_in']:.2f}, {o['density_out']:.2f} | "
             f"{pm(o['period_pred'], o['period_pred_err'], '.0f')} | "
-            f"{pm(o['period'], o['period_err'], '.0f')} | {fmt(o['gamma'], '.3f')} | "
+            f"{fit_period(o)} | {fmt(o['gamma'], '.3f')} | {quarter:.2f} | "
             f"{o['q_end'] / o['q0']:.2f} | {o['crossings']} | {o['turned']:.0f}° |"
         )
     return lines
+
+
+def fit_period(o: dict) -> str:
+    if o.get("period") is None or not math.isfinite(o["period"]):
+        return "none (no oscillation)"
+    return pm(o["period"], o["period_err"], ".0f")
 
 
 def shipped_lines(res: dict) -> list[str]:
@@ -367,8 +375,8 @@ def made_by(res: dict) -> list[str]:
     out = []
     for r in res["runs"]:
         out.append(
-            f"Made by `{r['command']}` ({', '.join(r['sections'])}) in "
-            f"{r['seconds'] / 60:.0f} minutes on {r['cpu']}, python {r['python']}."
+            f"Made by `{r['command']}` (the tables of: {', '.join(r['sections'])}); the run "
+            f"took {r['seconds'] / 60:.0f} minutes on {r['cpu']}, python {r['python']}."
         )
         out.append("")
     return out[:-1]
@@ -445,9 +453,12 @@ def write_table(res: dict) -> None:
     text = TABLE_FILE.read_text()
     if TABLE_BEGIN not in text or TABLE_END not in text:
         raise SystemExit(f"error: {TABLE_FILE.name}: no {TABLE_BEGIN!r} ... {TABLE_END!r} block")
+    # laid out as ruff format lays out a list of dicts too long for one line each
     lines = [TABLE_BEGIN, "TABLE: list[dict] = ["]
     for r in table_rows(res):
-        lines.append(f"    {r!r},")
+        lines.append("    {")
+        lines += [f"        {json.dumps(k)}: {json.dumps(v)}," for k, v in r.items()]
+        lines.append("    },")
     lines.append("]")
     head = text[: text.index(TABLE_BEGIN)]
     tail = text[text.index(TABLE_END) :]

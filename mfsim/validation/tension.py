@@ -561,7 +561,7 @@ def drop_scene(
     margin: float | None = None,
 ) -> dict:
     """A scene dict, no gravity: a disc (ball) of fluid "drop" of ``radius`` at the centre of a
-    closed square (cube) box ``2 radius + 2 margin`` wide. ``surface = "interface"``: the rest
+    closed square (cube) box ``2 radius + 2 margin`` wide, rounded up to whole spacings. ``surface = "interface"``: the rest
     of the box is fluid "outer", with the same parameters (so only the interface terms tell
     them apart); ``"free"``: the rest is empty (fluid "outer" has no particles). Both fluids on
     the lattice of ``fluid.spacing``, jittered by ``jitter`` spacings (``seed``)."""
@@ -570,7 +570,11 @@ def drop_scene(
     d = fluid.dims
     if margin is None:
         margin = (4.0 if d == 2 else 3.0) if surface == "interface" else 4.0
-    size = 2.0 * radius + 2.0 * margin
+    # a whole number of spacings: the lattice then meets every wall half a spacing away, as
+    # it meets itself. Otherwise the outer fluid starts compressed against the walls or pulls
+    # away from them, and in 3D it settles denser or thinner than the drop (a frozen stress
+    # that Delta p then shows: 3D, R = 4 h, a box of 26.94 spacings gave a third of it)
+    size = fluid.spacing * math.ceil((2.0 * radius + 2.0 * margin) / fluid.spacing - 1e-9)
     centre = [0.5 * size] * d
 
     def fl(name):
@@ -1243,7 +1247,195 @@ def oscillation(
 #: sigma measured by ``scripts/surface_tension.py --table`` (the rows it rewrites between the
 #: markers): one dict per parameter set, the scene values it ran (h = 1) and the Laplace fit
 # BEGIN TABLE (scripts/surface_tension.py)
-TABLE: list[dict] = []
+TABLE: list[dict] = [
+    {
+        "dims": 2,
+        "surface": "interface",
+        "tension": 1.0,
+        "interface_strength": 0.3,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.425902,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.24344,
+        "uncertainty": 0.00865,
+        "chi2": 1.28,
+        "radii": [3.0, 4.0, 6.0, 8.0],
+        "seeds": 3,
+    },
+    {
+        "dims": 2,
+        "surface": "free",
+        "tension": 1.0,
+        "interface_strength": 0.3,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.425902,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.17423,
+        "uncertainty": 0.01841,
+        "chi2": 13.007,
+        "radii": [3.0, 4.0, 6.0, 8.0],
+        "seeds": 3,
+    },
+    {
+        "dims": 3,
+        "surface": "interface",
+        "tension": 1.0,
+        "interface_strength": 0.3,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.51973,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.37725,
+        "uncertainty": 0.03851,
+        "chi2": 4.228,
+        "radii": [2.5, 3.0, 4.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 3,
+        "surface": "free",
+        "tension": 1.0,
+        "interface_strength": 0.3,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.51973,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.26766,
+        "uncertainty": 0.02339,
+        "chi2": 13.269,
+        "radii": [3.0, 4.0, 6.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 2,
+        "surface": "interface",
+        "tension": 1.0,
+        "interface_strength": 0.2,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.425902,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.17198,
+        "uncertainty": 0.01151,
+        "chi2": 0.857,
+        "radii": [4.0, 6.0, 8.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 2,
+        "surface": "free",
+        "tension": 1.0,
+        "interface_strength": 0.2,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.425902,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.14991,
+        "uncertainty": 0.02438,
+        "chi2": 38.526,
+        "radii": [4.0, 6.0, 8.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 3,
+        "surface": "interface",
+        "tension": 1.0,
+        "interface_strength": 0.1,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.51973,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.13134,
+        "uncertainty": 0.00468,
+        "chi2": 1.16,
+        "radii": [2.5, 3.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 3,
+        "surface": "free",
+        "tension": 1.0,
+        "interface_strength": 0.1,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.51973,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.2596,
+        "uncertainty": 0.01096,
+        "chi2": 17.567,
+        "radii": [3.0, 4.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 3,
+        "surface": "free",
+        "tension": 1.0,
+        "interface_strength": 0.0,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.51973,
+        "h": 1.0,
+        "dt": 0.2,
+        "rest_density": 3.0,
+        "sigma": 0.25283,
+        "uncertainty": 0.01327,
+        "chi2": 1.184,
+        "radii": [3.0, 4.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 2,
+        "surface": "interface",
+        "tension": 1.0,
+        "interface_strength": 0.3,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.425902,
+        "h": 1.0,
+        "dt": 0.1,
+        "rest_density": 3.0,
+        "sigma": 0.23659,
+        "uncertainty": 0.01717,
+        "chi2": 0.0,
+        "radii": [4.0, 8.0],
+        "seeds": 2,
+    },
+    {
+        "dims": 2,
+        "surface": "free",
+        "tension": 1.0,
+        "interface_strength": 0.3,
+        "k": 1.0,
+        "k_near": 2.5,
+        "spacing": 0.425902,
+        "h": 1.0,
+        "dt": 0.1,
+        "rest_density": 3.0,
+        "sigma": 0.19552,
+        "uncertainty": 0.01948,
+        "chi2": 0.835,
+        "radii": [4.0, 8.0],
+        "seeds": 2,
+    },
+]
 # END TABLE
 
 
@@ -1279,7 +1471,8 @@ def similarity_key(
 def _same_key(a: tuple, b: tuple) -> bool:
     if a[:2] != b[:2]:
         return False
-    return all(math.isclose(x, y, rel_tol=1e-6, abs_tol=1e-9) for x, y in zip(a[2:], b[2:]))
+    # 1e-3: a spacing or rest density given to four digits (0.4259) is the tabulated one
+    return all(math.isclose(x, y, rel_tol=1e-3, abs_tol=1e-9) for x, y in zip(a[2:], b[2:]))
 
 
 def effective_sigma(
