@@ -486,7 +486,7 @@ def _finite(o):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="a small set (a few minutes)")
+    ap.add_argument("--quick", action="store_true", help="a small set of runs (a smoke check)")
     ap.add_argument("--json", type=Path, help="write every number as JSON here")
     ap.add_argument("--doc", type=Path, help="rewrite the generated block of this page")
     ap.add_argument("--table", action="store_true", help="rewrite mfsim.validation.tension.TABLE")

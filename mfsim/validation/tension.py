@@ -1501,7 +1501,7 @@ def effective_sigma(
     Looks the parameters up in :data:`TABLE` (up to the similarity of
     :func:`similarity_key`); otherwise, with ``run``, measures them by :func:`laplace` (2D: R =
     4, 6, 8 h; 3D: R = 3, 4 h; two seeds each with ``quick``, else 2D R = 3, 4, 6, 8 and 3D
-    R = 2.5, 3, 4 with three seeds: minutes of CPU time), else raises LookupError. Returns
+    R = 2.5, 3, 4 with three seeds: dozens of drop runs), else raises LookupError. Returns
     (sigma, uncertainty): mass h / time^2 in 2D, mass / time^2 in 3D, mass in particle
     masses."""
     if surface not in ("interface", "free"):
