@@ -13,6 +13,7 @@ nav:
       - Running scenes: usage.md
       - Scene file reference: scene.md
       - Choosing parameters: parameters.md
+      - Time steps: time_steps.md
       - Frame files (HDF5): hdf5.md
       - Interface meshes: extraction.md
       - Errors and exit codes: errors.md

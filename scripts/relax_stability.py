@@ -70,7 +70,7 @@ def case(d: int, rho0: float, k: float, kn: float, t_end: float = 40.0) -> dict:
         return {"d": d, "rho0": rho0, "k": k, "k_near": kn, "skipped": str(exc)}
     t0 = time.perf_counter()
     b = largest_stable_dt(lambda dt: run_checked(data, dt, t_end), 0.2, rel=0.03)
-    fail = next((t[2].why for t in b.trials if not t[1]), "")
+    fail = next((t[2].why for t in b.trials if not t[1]), "").split(" (")[0]
     out = {
         "d": d,
         "rho0": rho0,
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         nd = f"{r['k_near_rho0_dt2']:.3g}" if "k_near_rho0_dt2" in r else "-"
         print(
             f"| {d} | {rho0:g} | {k:g} | {kn:g} | {r['spacing']:.4g} | {lo} / {hi} | {kd} | "
-            f"{nd} | {r['first_failure'][:60]} |",
+            f"{nd} | {r['first_failure']} |",
             flush=True,
         )
     main_rows = [r for r in rows if "k_rho0_dt2" in r and r["k_near"] / r["k"] <= 5.0]

@@ -70,6 +70,8 @@ def dt_hint(a: SceneArrays) -> str:
     v_fall = float(np.sqrt(2.0 * g * height))
     per_step = (v0 + v_fall) * a.dt / a.h
     verdict = "fine" if per_step < 0.5 else "large: consider a smaller dt"
+    if a.time_step == "adaptive" and per_step > a.cfl:
+        verdict = f"at the largest dt; adaptive steps keep it under cfl = {a.cfl:g} h"
     return (
         f"dt hint: fastest plausible motion (initial {v0:.3g} + free fall over the box "
         f"{v_fall:.3g}) moves {per_step:.3g} h per step ({verdict})"
