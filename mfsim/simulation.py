@@ -64,7 +64,7 @@ fall::
     for step in sim.iter_steps():            # to end_time
         if sim.frame_times.index(sim.time) is not None:
             x, v, labels = sim.frame()       # a frame time: 0, interval, ..., end_time
-    sim.dt_bounds()                          # {"dt": 0.2, "cfl": 0.9, "stability": 0.29, ...}
+    sim.dt_bounds()                          # {"dt": 0.2, "cfl": 0.9, "stability": 0.22, ...}
 
 The solver is any :class:`~mfsim.solvers.plan.Solver`; ``sim.arrays`` holds the scene's
 parameters and ``sim.step_index``, ``sim.time``, ``sim.dt`` (the last step's) the progress.
