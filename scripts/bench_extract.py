@@ -32,7 +32,10 @@ sequentially unless ``VTK_SMP_BACKEND_IN_USE=STDThread`` is set before the proce
 the peers run in worker processes started with it (and ``RAYON_NUM_THREADS`` for splashsurf).
 
 Rounds are interleaved (every frame, thread count and method once per round) and the tables
-show medians over the rounds, so a load change on a shared machine hits all methods alike.
+show medians over the rounds (with the range of the totals), so a load change on a shared
+machine hits all methods alike. On a machine shared with other jobs the wall time of two
+threads says little (the second core may not be free); the CPU seconds of each method's
+busiest thread, also shown, are what its wall time would be with a core per thread.
 """
 
 from __future__ import annotations
@@ -108,6 +111,37 @@ def load(path: Path):
 # ---------------------------------------------------------------------------------------------
 
 
+def thread_cpu() -> dict:
+    """CPU seconds of each thread of this process, by thread id: from ``schedstat`` (time on
+    the CPU, nanoseconds), else from ``stat`` (user + system, clock ticks); {} where /proc is
+    missing."""
+    out = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/schedstat") as f:
+                out[tid] = int(f.read().split()[0]) * 1e-9
+            continue
+        except (OSError, ValueError, IndexError):
+            pass
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[tid] = (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def busiest(before: dict, after: dict) -> float:
+    """CPU seconds of the busiest thread between two ``thread_cpu`` readings."""
+    return max((after[k] - before.get(k, 0.0) for k in after), default=0.0)
+
+
 def resident_memory() -> int:
     """Resident bytes of this process now (VmRSS), 0 where /proc is missing."""
     try:
@@ -138,7 +172,7 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
     names = ["heavy", "mid", "light"]
     grid = make_grid(np.zeros(3), np.ones(3), h, spacing=h / 4)
     out.mkdir(parents=True, exist_ok=True)
-    c0 = time.process_time()
+    c0, th0 = time.process_time(), thread_cpu()
     res = extract_frame(pos, lab, 3, h, grid)
     t0 = time.perf_counter()
     reset_peak_memory()
@@ -155,6 +189,7 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
         )
     write = time.perf_counter() - t0
     cpu = time.process_time() - c0
+    th = busiest(th0, thread_cpu())
     tm = res.timings
     row = dict(
         density=tm["density"],
@@ -165,6 +200,7 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
     )
     row["frame"] = sum(row.values())
     row["cpu"] = cpu
+    row["busiest"] = th
     row["peak_mb"] = max(max(res.memory.values()), peak_memory()) / 2**20
     row["triangles"] = res.interfaces.n_cells
     row["cells"] = "x".join(str(c) for c in grid.cells)
@@ -177,10 +213,10 @@ def mfsim_mesh(dens, labels, grid, thr, threads: int) -> dict:
     from mfsim.extract.mesh import extract_interfaces
 
     numba.set_num_threads(threads)
-    c0, t0 = time.process_time(), time.perf_counter()
+    c0, t0, th0 = time.process_time(), time.perf_counter(), thread_cpu()
     m = extract_interfaces(dens, labels, grid, thr)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return dict(wall=wall, cpu=cpu, triangles=m.n_cells, m=m)
+    return dict(wall=wall, cpu=cpu, busiest=busiest(th0, thread_cpu()), triangles=m.n_cells, m=m)
 
 
 def open_edges(faces: np.ndarray) -> int:
@@ -211,7 +247,7 @@ def worker_splashsurf(path: Path, threads: int) -> dict:
     import pysplashsurf
 
     pos, lab, h, s = load(path)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, th0 = time.perf_counter(), time.process_time(), thread_cpu()
     tris = 0
     for f in np.unique(lab):
         x = np.ascontiguousarray(pos[lab == f], np.float64)
@@ -229,6 +265,7 @@ def worker_splashsurf(path: Path, threads: int) -> dict:
     return dict(
         wall=time.perf_counter() - t0,
         cpu=time.process_time() - c0,
+        busiest=busiest(th0, thread_cpu()),
         triangles=tris,
         peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
@@ -254,9 +291,10 @@ def worker_surfacenets(path: Path, threads: int) -> dict:
     sn.SetOutputMeshTypeToTriangles()
     sn.GenerateLabels(nf, 1, nf)
     sn.SetSmoothing(False)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, th0 = time.perf_counter(), time.process_time(), thread_cpu()
     sn.Update()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    th = busiest(th0, thread_cpu())
     out = sn.GetOutput()
     faces = vtk_to_numpy(out.GetPolys().GetConnectivityArray()).reshape(-1, 3).astype(np.int64)
     bl = vtk_to_numpy(out.GetCellData().GetArray("BoundaryLabels"))
@@ -264,6 +302,7 @@ def worker_surfacenets(path: Path, threads: int) -> dict:
     return dict(
         wall=wall,
         cpu=cpu,
+        busiest=th,
         triangles=int(faces.shape[0]),
         open_edges=opened,
         backend=vtk.vtkSMPTools.GetBackend(),
@@ -393,8 +432,10 @@ def main() -> None:
 
     print(
         f"\nmfsim extract, one frame, grid spacing h/4, OBJ + VTU of every interface; "
-        f"medians of {args.rounds} interleaved rounds, seconds (wall); peak MB: resident "
-        f"memory of the process during the frame ({baseline_mb:.0f} MB before the first)\n"
+        f"medians of {args.rounds} interleaved rounds (frame: and their range), seconds "
+        f"(wall); busiest thread: CPU seconds of the thread that worked most (the wall time "
+        f"if each thread had a core to itself); peak MB: resident memory of the process "
+        f"during the frame, first round ({baseline_mb:.0f} MB before the first frame)\n"
     )
     head = [
         "particles",
@@ -407,11 +448,12 @@ def main() -> None:
         "write",
         "frame",
         "cpu/wall",
+        "busiest thread",
         "peak MB",
         "triangles",
     ]
     if "splashsurf" in peers:
-        head += ["splashsurf", "splash / frame", "splash / (dens+lab+mesh)"]
+        head += ["splashsurf", "its busiest thread", "splash / frame", "splash / (dens+lab+mesh)"]
     print("| " + " | ".join(head) + " |")
     print("|" + "|".join("---" for _ in head) + "|")
     table = []
@@ -421,15 +463,18 @@ def main() -> None:
             rs = rows[(size, t, "mfsim")]
             r = {
                 k: med(rs, k)
-                for k in ("density", "labels", "mesh", "relax", "write", "frame", "cpu")
+                for k in ("density", "labels", "mesh", "relax", "write", "frame", "cpu", "busiest")
             }
+            r["frame_range"] = [min(q["frame"] for q in rs), max(q["frame"] for q in rs)]
             r["peak_mb"] = rs[0]["peak_mb"]  # the first round's: resident memory only grows
             r.update(particles=n, threads=t, cells=rs[0]["cells"], triangles=rs[0]["triangles"])
             cells = [f"{n:,}", r["cells"], str(t)] + [
-                f"{r[k]:.3f}" for k in ("density", "labels", "mesh", "relax", "write", "frame")
+                f"{r[k]:.3f}" for k in ("density", "labels", "mesh", "relax", "write")
             ]
             cells += [
+                f"{r['frame']:.3f} ({r['frame_range'][0]:.2f}-{r['frame_range'][1]:.2f})",
                 f"{med([dict(x=q['cpu'] / q['frame']) for q in rs], 'x'):.2f}",
+                f"{r['busiest']:.2f}",
                 f"{r['peak_mb']:.0f}",
                 f"{r['triangles']:,}",
             ]
@@ -437,11 +482,18 @@ def main() -> None:
             if ss:
                 sw = med(ss, "wall")
                 r["splashsurf"] = sw
+                r["splashsurf_range"] = [min(q["wall"] for q in ss), max(q["wall"] for q in ss)]
+                r["splashsurf_busiest"] = med(ss, "busiest")
                 r["splashsurf_triangles"] = ss[0]["triangles"]
                 core = r["density"] + r["labels"] + r["mesh"]
-                cells += [f"{sw:.3f}", f"{sw / r['frame']:.2f}", f"{sw / core:.2f}"]
+                cells += [
+                    f"{sw:.3f} ({r['splashsurf_range'][0]:.2f}-{r['splashsurf_range'][1]:.2f})",
+                    f"{r['splashsurf_busiest']:.2f}",
+                    f"{sw / r['frame']:.2f}",
+                    f"{sw / core:.2f}",
+                ]
             elif "splashsurf" in peers:
-                cells += ["-", "-", "-"]
+                cells += ["-", "-", "-", "-"]
             print("| " + " | ".join(cells) + " |")
             table.append(r)
     mesh_table = []
@@ -449,16 +501,17 @@ def main() -> None:
         c = args.mesh_cells
         print(
             f"\nmeshing alone, {c}^3 cells (labels of the {N_AT_001:,}-particle frame), "
-            f"medians of {args.rounds} rounds, seconds (wall)\n"
+            f"medians of {args.rounds} rounds (and their range), seconds (wall)\n"
         )
-        print("| method | threads | mesh s | cpu/wall | triangles | open edges |")
-        print("|---|---|---|---|---|---|")
+        print("| method | threads | mesh s | cpu/wall | busiest thread | triangles | open edges |")
+        print("|---|---|---|---|---|---|---|")
         for t in threads:
             for method in ("mfsim", "surfacenets"):
                 rs = mesh_rows.get((t, method))
                 if not rs:
                     continue
                 w = med(rs, "wall")
+                lo, hi = min(q["wall"] for q in rs), max(q["wall"] for q in rs)
                 name = (
                     "mfsim extract_interfaces"
                     if method == "mfsim"
@@ -466,15 +519,17 @@ def main() -> None:
                 )
                 opened = rs[0].get("open_edges", "-")
                 print(
-                    f"| {name} | {t} | {w:.3f} | {med(rs, 'cpu') / w:.2f} | "
-                    f"{rs[0]['triangles']:,} | {opened:,} |"
+                    f"| {name} | {t} | {w:.3f} ({lo:.2f}-{hi:.2f}) | {med(rs, 'cpu') / w:.2f} | "
+                    f"{med(rs, 'busiest'):.3f} | {rs[0]['triangles']:,} | {opened:,} |"
                 )
                 mesh_table.append(
                     dict(
                         method=method,
                         threads=t,
                         wall=w,
+                        wall_range=[lo, hi],
                         cpu=med(rs, "cpu"),
+                        busiest=med(rs, "busiest"),
                         triangles=rs[0]["triangles"],
                         open_edges=opened,
                     )

@@ -143,22 +143,21 @@ def test_cell_rows_keep_entry_order(k):
     cells = rng.integers(0, n - 5, (301, k))  # the last points unused: empty rows
     ring_a = np.concatenate([cells[:, c] for c in range(k)])
     ring_b = np.concatenate([cells[:, (c + 1) % k] for c in range(k)])
-    for nch in (1, 3, 16):
+    for nch in (1, 3, 16, 700):  # 700: more chunks than entries in some
         proto = np.zeros(0, np.int32)
-        start, val = mesh_mod._cell_rows(n, cells, 1, nch, proto)
+        start, val, aux = mesh_mod._cell_rows(n, cells, 1, nch, proto)
         rs, rv = rows_reference(n, ring_a, ring_b)
+        assert np.array_equal(start, rs) and np.array_equal(val, rv) and aux.size == 0
+        start, val, aux = mesh_mod._cell_rows(n, cells, 2, nch, proto)
+        ring_t = np.concatenate([np.arange(cells.shape[0])] * k)
         assert np.array_equal(start, rs) and np.array_equal(val, rv)
-        start, val = mesh_mod._cell_rows(n, cells, 2, nch, proto)
-        assert np.array_equal(start, rs) and np.array_equal(
-            val, rows_reference(n, ring_a, np.arange(ring_a.size))[1]
-        )
-        start, val = mesh_mod._cell_rows(n, cells, 0, nch, proto)
+        assert np.array_equal(aux, rows_reference(n, ring_a, ring_t)[1])
+        start, val, aux = mesh_mod._cell_rows(n, cells, 0, nch, proto)
         rs, rv = rows_reference(n, cells.ravel(), np.repeat(np.arange(cells.shape[0]), k))
         assert np.array_equal(start, rs) and np.array_equal(val, rv)
-    if k == 3:  # one ring sort split into neighbours and triangles: both rows as above
-        start, entry = mesh_mod._cell_rows(n, cells, 2, 3, proto)
-        nbr, tri_of = np.empty_like(entry), np.empty_like(entry)
-        mesh_mod._split_ring_rows(cells, start, entry, nbr, tri_of)
+    if k == 3:  # one ring sort gives the neighbours and, sorted, the triangles of each point
+        start, nbr, tri_of = mesh_mod._cell_rows(n, cells, 2, 3, proto)
+        mesh_mod._sort_rows(start, tri_of)
         assert np.array_equal(nbr, rows_reference(n, ring_a, ring_b)[1])
         assert np.array_equal(
             tri_of, rows_reference(n, cells.ravel(), np.repeat(np.arange(cells.shape[0]), k))[1]

@@ -330,12 +330,14 @@ def _cell_rows(n, cells, ring, nch, proto):
     """Compressed rows over the entries (t, c) of cells (C, k), built in parallel.
 
     ring=1: entry i = c * C + t (column-major) keys point cells[t, c] and holds the next
-    corner cells[t, (c + 1) % k] (the directed edges of the cells); ring=2: the same rows
-    holding the entry index i itself; ring=0: entry i = k t + c (row-major) keys cells[t, c]
-    and holds the cell t. Returns (start (n + 1,), val): the row of point v is
-    val[start[v]:start[v + 1]], its entries in increasing i, exactly as a serial counting
-    sort in entry order gives them. The entries are cut into nch chunks counted and placed
-    in parallel (an (nch, n) table of per-chunk counts); val has proto's integer type.
+    corner cells[t, (c + 1) % k] (the directed edges of the cells); ring=2: the same, and
+    beside each neighbour its cell t; ring=0: entry i = k t + c (row-major) keys cells[t, c]
+    and holds the cell t. Returns (start (n + 1,), val, aux): the row of point v is
+    val[start[v]:start[v + 1]] (ring=2: and aux[start[v]:start[v + 1]] its cells; else aux
+    is empty), its entries in increasing i, exactly as a serial counting sort in entry order
+    gives them. The entries are cut into nch chunks counted and placed in parallel (an
+    (nch, n) table of per-chunk counts), each walking its entries without a division;
+    val and aux have proto's integer type.
     """
     n_cells = cells.shape[0]
     k = cells.shape[1]
@@ -343,15 +345,31 @@ def _cell_rows(n, cells, ring, nch, proto):
     step = (m + nch - 1) // nch
     cnt = np.zeros((nch, n), np.int32)
     for ch in numba.prange(nch):
-        for i in range(ch * step, min((ch + 1) * step, m)):
+        i0 = min(ch * step, m)
+        i1 = min((ch + 1) * step, m)
+        if ring:
+            c = i0 // n_cells
+            t = i0 - c * n_cells
+        else:
+            t = i0 // k
+            c = i0 - t * k
+        for _ in range(i0, i1):
+            cnt[ch, cells[t, c]] += 1
             if ring:
-                v = cells[i % n_cells, i // n_cells]
+                t += 1
+                if t == n_cells:
+                    t = 0
+                    c += 1
             else:
-                v = cells[i // k, i % k]
-            cnt[ch, v] += 1
+                c += 1
+                if c == k:
+                    c = 0
+                    t += 1
     deg = np.empty(n, np.int64)
     vstep = (n + nch - 1) // nch
+    part = np.zeros(nch + 1, np.int64)
     for ch in numba.prange(nch):
+        total = 0
         for v in range(ch * vstep, min((ch + 1) * vstep, n)):
             s = 0
             for q in range(nch):
@@ -359,53 +377,71 @@ def _cell_rows(n, cells, ring, nch, proto):
                 cnt[q, v] = s  # offset of chunk q's entries inside the row
                 s += c
             deg[v] = s
+            total += s
+        part[ch + 1] = total
+    for ch in range(nch):
+        part[ch + 1] += part[ch]
     start = np.empty(n + 1, np.int64)
     start[0] = 0
-    for v in range(n):
-        start[v + 1] = start[v] + deg[v]
-    val = np.empty(m, proto.dtype)
     for ch in numba.prange(nch):
-        for i in range(ch * step, min((ch + 1) * step, m)):
-            if ring:
-                t = i % n_cells
-                c = i // n_cells
-                v = cells[t, c]
-                x = cells[t, (c + 1) % k] if ring == 1 else i
-            else:
-                t = i // k
-                v = cells[t, i % k]
-                x = t
-            val[start[v] + cnt[ch, v]] = x
+        s = part[ch]
+        for v in range(ch * vstep, min((ch + 1) * vstep, n)):
+            s += deg[v]
+            start[v + 1] = s
+    val = np.empty(m, proto.dtype)
+    aux = np.empty(m if ring == 2 else 0, proto.dtype)
+    for ch in numba.prange(nch):
+        i0 = min(ch * step, m)
+        i1 = min((ch + 1) * step, m)
+        if ring:
+            c = i0 // n_cells
+            t = i0 - c * n_cells
+        else:
+            t = i0 // k
+            c = i0 - t * k
+        for _ in range(i0, i1):
+            v = cells[t, c]
+            at = start[v] + cnt[ch, v]
             cnt[ch, v] += 1
-    return start, val
+            if ring:
+                val[at] = cells[t, c + 1 if c + 1 < k else 0]
+                if ring == 2:
+                    aux[at] = t
+                t += 1
+                if t == n_cells:
+                    t = 0
+                    c += 1
+            else:
+                val[at] = t
+                c += 1
+                if c == k:
+                    c = 0
+                    t += 1
+    return start, val, aux
 
 
 def _rows(n: int, cells: np.ndarray, ring: int):
+    """``_cell_rows`` of cells (C, k) over n points: (start, val), or for ring=2
+    (start, val, aux)."""
     cells = np.ascontiguousarray(cells, dtype=np.int64)
     proto = np.zeros(0, np.int32 if max(n, cells.size) < 2**31 else np.int64)
-    return _cell_rows(n, cells, ring, 4 * numba.get_num_threads(), proto)
+    start, val, aux = _cell_rows(n, cells, ring, 4 * numba.get_num_threads(), proto)
+    return (start, val, aux) if ring == 2 else (start, val)
 
 
 @kernel(parallel=True)
-def _split_ring_rows(tris, start, entry, nbr, tri_of):
-    """Ring neighbours and triangles of every point from one set of ring rows.
-
-    start, entry: ``_cell_rows(ring=2)`` of tris (T, 3) (entry i = c T + t). Fills nbr with
-    the neighbours (the rows of ring=1) and tri_of with each row's triangles sorted by
-    triangle (the rows of ring=0): the same entries, so one counting sort serves both.
-    """
-    n_cells = tris.shape[0]
+def _sort_rows(start, val):
+    """Sort each row val[start[v]:start[v + 1]] in place (insertion sort: rows are short),
+    in parallel over the rows."""
     for v in numba.prange(start.shape[0] - 1):
         a = start[v]
-        for i in range(a, start[v + 1]):
-            e = entry[i]
-            t = e % n_cells
-            nbr[i] = tris[t, (e // n_cells + 1) % 3]
-            j = i  # insertion sort of the row's triangles (rows are short)
-            while j > a and tri_of[j - 1] > t:
-                tri_of[j] = tri_of[j - 1]
+        for i in range(a + 1, start[v + 1]):
+            x = val[i]
+            j = i
+            while j > a and val[j - 1] > x:
+                val[j] = val[j - 1]
                 j -= 1
-            tri_of[j] = t
+            val[j] = x
 
 
 @kernel(parallel=True)
@@ -540,11 +576,8 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
     tris = np.ascontiguousarray(ifaces.cells, dtype=np.int64)
     # edge points lie on one closed, oriented interface: each neighbour appears once as u -> v
     if mode == "relax":  # the ring rows and the triangles of each point, one sort for both
-        nstart, entry = _rows(n, tris, ring=2)
-        nbr = np.empty_like(entry)
-        tri_of = np.empty_like(entry)
-        _split_ring_rows(tris, nstart, entry, nbr, tri_of)
-        del entry
+        nstart, nbr, tri_of = _rows(n, tris, ring=2)
+        _sort_rows(nstart, tri_of)  # each row's triangles in triangle order
         tstart = nstart
     else:
         nstart, nbr = _rows(n, tris, ring=1)
