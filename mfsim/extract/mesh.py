@@ -445,12 +445,34 @@ def _sort_rows(start, val):
 
 
 @kernel(parallel=True)
-def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam, tangential, out):
+def _tri_normals(pts, tris, out):
+    """Unnormalised normal (b - a) x (c - a) of every triangle (a, b, c) of tris (T, 3), into
+    out (T, 3), in parallel: computed once per step, not once per corner."""
+    for t in numba.prange(tris.shape[0]):
+        a = tris[t, 0]
+        b = tris[t, 1]
+        c = tris[t, 2]
+        ux = pts[b, 0] - pts[a, 0]
+        uy = pts[b, 1] - pts[a, 1]
+        uz = pts[b, 2] - pts[a, 2]
+        wx = pts[c, 0] - pts[a, 0]
+        wy = pts[c, 1] - pts[a, 1]
+        wz = pts[c, 2] - pts[a, 2]
+        out[t, 0] = uy * wz - uz * wy
+        out[t, 1] = uz * wx - ux * wz
+        out[t, 2] = ux * wy - uy * wx
+
+
+@kernel(parallel=True)
+def _smooth_step(
+    pts, kind, tnorm, tstart, tri_of, nstart, nbr, jstart, jnbr, lam, tangential, out
+):
     """One Jacobi step of constrained umbrella smoothing, into out (P, 3), parallel over points.
 
     kind 2 (one interface): move by lam x (ring mean - x); tangential=True drops the component
     along the vertex normal (quality relaxation, shape kept), the normal being the sum of the
-    (unnormalised) normals of the point's triangles in triangle order (tstart/tri_of rows).
+    normals tnorm (T, 3) (``_tri_normals``) of the point's triangles in triangle order
+    (tstart/tri_of rows).
     kind 3 (junction curve): only along the curve, i.e. the step towards the mean of its two
     curve neighbours projected on the chord between them. kind 4 (four labels) and anything
     irregular: fixed.
@@ -483,18 +505,9 @@ def _smooth_step(pts, kind, tris, tstart, tri_of, nstart, nbr, jstart, jnbr, lam
                 vn2 = 0.0
                 for i in range(tstart[v], tstart[v + 1]):
                     t = tri_of[i]
-                    a = tris[t, 0]
-                    b = tris[t, 1]
-                    c = tris[t, 2]
-                    ux = pts[b, 0] - pts[a, 0]
-                    uy = pts[b, 1] - pts[a, 1]
-                    uz = pts[b, 2] - pts[a, 2]
-                    wx = pts[c, 0] - pts[a, 0]
-                    wy = pts[c, 1] - pts[a, 1]
-                    wz = pts[c, 2] - pts[a, 2]
-                    vn0 += uy * wz - uz * wy
-                    vn1 += uz * wx - ux * wz
-                    vn2 += ux * wy - uy * wx
+                    vn0 += tnorm[t, 0]
+                    vn1 += tnorm[t, 1]
+                    vn2 += tnorm[t, 2]
                 nn = vn0**2 + vn1**2 + vn2**2
                 if nn > 0.0:
                     dn = (d0 * vn0 + d1 * vn1 + d2 * vn2) / nn
@@ -586,12 +599,16 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
     kind = ifaces.point_kind
     pts = np.ascontiguousarray(ifaces.points)
     out = np.empty_like(pts)
+    tangential = mode == "relax"
+    tnorm = np.empty((tris.shape[0] if tangential else 0, 3))
     for _ in range(int(iterations)):
         for lam in steps:
+            if tangential:
+                _tri_normals(pts, tris, tnorm)
             _smooth_step(
                 pts,
                 kind,
-                tris,
+                tnorm,
                 tstart,
                 tri_of,
                 nstart,
@@ -599,7 +616,7 @@ def smooth(ifaces: Interfaces, iterations: int, mode: str = "taubin") -> None:
                 jstart,
                 jnbr,
                 lam,
-                mode == "relax",
+                tangential,
                 out,
             )
             pts, out = out, pts
