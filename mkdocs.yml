@@ -28,7 +28,7 @@ nav:
       - Speed against error: speed_vs_error.md
       - Unstable stratification: stratification.md
       - SPlisHSPlasH next to mfsim: peer_splishsplash.md
-      - Meshes against marching cubes: extract.md
+      - "Extraction: speed, and against marching cubes": extract.md
   - API reference: api.md
   - Development: development.md
 validation:
