@@ -46,13 +46,14 @@ import importlib.util
 import json
 import math
 import os
-import platform
 import sys
 import time
 import tomllib
 from pathlib import Path
 
 import numpy as np
+
+from mfsim.cpu import cpu_name
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ["bubbles", "dam_break", "obstacles", "outflow", "three_fluids"]
@@ -210,21 +211,6 @@ def com_error(run: dict, ref: dict, h: float) -> float:
             if ca is not None and cb is not None:
                 sq.append(float(np.sum((np.asarray(ca) - np.asarray(cb)) ** 2)) / h**2)
     return math.sqrt(float(np.mean(sq))) if sq else float("nan")
-
-
-def cpu_name() -> str:
-    """The CPU as /proc/cpuinfo names it: model name, family and model."""
-    info: dict[str, str] = {}
-    try:
-        for line in open("/proc/cpuinfo"):
-            key, _, val = line.partition(":")
-            info.setdefault(key.strip(), val.strip())
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = info.get("model name", platform.machine())
-    if "cpu family" in info and "model" in info:
-        name += f" (family {info['cpu family']} model {info['model']})"
-    return name
 
 
 def main(argv: list[str] | None = None) -> int:

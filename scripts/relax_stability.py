@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
+
+from mfsim.cpu import cpu_name
 
 #: (dimensions, rest density, k, k_near) of the full grid
 GRID = (
@@ -86,21 +87,6 @@ def case(d: int, rho0: float, k: float, kn: float, t_end: float = 40.0) -> dict:
         out["k_rho0_dt2"] = k * rho0 * b.lo**2
         out["k_near_rho0_dt2"] = kn * rho0 * b.lo**2
     return out
-
-
-def cpu_name() -> str:
-    """The CPU as /proc/cpuinfo names it: model name, family and model."""
-    info: dict[str, str] = {}
-    try:
-        for line in open("/proc/cpuinfo"):
-            key, _, val = line.partition(":")
-            info.setdefault(key.strip(), val.strip())
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = info.get("model name", platform.machine())
-    if "cpu family" in info and "model" in info:
-        name += f" (family {info['cpu family']} model {info['model']})"
-    return name
 
 
 def main(argv: list[str] | None = None) -> int:
