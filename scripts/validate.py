@@ -10,12 +10,16 @@ writes them as markdown and JSON:
     python scripts/validate.py --large               # every case at 1.5x the lengths
     python scripts/validate.py --only dam_break      # one case (names: see CASES)
     python scripts/validate.py --workers 2           # each run one task on a local Dask cluster
+    python scripts/validate.py --single              # each case once, as written (quick look)
 
 Cases: 1 hydrostatic stratification (two and three fluids), 2 square -> circle (2D) and cube ->
 sphere (3D), 3 dam break against Martin and Moyce (1952), 4 Rayleigh-Taylor early growth,
 5 bubble rise (convergence in dt and R / h), 6 a bubble in a freely falling drop (both mass
-models). Exit code 0 when every judged row passes, 1 when
-some fail (a failing row is a result: see docs/validation.md).
+models). Every case runs in both sweep orders and for three seeds of small lattice offsets
+(mfsim.validation.cases.VARIANTS); its rows give the mean, the range and the worst run, and a
+row passes only if it passes in every run. The convergence series run once each, as written.
+Exit code 0 when every judged row passes, 1 when some fail (a failing row is a result: see
+docs/validation.md).
 """
 
 from __future__ import annotations
@@ -67,7 +71,10 @@ def case_calls(size: float, only: list[str] | None) -> list[tuple[str, object, t
                 "bubble",
                 C.bubble_convergence,
                 (),
-                {"sizes": tuple(size * s for s in (2 / 3, 1.0, 4 / 3)), "dt_size": size * 2 / 3},
+                {
+                    "sizes": tuple(size * s for s in (2 / 3, 1.0, 4 / 3, 5 / 3)),
+                    "dt_size": size * 2 / 3,
+                },
             )
         )
     if "free_fall" in want:  # a fixed scene: no pressure gradient at any size
@@ -75,12 +82,30 @@ def case_calls(size: float, only: list[str] | None) -> list[tuple[str, object, t
     return calls
 
 
+def expand_variants(calls: list, variants) -> list:
+    """Each "result" call once per variant (role "variant:K" for the K-th result); the other
+    calls (the convergence series) as they are."""
+    out, k = [], 0
+    for role, fn, a, kw in calls:
+        if role == "result" and variants:
+            out += [(f"variant:{k}", C.run_variant, (v, fn, a, kw), {}) for v in variants]
+            k += 1
+        else:
+            out.append((role, fn, a, kw))
+    return out
+
+
 def run_cases(
-    size: float, only: list[str] | None, workers: int | None = None, scheduler: str | None = None
+    size: float,
+    only: list[str] | None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    variants=C.VARIANTS,
 ) -> tuple[list, list]:
     """Run the cases in this process, or, given workers or a scheduler, each run as one task
-    on a Dask cluster (mfsim.sweep.DaskPool, the pool `mfsim sweep` uses)."""
-    calls = case_calls(size, only)
+    on a Dask cluster (mfsim.sweep.DaskPool, the pool `mfsim sweep` uses). Every result case
+    runs once per variant (none: once, as written) and is folded by cases.combine."""
+    calls = expand_variants(case_calls(size, only), variants)
     if workers is None and scheduler is None:
         outs = [fn(*a, **kw) for _, fn, a, kw in calls]
     else:
@@ -95,10 +120,15 @@ def run_cases(
             outs = pool.run_calls(
                 [(fn, a, kw) for _, fn, a, kw in calls], progress=True, desc="validation runs"
             )
-    results, conv = [], []
+    results, conv, groups = [], [], {}
     for (role, _, _, _), r in zip(calls, outs):
         if role == "result":
             results.append(r)
+        elif role.startswith("variant:"):
+            if role not in groups:
+                groups[role] = []
+                results.append(role)  # its place in the table, filled below
+            groups[role].append(r)
         elif role.startswith("dam_conv:"):
             parts = role.split(":")
             if parts[1] == "dt":
@@ -124,6 +154,7 @@ def run_cases(
                             "error_vs": "finest run (relative)",
                         }
                     )
+    results = [C.combine(groups[r], variants) if isinstance(r, str) else r for r in results]
     return results, conv
 
 
@@ -146,6 +177,7 @@ def write_markdown(args, results, conv, seconds) -> None:
     tl, cl = table_lines(results), conv_lines(conv)
     cmd = (
         "python scripts/validate.py"
+        + (" --single" if getattr(args, "single", False) else "")
         + (" --large" if args.large else "")
         + (f" --size {args.size:g}" if not args.large and args.size != 1.0 else "")
     )
@@ -183,8 +215,9 @@ def fmt(x, spec=".4g") -> str:
 
 def table_lines(results) -> list[str]:
     lines = [
-        "| case | quantity | measured | reference | error | tolerance | result | notes |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | quantity | measured | range (runs) | reference | error | tolerance | result "
+        "| basis of the tolerance | notes |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for res in results:
         for r in res.rows:
@@ -200,9 +233,17 @@ def table_lines(results) -> list[str]:
             )
             ok = "reported" if r.passed is None else ("pass" if r.passed else "FAIL")
             unit = f" {r.unit}" if r.unit else ""
+            runs = getattr(r, "runs", 1)
+            spread = getattr(r, "spread", None)
+            rng = f"{fmt(spread[0])}..{fmt(spread[1])} ({runs})" if spread and runs > 1 else "-"
+            worst = getattr(r, "worst", "")
+            note = r.note
+            if worst and runs > 1:
+                note = f"worst: {worst}" + (f"; {note}" if note else "")
             lines.append(
-                f"| {r.case} | {r.quantity} | {fmt(r.measured)}{unit} | "
-                f"{fmt(r.reference)} | {err} | {tol} | {ok} | {r.note} |"
+                f"| {r.case} | {r.quantity} | {fmt(r.measured)}{unit} | {rng} | "
+                f"{fmt(r.reference)} | {err} | {tol} | {ok} | {getattr(r, 'basis', '')} | "
+                f"{note} |"
             )
     return lines
 
@@ -222,28 +263,35 @@ def conv_lines(conv) -> list[str]:
 
 
 def run_info(results, seconds: float, args) -> str:
+    how = (
+        "each case once, as written (DDR in its default parallel order, on the lattice)"
+        if getattr(args, "single", False)
+        else f"each case in {len(C.VARIANTS)} runs: both orders x seeds 0-2 of a "
+        f"{C.SEED_JITTER:g}-spacing lattice offset; the convergence series once each, as written"
+    )
     return (
-        f"size {args.size:g}{' (--large)' if args.large else ''}; {len(results)} runs "
-        f"(+ convergence runs), {seconds:.0f} s wall on {cpu_name()}, python "
-        f"{platform.python_version()}; DDR in its default parallel order"
+        f"size {args.size:g}{' (--large)' if args.large else ''}; {len(results)} cases, {how}; "
+        f"{seconds:.0f} s wall on {cpu_name()}, python {platform.python_version()}"
     )
 
 
 def cpu_name() -> str:
-    """The CPU's model name, family and model (from /proc/cpuinfo where there is one), count."""
-    info = {}
+    """mfsim.cpu.cpu_name with the CPU count and the widest vector extension."""
+    from mfsim.cpu import cpu_name as name
+
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            info.setdefault(key.strip(), value.strip())
+        flags = next(
+            (
+                ln
+                for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                if ln.startswith("flags")
+            ),
+            "",
+        ).split()
     except OSError:
-        pass
-    name = info.get("model name") or platform.processor() or platform.machine()
-    if "cpu family" in info and "model" in info:
-        name += f" (family {info['cpu family']} model {info['model']})"
-    flags = info.get("flags", "").split()
+        flags = []
     simd = "AVX-512" if "avx512f" in flags else ("AVX2" if "avx2" in flags else "")
-    return f"{name}, {os.cpu_count()} CPUs" + (f", {simd}" if simd else "")
+    return f"{name()}, {os.cpu_count()} CPUs" + (f", {simd}" if simd else "")
 
 
 def main(argv=None) -> int:
@@ -251,6 +299,11 @@ def main(argv=None) -> int:
     ap.add_argument("--large", action="store_true", help="every case at 1.5x the lengths")
     ap.add_argument("--size", type=float, default=None, help="length factor (default 1)")
     ap.add_argument("--only", nargs="*", choices=CASES, help="run only these cases")
+    ap.add_argument(
+        "--single",
+        action="store_true",
+        help="each case once, as written, instead of in both orders and for three seeds",
+    )
     ap.add_argument("--markdown", type=Path, help="write the tables as markdown here")
     ap.add_argument("--json", type=Path, help="write every number as JSON here")
     ap.add_argument(
@@ -280,7 +333,9 @@ def main(argv=None) -> int:
         args.size = 1.5 if args.large else 1.0
     t0 = time.perf_counter()
     try:
-        results, conv = run_cases(args.size, args.only, args.workers, args.scheduler)
+        results, conv = run_cases(
+            args.size, args.only, args.workers, args.scheduler, () if args.single else C.VARIANTS
+        )
     except InputError as exc:  # no Dask, a bad cluster size or address
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -333,6 +388,7 @@ def render(args) -> int:
                     setattr(r, k, float("nan"))
     args.size = data["size"]
     args.large = data["size"] != 1.0 and "--large" in data.get("command", "")
+    args.single = "--single" in data.get("command", "")
     write_markdown(args, results, data["convergence"], data["seconds"])
     return 0
 

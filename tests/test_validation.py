@@ -139,3 +139,69 @@ def test_wrong_time_convention_is_worse():
     r = C.dam_break(size=0.6)
     rms = next(row.measured for row in r.rows if row.quantity.startswith("RMS"))
     assert r.extra["rms_alt_convention"] > 2 * rms
+
+
+# ----------------------------------------------------------------- variants and their spread
+def _case(measured, tol=0.1, note=""):
+    row = C.Row("c", "q", measured, 1.0, measured - 1.0, "abs", tol, note=note)
+    return C.CaseResult("c", [row], 10, 5, 1.0)
+
+
+def test_combine_gives_mean_range_and_fails_if_any_run_fails():
+    vs = C.VARIANTS[:3]
+    ok = C.combine([_case(1.02), _case(0.96), _case(1.05)], vs)
+    (row,) = ok.rows
+    assert row.runs == 3 and row.passed
+    assert row.measured == pytest.approx((1.02 + 0.96 + 1.05) / 3)
+    assert row.error == pytest.approx(row.measured - 1.0)
+    assert row.spread == (0.96, 1.05)
+    assert row.worst == vs[2].label  # the largest |error|, 0.05
+    # the mean (1.03) is inside the tolerance, but one run is not: the row fails
+    bad = C.combine([_case(1.02), _case(0.96), _case(1.11)], vs)
+    assert bad.rows[0].error == pytest.approx(0.03) and not bad.rows[0].passed
+    assert bad.rows[0].worst == vs[2].label
+
+
+def test_combine_fails_a_row_a_blown_up_run_lacks():
+    blown = C.CaseResult(
+        "c", [C.Row("c", "run", float("nan"), None, float("nan"), "abs", 0.0)], 10, 1, 1.0
+    )
+    blown.rows[0].note = "blew up: step 3"
+    r = C.combine([_case(1.0), blown], C.VARIANTS[:2])
+    assert r.rows[0].passed is False
+    assert C.VARIANTS[1].label in r.rows[0].worst and "blew up" in r.rows[0].note
+
+
+def test_every_tolerance_has_a_basis():
+    tols = [t for v in C.TOL.values() for t in (v.values() if isinstance(v, dict) else [v])]
+    kinds = {"experiment", "convergence", "limit", "regression"}
+    assert tols and all(t.kind in kinds and len(t.reason) > 20 for t in tols)
+    row = C.Row("c", "q", 1.0, 1.0, 0.0, "abs", C.TOL["dam_rms"])
+    assert row.tolerance == 0.3 and row.basis.startswith("convergence: ") and row.passed
+
+
+def test_variant_sets_order_and_offsets():
+    from mfsim.validation.sim import Variant, jitter_positions, variant
+
+    data = C.load("hydrostatic_two")
+    with variant(Variant(order="sequential", seed=1)):
+        run = simulate(data, every=1, steps=1)
+    plain = simulate(data, every=1, steps=1)
+    x0, x1 = run.snapshots[0].x, plain.snapshots[0].x
+    s = min(b["spacing"] for b in data["blocks"])
+    d = np.abs(x0 - x1)
+    # every particle moved off its site, by at most the offset of the widest spacing
+    assert np.all(d.max(axis=1) > 0) and d.max() <= C.SEED_JITTER * 0.6 + 1e-12
+    assert d.max() > 0.5 * C.SEED_JITTER * s
+    # the same seed gives the same offsets; another seed others
+    a = C.scaled(data, 1.0)
+    from mfsim.config import scene_from_dict
+    from mfsim.scene.build import build_arrays
+
+    arrs = [build_arrays(scene_from_dict(a)) for _ in range(3)]
+    for arr, seed in zip(arrs, (1, 1, 2)):
+        jitter_positions(arr, a, seed, C.SEED_JITTER)
+    assert np.array_equal(arrs[0].positions, arrs[1].positions)
+    assert not np.array_equal(arrs[0].positions, arrs[2].positions)
+    lo, hi = arrs[2].domain_min, arrs[2].domain_max
+    assert np.all(arrs[2].positions > lo) and np.all(arrs[2].positions < hi)

@@ -4,9 +4,15 @@ Every case reads its scene from ``configs/validation/<name>.toml``, may scale it
 every length of the domain and blocks, not h or the spacings, so a larger size is a finer
 resolution of the same shape) or change dt, runs it in-process (:func:`mfsim.validation.sim.
 simulate`) and returns :class:`Row` objects: one measured quantity each, with its reference,
-error and the tolerance it must meet. Tolerances are what the method achieves at the default
-size, with margin, and the reasoning is in ``docs/validation.md``; they are not claims of
-accuracy beyond that.
+error and the tolerance it must meet. Every tolerance (:data:`TOL`) carries its basis: an
+experiment's resolution, a convergence estimate, a known limit of the method, or, said as
+such, only a regression bound (what the method gives today, with margin); ``docs/validation.md``
+explains each.
+
+:func:`run_variants` runs a case once per :class:`~mfsim.validation.sim.Variant` (the sweep
+orders and seeds of the lattice offsets) and :func:`combine` folds the results into one
+:class:`CaseResult` whose rows give the mean, the range over the runs and which run was worst;
+a combined row passes only if the row of every run passes.
 """
 
 from __future__ import annotations
@@ -21,7 +27,8 @@ import numpy as np
 
 from mfsim.scene.calibrate import spacing_at_rest
 from mfsim.validation import measure as M
-from mfsim.validation.sim import Run, simulate
+from mfsim.validation.sim import SEED_JITTER as SEED_JITTER
+from mfsim.validation.sim import Run, Variant, simulate, variant
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs" / "validation"
@@ -50,6 +57,22 @@ MARTIN_MOYCE = np.array(
 )
 
 
+@dataclass(frozen=True)
+class Tol:
+    """A tolerance and why it is what it is: ``kind`` is "experiment" (the reference's own
+    resolution or scatter), "convergence" (an estimate of the discretisation error), "limit" (a
+    known limit of the method at these settings) or "regression" (only a bound on what the
+    method gives today); ``reason`` says it in a few words."""
+
+    value: float
+    kind: str
+    reason: str
+
+    @property
+    def basis(self) -> str:
+        return f"{self.kind}: {self.reason}"
+
+
 @dataclass
 class Row:
     case: str
@@ -62,9 +85,16 @@ class Row:
     unit: str = ""
     note: str = ""
     passed: bool | None = None
+    basis: str = ""  #: why the tolerance is what it is (:class:`Tol`); "" when not judged
+    runs: int = 1  #: how many runs (orders x seeds) the row folds together
+    spread: tuple[float, float] | None = None  #: (min, max) of ``measured`` over the runs
+    worst: str = ""  #: the run with the largest |error| (or the first that failed)
 
     def __post_init__(self):
-        if self.tolerance is not None and self.error is not None:
+        if isinstance(self.tolerance, Tol):
+            self.basis = self.basis or self.tolerance.basis
+            self.tolerance = self.tolerance.value
+        if self.passed is None and self.tolerance is not None and self.error is not None:
             self.passed = bool(np.isfinite(self.error) and abs(self.error) <= self.tolerance)
 
     def as_dict(self) -> dict:
@@ -508,9 +538,9 @@ def bubble_rise(size: float = 1.0, dt: float | None = None, name: str = "bubble_
 
 
 def bubble_convergence(
-    sizes=(2 / 3, 1.0, 4 / 3), dts=(0.2, 0.1, 0.05), dt_size: float = 2 / 3
+    sizes=(2 / 3, 1.0, 4 / 3, 5 / 3), dts=(0.2, 0.1, 0.05), dt_size: float = 2 / 3
 ) -> CaseResult:
-    """Froude number U / sqrt(g R) at three resolutions R / h (dt 0.2) and three dt (at size
+    """Froude number U / sqrt(g R) at four resolutions R / h (dt 0.2) and three dt (at size
     ``dt_size``, R = 2 h by default, to keep the run short).
     Reference: the finest run of each series; passes when the change between successive
     refinements shrinks and the last change is within the tolerance."""
@@ -675,15 +705,127 @@ def _failed(case: str, run: Run) -> CaseResult:
     )
 
 
-#: tolerances (see docs/validation.md for the reasoning behind each)
+#: tolerances, each with its basis (docs/validation.md says more)
 TOL = {
-    "hydro_height": 0.2,  # of the depth: DDR's hydrostatic compression at k = 1 is about 16 %
-    "hydro_residual": 0.05,
-    "drop_radius": 0.05,
-    "drop_round": {2: 0.15, 3: 0.25},
-    "dam_last": 0.5,
-    "dam_rms": 0.3,
-    "rt_rate": 0.5,
-    "bubble_change": 0.15,
-    "fall_offset": 0.2,  # h: a falling drop has no pressure gradient; g = 0 gives about 0.05
+    "hydro_height": Tol(
+        0.2,
+        "limit",
+        "DDR at k = 1 compresses under a column's own weight by about 16 % of its depth",
+    ),
+    "hydro_residual": Tol(
+        0.05, "regression", "a settled fluid is at rest; today's runs give under 1 %"
+    ),
+    "drop_radius": Tol(
+        0.05,
+        "limit",
+        "a square's second-moment radius is 2.3 % over its disc's; the drop's own Laplace "
+        "pressure compresses it by about as much",
+    ),
+    "drop_round": {
+        2: Tol(0.15, "limit", "one spacing over R (0.13): a lattice disc reads no rounder"),
+        3: Tol(0.25, "limit", "one spacing over R (0.23): a lattice sphere reads no rounder"),
+    },
+    "dam_last": Tol(
+        0.5,
+        "experiment",
+        "the experiment's fronts are read in steps of 0.22 a; twice that plus the 0.05-0.1 a "
+        "by which a / h = 10 differs from 20",
+    ),
+    "dam_rms": Tol(
+        0.3,
+        "convergence",
+        "the RMS falls 0.39 -> 0.18 -> 0.13 a for a / h = 5, 10, 20; the experiment's 0.22 a "
+        "reading step adds about 0.1 a",
+    ),
+    "rt_rate": Tol(
+        0.5,
+        "regression",
+        "sqrt(A k g) leaves out viscosity and tension, which the scene has; not a physical bound",
+    ),
+    "bubble_change": Tol(
+        0.05, "convergence", "a series is called converged when its last refinement moves it < 5 %"
+    ),
+    "fall_offset": Tol(
+        0.2,
+        "experiment",
+        "the same drop without gravity drifts about 0.05 h (the run's own scatter); four times that",
+    ),
 }
+
+#: the runs :func:`run_variants` makes of a case by default: both sweep orders, three seeds
+VARIANTS = tuple(Variant(order=o, seed=s) for o in ("parallel", "sequential") for s in (0, 1, 2))
+
+
+def run_variant(v: Variant | None, fn, args: tuple = (), kwargs: dict | None = None):
+    """``fn(*args, **kwargs)`` with every run inside it made as the variant ``v`` (a
+    module-level function, so a Dask worker can run it)."""
+    with variant(v):
+        return fn(*args, **(kwargs or {}))
+
+
+def run_variants(fn, args: tuple = (), kwargs: dict | None = None, variants=VARIANTS):
+    """A case run once per variant, folded by :func:`combine`."""
+    return combine([run_variant(v, fn, args, kwargs) for v in variants], variants)
+
+
+def combine(results: list[CaseResult], variants) -> CaseResult:
+    """One :class:`CaseResult` from the same case run as each of ``variants``: each row of the
+    first run (matched in the others by its quantity, else by its position) becomes the mean
+    of the runs' measurements and errors, with their range and the worst run; it passes only
+    if every run's row passes. A run that blew up (or lacks the row) fails the row."""
+    labels = [v.label if v is not None else "as written" for v in variants]
+    first = results[0]
+    rows = []
+    for i, tmpl in enumerate(first.rows):
+        got, missing = [], []
+        for res, lab in zip(results, labels):
+            match = [r for r in res.rows if r.quantity == tmpl.quantity]
+            if not match and len(res.rows) == len(first.rows) and res.rows[i].case == tmpl.case:
+                match = [res.rows[i]] if res.rows[i].quantity != "run" else []
+            (got.append((match[0], lab)) if match else missing.append(lab))
+        meas = np.array([r.measured for r, _ in got], dtype=float)
+        errs = [r.error for r, _ in got]
+        has_err = all(e is not None for e in errs) and errs
+        mean_err = float(np.mean(errs)) if has_err else None
+        worst = ""
+        if missing:
+            worst = f"{missing[0]}: no result"
+        elif has_err:
+            worst = got[int(np.nanargmax(np.abs(np.array(errs, dtype=float))))][1]
+        passed = None
+        if tmpl.tolerance is not None:
+            passed = not missing and all(bool(r.passed) for r, _ in got)
+            failed = [lab for r, lab in got if not r.passed]
+            if failed:
+                worst = failed[0]
+        note = tmpl.note
+        gone = [r.note for res in results for r in res.rows if r.note.startswith("blew up")]
+        if missing and gone:
+            note = f"{note}; {missing[0]} {gone[0]}" if note else f"{missing[0]} {gone[0]}"
+        rows.append(
+            Row(
+                tmpl.case,
+                tmpl.quantity,
+                float(np.nanmean(meas)) if len(meas) else float("nan"),
+                tmpl.reference,
+                mean_err,
+                tmpl.error_kind,
+                tmpl.tolerance,
+                tmpl.unit,
+                note,
+                passed,
+                basis=tmpl.basis,
+                runs=len(results),
+                spread=(float(np.nanmin(meas)), float(np.nanmax(meas))) if len(meas) else None,
+                worst=worst,
+            )
+        )
+    extra = dict(first.extra, variants=labels)  # the first run's series, for the record
+    return CaseResult(
+        first.name,
+        rows,
+        first.n_particles,
+        first.steps,
+        float(sum(r.seconds for r in results)),
+        extra,
+    )

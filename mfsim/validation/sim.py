@@ -8,9 +8,11 @@ bubble) by the order the blocks seeded them.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -18,6 +20,57 @@ from mfsim.config import scene_from_dict
 from mfsim.errors import BlowUpError
 from mfsim.scene.build import SceneArrays, build_arrays
 from mfsim.simulation import Simulation
+
+#: A variant's offset of every particle from its lattice site, as a fraction of its block's
+#: spacing (uniform in [-J, J] per component). It is small next to the spacing: a 5 % offset
+#: changes a particle's kernel sum by a fraction of a percent (second order in the offset), so
+#: the seeds sample the start's arbitrary lattice placement without a start-up kick.
+SEED_JITTER = 0.05
+
+
+@dataclass(frozen=True)
+class Variant:
+    """How a validation run differs from its scene as written: ``order`` ("parallel" or
+    "sequential"; None: the scene's) and ``seed`` (None: every particle on its lattice site;
+    an int: offsets of ``jitter`` spacings drawn from that seed)."""
+
+    order: str | None = None
+    seed: int | None = None
+    jitter: float = SEED_JITTER
+
+    @property
+    def label(self) -> str:
+        seed = "lattice" if self.seed is None else f"seed {self.seed}"
+        return f"{self.order or 'scene order'}, {seed}"
+
+
+_VARIANT: Variant | None = None
+
+
+@contextlib.contextmanager
+def variant(v: Variant | None) -> Iterator[None]:
+    """Run every :func:`simulate` inside the block as the variant ``v`` (None: as written)."""
+    global _VARIANT
+    old, _VARIANT = _VARIANT, v
+    try:
+        yield
+    finally:
+        _VARIANT = old
+
+
+def jitter_positions(arrays: SceneArrays, data: dict, seed: int, jitter: float) -> None:
+    """Move every particle by up to ``jitter`` of its fluid's block spacing along each axis
+    (uniform, from ``seed``), staying a tenth of a spacing inside the box. In place."""
+    names = [f["name"] for f in data["fluids"]]
+    h = data["simulation"].get("kernel_radius", 1.0)
+    spacing = np.full(len(names), 0.5 * h)
+    for b in reversed(data["blocks"]):  # the first block of a fluid sets its spacing
+        spacing[names.index(b["fluid"])] = b.get("spacing", 0.5 * h)
+    s = spacing[arrays.labels][:, None]
+    rng = np.random.default_rng(seed)
+    x = arrays.positions + jitter * s * rng.uniform(-1.0, 1.0, arrays.positions.shape)
+    lo, hi = np.asarray(arrays.domain_min), np.asarray(arrays.domain_max)
+    arrays.positions = np.ascontiguousarray(np.clip(x, lo + 0.1 * s, hi - 0.1 * s))
 
 
 @dataclass
@@ -50,11 +103,18 @@ def simulate(
     """Run a scene dict (TOML-shaped) for ``steps`` (default: the scene's), keeping a snapshot
     every ``every`` steps and the last one. ``edit(arrays)`` may change the seeded arrays in
     place before the solver is built (e.g. re-seed an interface). A guard failure ends the run
-    early with ``Run.failed`` set instead of raising."""
+    early with ``Run.failed`` set instead of raising. Inside :func:`variant`, the run takes
+    the variant's order and offsets."""
+    v = _VARIANT
+    if v is not None and v.order is not None:
+        data = copy.deepcopy(data)
+        data["simulation"]["order"] = v.order
     scene = scene_from_dict(data)
     arrays = build_arrays(scene)
     if edit is not None:
         edit(arrays)
+    if v is not None and v.seed is not None and v.jitter > 0.0:
+        jitter_positions(arrays, data, v.seed, v.jitter)
     sim = Simulation(scene, arrays=arrays)  # compiles the kernels outside the timed loop
     n_steps = arrays.n_steps if steps is None else int(steps)
     run = Run(arrays=arrays, labels=sim.labels)
