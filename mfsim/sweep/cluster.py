@@ -137,8 +137,13 @@ def _host_threads(threads) -> int:
 
 def _call(threads, token: str, fn: Callable, args: tuple, kwargs: dict):
     """Run ``fn(*args, **kwargs)`` in a task with its numba thread count set."""
+    import os
+
     import numba
 
+    # numba re-reads NUMBA_NUM_THREADS at every compile and refuses a value other than the
+    # pool's: keep the variable at the count this worker's pool was started with
+    os.environ["NUMBA_NUM_THREADS"] = str(numba.config.NUMBA_NUM_THREADS)
     n = max(1, min(_host_threads(threads), numba.config.NUMBA_NUM_THREADS))
     numba.set_num_threads(n)  # per calling thread, so it is set in the task's own thread
     _CURRENT.token = token
