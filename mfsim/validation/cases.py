@@ -519,7 +519,12 @@ def bubble_velocity(run: Run, gas: int, r: float, y_start: float) -> tuple[float
 
 
 def bubble_rise(size: float = 1.0, dt: float | None = None, name: str = "bubble_rise_2d") -> dict:
-    data = with_dt(scaled(load(name), size), dt)
+    data = scaled(load(name), size)
+    # the window is 3 R long and the bubble rises at about Fr sqrt(g R): the time it needs
+    # grows as sqrt(R), so a larger bubble runs longer (a smaller one as written)
+    sim = data["simulation"]
+    t_end = sim["steps"] * sim["dt"] * math.sqrt(max(size, 1.0))
+    data = with_dt(data, dt, t_end)
     gas = [f["name"] for f in data["fluids"]].index("gas")
     blk = data["blocks"][1]
     r = blk["radius"]
@@ -786,12 +791,14 @@ def combine(results: list[CaseResult], variants) -> CaseResult:
         meas = np.array([r.measured for r, _ in got], dtype=float)
         errs = [r.error for r, _ in got]
         has_err = all(e is not None for e in errs) and errs
-        mean_err = float(np.mean(errs)) if has_err else None
+        # the mean over the runs that gave a number (a run that gave none fails the row)
+        mean_err = float(np.nanmean(np.array(errs, dtype=float))) if has_err else None
         worst = ""
         if missing:
             worst = f"{missing[0]}: no result"
         elif has_err:
-            worst = got[int(np.nanargmax(np.abs(np.array(errs, dtype=float))))][1]
+            e = np.abs(np.array(errs, dtype=float))
+            worst = got[int(np.argmax(np.where(np.isfinite(e), e, np.inf)))][1]
         passed = None
         if tmpl.tolerance is not None:
             passed = not missing and all(bool(r.passed) for r, _ in got)
