@@ -178,6 +178,7 @@ def write_markdown(args, results, conv, seconds) -> None:
     cmd = (
         "python scripts/validate.py"
         + (" --single" if getattr(args, "single", False) else "")
+        + (f" --workers {args.workers}" if getattr(args, "workers", None) else "")
         + (" --large" if args.large else "")
         + (f" --size {args.size:g}" if not args.large and args.size != 1.0 else "")
     )
@@ -389,6 +390,8 @@ def render(args) -> int:
     args.size = data["size"]
     args.large = data["size"] != 1.0 and "--large" in data.get("command", "")
     args.single = "--single" in data.get("command", "")
+    words = data.get("command", "").split()
+    args.workers = int(words[words.index("--workers") + 1]) if "--workers" in words else None
     write_markdown(args, results, data["convergence"], data["seconds"])
     return 0
 

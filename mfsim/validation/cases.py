@@ -753,7 +753,8 @@ TOL = {
     "fall_offset": Tol(
         0.2,
         "experiment",
-        "the same drop without gravity drifts about 0.05 h (the run's own scatter); four times that",
+        "the same drop without gravity drifts 0.02-0.15 h over the six runs (the run's own "
+        "scatter); the bound is above that",
     ),
 }
 
