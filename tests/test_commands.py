@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_validate_reports_counts_memory_plan_and_hint():
     r = CliRunner().invoke(main, ["validate", str(ROOT / "configs" / "three_fluids.toml")])
     assert r.exit_code == 0, r.output
-    assert "valid (ddr, 3D, 400 steps" in r.output
+    assert "valid (ddr, 3D, 800 steps" in r.output
     for name in ("heavy", "mid", "light"):
         assert f"  {name}: 1260 particles" in r.output
     assert "total: 3780 particles; solver arrays about" in r.output
