@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Layering at small density differences: what keeps fluids from settling into flat layers.
 
-Three studies (definitions: :mod:`mfsim.validation.layering` and docs/layering.md):
+Four studies (definitions: :mod:`mfsim.validation.layering` and docs/layering.md):
 
 1. **Flat interface.** Two fluids seeded *stably* (heavy below) with a flat interface, mass
    ratio 1.25, in a 2D box 24 h wide: a fluid keeps it flat. Each row changes one candidate
@@ -10,7 +10,9 @@ Three studies (definitions: :mod:`mfsim.validation.layering` and docs/layering.m
 2. **Overturn.** Heavy over light with a cosine interface at mass ratios 1.5 and 2 in both
    mass models: the time until both fluids are in their bands away from the walls, and the
    layered fractions at the end (all particles, and away from the walls).
-3. **three_fluids.** ``configs/three_fluids.toml`` as shipped and with one candidate changed:
+3. **The stall.** The overturn's slowest case (mass model, ratio 1.5, sequential order) for
+   600 time units, one candidate changed per row.
+4. **three_fluids.** ``configs/three_fluids.toml`` as shipped and with one candidate changed:
    the time to layer, the fractions at the end, and the particles left out of their band
    that lie on a wall.
 
@@ -84,6 +86,24 @@ def overturn_cases() -> list[dict]:
     return out
 
 
+STALL = {"ratio": 1.5, "model": "density", "order": "sequential", **OVERTURN}
+
+
+def stall_cases() -> list[dict]:
+    rows = [
+        ("sequential order (the stall)", {}),
+        ("seed 1, jitter 0.05", {"seed": 1, "jitter": 0.05}),
+        ("jitter 0.3", {"jitter": 0.3}),
+        ("near_stiffness 1.0", {"ddr": {"near_stiffness": 1.0}}),
+        ("near_stiffness 0.5", {"ddr": {"near_stiffness": 0.5}}),
+        ("interface_strength 0", {"ddr": {"interface_strength": 0.0}}),
+        ("no viscosity", {"fluid": {"viscosity": 0.0, "quadratic_viscosity": 0.0}}),
+        ("dt 0.1", {"dt": 0.1}),
+        ("parallel order", {"order": "parallel"}),
+    ]
+    return [{"study": "stall", "name": n, "spec": s} for n, s in rows]
+
+
 def three_cases() -> list[dict]:
     mass = {
         "ddr": {"particle_mass": "density", "gravity_scaling": "uniform"},
@@ -148,6 +168,9 @@ def _run(case: dict, quick: bool) -> dict:
     elif case["study"] == "overturn":
         data = L.overturn_scene(t_end=150.0 if quick else 300.0, **{**OVERTURN, **spec})
         out = L.overturn_summary(L.run_overturn(data, amp=1.0, every_time=10.0))
+    elif case["study"] == "stall":
+        data = L.overturn_scene(t_end=300.0 if quick else 600.0, **{**STALL, **spec})
+        out = L.overturn_summary(L.run_overturn(data, amp=1.0, every_time=10.0))
     else:
         data = three_scene(spec)
         if quick:
@@ -176,9 +199,15 @@ def _when(v) -> str:
 def table(results: dict) -> str:
     rows = results["rows"]
     out = ["### 1. A flat interface (mass ratio 1.25, 2D, 24 h wide)", ""]
-    out += ["| run | tilt at the end (h) | mean tilt, last quarter (h) |", "|---|---|---|"]
+    out += [
+        "| run | tilt at the end (h) | mean tilt, last quarter (h) | bond order | RMS speed |",
+        "|---|---|---|---|---|",
+    ]
     for r in (r for r in rows if r["study"] == "flat"):
-        out.append(f"| {r['name']} | {_f(r['tilt_end'])} | {_f(r['tilt_late'])} |")
+        out.append(
+            f"| {r['name']} | {_f(r['tilt_end'])} | {_f(r['tilt_late'])} | "
+            f"{_f(r.get('bond_order_end'))} | {_f(r.get('rms_speed_end'), 3)} |"
+        )
     out += ["", "### 2. Overturn, heavy over light (2D, 12 h x 12 h)", ""]
     out += [
         "| mass model, ratio, order | particles | layered (away from walls) | "
@@ -190,7 +219,18 @@ def table(results: dict) -> str:
             f"| {r['name']} | {r['n']} | {_when(r['time_to_layer'])} | {_fr(r['all_end'])} | "
             f"{_fr(r['interior_end'])} | {_f(r['tilt_end'])} |"
         )
-    out += ["", "### 3. `configs/three_fluids.toml` (3D, 3,780 particles)", ""]
+    out += ["", "### 3. The stall: mass model, ratio 1.5, sequential order, 600 time units", ""]
+    out += [
+        "| run | layered (away from walls) | at the end, all: heavy / light | away from walls "
+        "| tilt (h) | bond order |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in (r for r in rows if r["study"] == "stall"):
+        out.append(
+            f"| {r['name']} | {_when(r['time_to_layer'])} | {_fr(r['all_end'])} | "
+            f"{_fr(r['interior_end'])} | {_f(r['tilt_end'])} | {_f(r['bond_order_end'])} |"
+        )
+    out += ["", "### 4. `configs/three_fluids.toml` (3D, 3,780 particles)", ""]
     out += [
         "| run | steps x dt | layered (away from walls) | at the end, all: heavy / mid / "
         "light | away from walls | out of band | of them on a wall (seeded there) |",
@@ -232,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, help="write the results here")
     p.add_argument("--doc", type=Path, help="rewrite the generated section of this page")
     p.add_argument("--render", type=Path, help="re-render the table from a --json file")
-    p.add_argument("--study", choices=["flat", "overturn", "three"], action="append")
+    p.add_argument("--study", choices=["flat", "overturn", "stall", "three"], action="append")
     args = p.parse_args(argv)
     if args.jobs < 1:
         p.error("--jobs: must be at least 1")
@@ -246,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         from mfsim.cpu import cpu_name
 
         os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-        cases = flat_cases() + overturn_cases() + three_cases()
+        cases = flat_cases() + overturn_cases() + stall_cases() + three_cases()
         if args.study:
             cases = [c for c in cases if c["study"] in args.study]
         t0 = time.perf_counter()

@@ -355,17 +355,35 @@ def wall_distance(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.min(dd, axis=0)
 
 
+def bond_order(x: np.ndarray, mask: np.ndarray) -> float:
+    """Mean |psi_6| of the particles in ``mask`` (2D): psi_6 = mean over a particle's six
+    nearest neighbours of exp(6 i theta), theta the bond's angle. 1 on a perfect hexagonal
+    lattice, about 0.3-0.4 for a random arrangement: how close the packing is to a crystal.
+    x (n, 2); brute force, for the validation scenes' few thousand particles."""
+    sel = np.flatnonzero(mask)
+    if len(sel) == 0 or len(x) < 7:
+        return float("nan")
+    d2 = ((x[sel, None, :] - x[None, :, :]) ** 2).sum(axis=-1)
+    nn = np.argsort(d2, axis=1)[:, 1:7]  # column 0 is the particle itself
+    b = x[nn] - x[sel, None, :]
+    psi = np.exp(6j * np.arctan2(b[..., 1], b[..., 0])).mean(axis=1)
+    return float(np.abs(psi).mean())
+
+
 def overturn_summary(run: Run) -> dict:
     """What the study reports of a :func:`run_overturn` (or :func:`run_tilted`): the layered
     fractions (heavy, light) of all particles and of the interior at the end, the first time
     the interior is layered (:func:`time_to_layer`), the interface tilt (:func:`tilt`, h) at
-    the end and its mean over the last quarter of the run, and the RMS speed at the end."""
+    the end and its mean over the last quarter of the run, the RMS speed and the bulk's
+    :func:`bond_order` at the end."""
     lo, hi = run.arrays.domain_min, run.arrays.domain_max
     t, f_all = history(run)
     _, f_int = history(run, interior=True)
     tl = np.array([tilt(s.x, run.labels, lo, hi) for s in run.snapshots])
     late = t >= 0.75 * t[-1]
-    v = run.snapshots[-1].v
+    v, x = run.snapshots[-1].v, run.snapshots[-1].x
+    # the bulk: off the walls and under the free surface's rough top
+    bulk = away_from_walls(x, lo, hi, 1.5) & (x[:, 1] < np.percentile(x[:, 1], 85))
     return {
         "n": int(run.arrays.n),
         "failed": run.failed,
@@ -378,4 +396,5 @@ def overturn_summary(run: Run) -> dict:
         "tilt": tl.tolist(),
         "t": t.tolist(),
         "rms_speed_end": float(np.sqrt((v**2).sum(axis=1).mean())),
+        "bond_order_end": bond_order(x, bulk) if x.shape[1] == 2 else float("nan"),
     }
