@@ -15,6 +15,13 @@ top of a light one in a closed 2D box, the interface a cosine of the box's funda
 side and the light one rises up the other. It completes the overturn (the heavy fluid ends in
 its band) or stalls with the two fluids side by side. Parameters are the validation cases'
 (docs/stratification.md) unless overridden.
+
+:func:`run_tilted` seeds the same two fluids the stable way round (heavy below) with a tilted
+or flat interface, which a fluid flattens or keeps flat (:func:`tilt` measures it), and
+:func:`run_alternating` runs it with the sweep direction reversed every step.
+:func:`bond_order` says how close the packing is to a hexagonal crystal, and
+:func:`three_fluids_run` measures ``configs/three_fluids.toml``-shaped scenes, including the
+particles left out of their band on the walls.
 """
 
 from __future__ import annotations
@@ -81,7 +88,8 @@ def overturn_scene(
     "density" (both fluids on the heavy fluid's at-rest lattice, mass densities ``ratio`` and
     1) or "unit" (the paper: unit masses, rest densities 3 and 3 / ``ratio`` on their own
     at-rest lattices, gravity scaled by rest density). ``ddr`` and ``fluid`` update the
-    ``[ddr]`` table and both fluids' tables."""
+    ``[ddr]`` table and both fluids' tables. The dict carries ``"_jitter"`` (of the spacing),
+    which the run functions pop before the scene is validated."""
     k, k_near = (ddr or {}).get("stiffness", K), (ddr or {}).get("near_stiffness", K_NEAR)
     s_h = spacing or spacing_at_rest(rest_density, 1.0, 2, k, k_near)
     d_ddr = {"stiffness": K, "near_stiffness": K_NEAR, "interface_strength": INTERFACE}
