@@ -33,6 +33,7 @@ def test_layered_fraction_tells_layers_from_columns():
     assert L.layered_fraction(g[:, 1], rough, [L.HEAVY, L.LIGHT])[0] == pytest.approx(0.95)
 
 
+@pytest.mark.slow
 def test_three_fluids_ends_in_layers():
     """The shipped scene ends with every fluid in its own band away from the walls; at the
     400 steps it used to run the mid and light fluids stood side by side (0.85 and 0.83)."""
@@ -62,6 +63,7 @@ def test_overturn_completes(model, ratio):
     assert min(s["interior_end"]) >= 0.95, s["interior_end"]
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
     reason="the sweep-direction bias of Gauss-Seidel relaxation tilts a flat interface "
