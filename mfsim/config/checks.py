@@ -17,7 +17,10 @@ def _corners(lo, hi):
 
 def _inside_obstacle(obs, lo, hi, center=None, radius=None) -> bool:
     """Whether the box [lo, hi] (or the ball centre/radius, when given) lies entirely inside
-    the solid of ``obs`` (an :class:`~mfsim.config.schema.Obstacle`)."""
+    the solid of ``obs`` (an :class:`~mfsim.config.schema.Obstacle`). A mesh's solid is not
+    known before its file is read: never."""
+    if obs.shape == "mesh":
+        return False
     if obs.shape == "box":
         return all(a >= b for a, b in zip(lo, obs.min)) and all(
             a <= b for a, b in zip(hi, obs.max)

@@ -102,12 +102,20 @@ def _toml_message(exc: tomllib.TOMLDecodeError) -> str:
     return _QUOTED.sub(lambda m: f'"{m.group(1)}"', msg)
 
 
-def scene_from_dict(data: dict[str, Any], source: str = "scene") -> Scene:
-    """Validate a scene given as a (TOML-shaped) dict; raise :class:`InputError` if bad."""
+def scene_from_dict(
+    data: dict[str, Any], source: str = "scene", base_dir: str | Path | None = None
+) -> Scene:
+    """Validate a scene given as a (TOML-shaped) dict; raise :class:`InputError` if bad.
+
+    ``base_dir``: where the scene's relative paths (``[[obstacles]] file``) start (default:
+    the working directory)."""
     try:
-        return Scene.model_validate(data)
+        scene = Scene.model_validate(data)
     except ValidationError as exc:
         raise InputError(f"{source}: {format_validation_error(exc)}") from None
+    if base_dir is not None:
+        scene._base_dir = Path(base_dir)
+    return scene
 
 
 def load_scene(path: str | Path) -> Scene:
@@ -132,4 +140,4 @@ def load_scene(path: str | Path) -> Scene:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{p}: invalid TOML: {_toml_message(exc)}") from None
-    return scene_from_dict(data, source=str(p))
+    return scene_from_dict(data, source=str(p), base_dir=p.parent)

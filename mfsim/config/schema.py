@@ -15,9 +15,17 @@ thing in its message, so the one-line error a user sees always names the key to 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    model_serializer,
+    model_validator,
+)
 
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -251,8 +259,9 @@ class Obstacle(_Strict):
     the tangential velocity loses the fraction ``friction``.
     """
 
-    shape: Literal["sphere", "box", "plane"] = Field(
-        description='"sphere" (center, radius), "box" (min, max) or "plane" (point, normal).'
+    shape: Literal["sphere", "box", "plane", "mesh"] = Field(
+        description='"sphere" (center, radius), "box" (min, max), "plane" (point, normal) or '
+        '"mesh" (file; 3D only).'
     )
     center: Vector | None = Field(None, description="sphere: centre")
     radius: PositiveFloat | None = Field(None, description="sphere: radius")
@@ -261,6 +270,20 @@ class Obstacle(_Strict):
     point: Vector | None = Field(None, description="plane: a point on it")
     normal: Vector | None = Field(
         None, description="plane: normal pointing into the fluid side (the solid is behind it)"
+    )
+    file: Annotated[str, Field(min_length=1)] | None = Field(
+        None,
+        description="mesh: a closed (watertight) triangle mesh, an OBJ, STL or PLY file, "
+        "relative to the scene file (docs/obstacles.md)",
+    )
+    scale: PositiveFloat | None = Field(
+        None, description="mesh: factor on the file's coordinates (default 1)"
+    )
+    translate: Vector | None = Field(
+        None, description="mesh: added to the scaled coordinates (default zero)"
+    )
+    sdf_spacing: PositiveFloat | None = Field(
+        None, description="mesh: spacing of its signed distance grid (default h/4)"
     )
     friction: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
         0.0, description="Fraction of the tangential velocity lost on contact."
@@ -353,6 +376,14 @@ class Scene(_Strict):
     blocks: Annotated[list[Block], Field(min_length=1)]
     obstacles: list[Obstacle] = Field(default_factory=list)
     output: Output = Field(default_factory=Output)
+    #: the folder that relative paths in the scene (mesh files) start from: the scene file's
+    #: (:func:`mfsim.config.load.load_scene`), else the working directory
+    _base_dir: Path | None = PrivateAttr(default=None)
+
+    @property
+    def base_dir(self) -> Path:
+        """Where relative paths in the scene start (the scene file's folder, else ".")."""
+        return self._base_dir if self._base_dir is not None else Path(".")
 
     @model_serializer(mode="wrap")
     def _drop_unused(self, handler):
@@ -465,18 +496,27 @@ class Scene(_Strict):
             "sphere": ("center", "radius"),
             "box": ("min", "max"),
             "plane": ("point", "normal"),
+            "mesh": ("file",),
         }
+        optional = {"mesh": ("scale", "translate", "sdf_spacing")}
+        keys = ("center", "radius", "min", "max", "point", "normal", "file")
+        keys += optional["mesh"]
         for k, obs in enumerate(self.obstacles):
             p = f"obstacles[{k}]"
-            for key in ("center", "min", "max", "point", "normal"):
+            if obs.shape == "mesh" and d != 3:
+                raise ValueError(
+                    f'{p}.shape: "mesh" obstacles need simulation.dimensions = 3 (a triangle '
+                    "mesh bounds a 3D solid)"
+                )
+            for key in ("center", "min", "max", "point", "normal", "translate"):
                 vec(f"{p}.{key}", getattr(obs, key))
-            for key in ("center", "radius", "min", "max", "point", "normal"):
+            for key in keys:
                 given = getattr(obs, key) is not None
                 if key in needs[obs.shape] and not given:
                     raise ValueError(
                         f"{p}.{key}: a {obs.shape} obstacle needs {' and '.join(needs[obs.shape])}"
                     )
-                if key not in needs[obs.shape] and given:
+                if key not in needs[obs.shape] + optional.get(obs.shape, ()) and given:
                     raise ValueError(
                         f"{p}.{key}: not used by a {obs.shape} obstacle (use "
                         f"{' and '.join(needs[obs.shape])})"

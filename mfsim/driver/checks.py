@@ -10,7 +10,7 @@ import math
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ from mfsim.driver.resume import check_resumable
 from mfsim.errors import InputError
 from mfsim.io.hdf5 import frames_planned
 from mfsim.memory import available_memory
+from mfsim.scene.meshes import check_meshes
 
 
 def block_particle_counts(scene: Scene) -> list[int]:
@@ -224,6 +225,7 @@ class Preflight:
     memory: float
     disk: int
     lock: object | None = None
+    meshes: list[str] = field(default_factory=list)  #: one line per mesh obstacle
 
 
 def preflight(
@@ -236,7 +238,8 @@ def preflight(
     lock: bool = True,
 ) -> Preflight:
     """Every check ``mfsim run`` makes before it seeds a particle, in the order it makes them:
-    memory (from the blocks' particle counts), the output path (or, resuming, the file's
+    the mesh obstacles' files (:func:`mfsim.scene.meshes.check_meshes`), memory (from the
+    blocks' particle counts), the output path (or, resuming, the file's
     stored scene), the output's lock (``lock``), the disk. ``mfsim validate`` calls it with
     ``lock=False``. Allocates no particle array; raises :class:`InputError`.
     """
@@ -248,6 +251,7 @@ def preflight(
     out = Path(given)
     if resume and overwrite:
         raise InputError(f"{out}: give --resume or --overwrite, not both")
+    meshes = check_meshes(scene)
     need = check_memory(scene, src)
     counts = block_particle_counts(scene)
     resuming = resume and out.exists()
@@ -265,7 +269,7 @@ def preflight(
         if held is not None:
             held.release()
         raise
-    return Preflight(out, resuming, done, counts, need, disk, held)
+    return Preflight(out, resuming, done, counts, need, disk, held, meshes)
 
 
 def estimate_memory(n: int, d: int, candidates: float = 80.0) -> int:
@@ -331,6 +335,8 @@ def validation_report(
     else:
         state = "replaced (--overwrite)" if pre.out.exists() else "new"
         out.append(f"  output: {pre.out} ({state}; frames and checkpoints about {_mb(pre.disk)})")
+    for line, rec in zip(pre.meshes, a.obstacle_meshes):
+        out.append(f"  {line}; field {rec['cache']}")
     out.append(f"  plan: {sim.describe()}")
     out.append(f"  {dt_hint(a)}")
     if bounds is not None:

@@ -67,7 +67,17 @@ def run_metadata(sim: Simulation, steps: int, scene_path: str = "") -> dict:
         "domain_max": a.domain_max,
         "n_particles": a.n,
         "particle_mass": a.sph.particle_mass if a.sph is not None else a.particle_mass,
+        **_mesh_attrs(a),
     }
+
+
+def _mesh_attrs(a: SceneArrays) -> dict:
+    """``obstacle_meshes``: JSON, per mesh obstacle its index, file, SHA-256, transform and
+    SDF grid; only when the scene has mesh obstacles."""
+    if not a.obstacle_meshes:
+        return {}
+    recs = [{k: v for k, v in r.items() if k != "cache"} for r in a.obstacle_meshes]
+    return {"obstacle_meshes": json.dumps(recs, sort_keys=True)}
 
 
 class FrameOutput:

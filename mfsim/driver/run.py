@@ -207,6 +207,8 @@ def _run_locked(
         )
     else:
         say(f"{n} particles ({counts}), {arrays.d}D, {steps} steps of dt = {arrays.dt:g}")
+    for line, rec in zip(pre.meshes, arrays.obstacle_meshes):
+        say(f"{line}; field {rec['cache']}")
     say(f"plan: {sim.describe()}")
     for hint in seeding_hints(scene) + mass_hints(scene):
         say(hint)
@@ -290,7 +292,9 @@ def resume_run(path: str | Path, **kwargs) -> RunResult:
                 f"{p}: cannot resume: format version {run.format_version} files "
                 "have no checkpoints"
             )
-        scene = scene_from_dict(run.scene, f"{p} (stored scene)")
         scene_path = decode_attr(run.attrs.get("scene_path", ""))
+        # relative mesh files are found from the scene file's folder, as in the first run
+        base = Path(scene_path).parent if scene_path else None
+        scene = scene_from_dict(run.scene, f"{p} (stored scene)", base_dir=base)
     kwargs.setdefault("scene_path", scene_path)
     return run_scene(scene, p, resume=True, **kwargs)

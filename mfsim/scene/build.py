@@ -59,6 +59,15 @@ class SceneArrays:
     obstacle_radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
     obstacle_friction: np.ndarray = field(default_factory=lambda: np.zeros(0))
     obstacle_restitution: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: mesh obstacles (kind 3; a, b: their SDF grid's origin and far corner, radius its
+    #: spacing): every mesh's signed distances, flat (total,) float64; obstacle o's start at
+    #: obstacle_sdf_start[o] (m,) int64, C order of its grid obstacle_sdf_dims[o] (m, 3) int64
+    obstacle_sdf: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    obstacle_sdf_start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    obstacle_sdf_dims: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
+    #: per mesh obstacle, what a run file records (:meth:`mfsim.scene.meshes.MeshSDF.record`,
+    #: with "obstacle": its index) and how its field was obtained ("cache")
+    obstacle_meshes: list = field(default_factory=list)
     colors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  #: (f, 3) RGB
     #: open sides of the box ([domain] open): open_lo[a] / open_hi[a] (d,) bool say whether the
     #: side at domain_min[a] / domain_max[a] lets particles out; all False: a closed box
@@ -91,6 +100,28 @@ class SceneArrays:
         return bool(
             (self.open_lo is not None and self.open_lo.any())
             or (self.open_hi is not None and self.open_hi.any())
+        )
+
+    def obstacles_summary(self) -> str:
+        """``"3 solid(s)"``, with ``" (1 mesh)"`` when some are meshes."""
+        m, meshes = self.obstacle_kind.shape[0], len(self.obstacle_meshes)
+        return f"{m} solid(s)" + (
+            f" ({meshes} mesh{'es' if meshes > 1 else ''})" if meshes else ""
+        )
+
+    def obstacle_args(self) -> tuple:
+        """The obstacle arrays in the order the collision kernels take them
+        (:mod:`mfsim.solvers.obstacles`)."""
+        return (
+            self.obstacle_kind,
+            self.obstacle_a,
+            self.obstacle_b,
+            self.obstacle_radius,
+            self.obstacle_friction,
+            self.obstacle_restitution,
+            self.obstacle_sdf,
+            self.obstacle_sdf_start,
+            self.obstacle_sdf_dims,
         )
 
     def open_side_names(self) -> list[str]:
@@ -173,12 +204,26 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
     if ddr.particle_mass == "density":
         # a particle stands for its lattice cell: m = density * spacing^d (docs/method.md (M20))
         mass = np.ascontiguousarray(dens[lab] * spc**d)
-    kinds = {"sphere": 0, "box": 1, "plane": 2}
+    kinds = {"sphere": 0, "box": 1, "plane": 2, "mesh": 3}
     m = len(scene.obstacles)
     oa, ob = np.zeros((m, d)), np.zeros((m, d))
     orad = np.zeros(m)
+    sdf_parts, sdf_start, sdf_dims, meshes = (
+        [],
+        np.zeros(m, np.int64),
+        np.zeros((m, 3), np.int64),
+        [],
+    )
     for k, obs in enumerate(scene.obstacles):
-        if obs.shape == "sphere":
+        if obs.shape == "mesh":
+            from mfsim.scene.meshes import mesh_sdf
+
+            f = mesh_sdf(scene, k)
+            oa[k], ob[k], orad[k] = f.grid.origin, f.grid.upper, f.grid.spacing
+            sdf_start[k], sdf_dims[k] = sum(p.size for p in sdf_parts), f.grid.dims
+            sdf_parts.append(f.values.reshape(-1))
+            meshes.append({"obstacle": k, **f.record(), "cache": f.cache})
+        elif obs.shape == "sphere":
             oa[k], orad[k] = obs.center, obs.radius
         elif obs.shape == "box":
             oa[k], ob[k] = obs.min, obs.max
@@ -222,6 +267,10 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         obstacle_radius=orad,
         obstacle_friction=np.array([o.friction for o in scene.obstacles], dtype=np.float64),
         obstacle_restitution=np.array([o.restitution for o in scene.obstacles], dtype=np.float64),
+        obstacle_sdf=np.concatenate(sdf_parts) if sdf_parts else np.zeros(0),
+        obstacle_sdf_start=sdf_start,
+        obstacle_sdf_dims=sdf_dims,
+        obstacle_meshes=meshes,
         colors=colors,
         open_lo=open_lo,
         open_hi=open_hi,

@@ -379,11 +379,14 @@ class DDRSolver(PlanSolver):
                 a.obstacle_radius,
                 a.obstacle_friction,
                 a.obstacle_restitution,
+                a.obstacle_sdf,
+                a.obstacle_sdf_start,
+                a.obstacle_sdf_dims,
             )
             plan.append(
                 Pass(
                     "obstacles",
-                    f"{ob[0].shape[0]} solid(s), friction, restitution",
+                    f"{a.obstacles_summary()}, friction, restitution",
                     lambda: K.obstacle_collisions(x, xp, self.dt, *ob),
                 )
             )

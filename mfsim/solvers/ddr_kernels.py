@@ -31,6 +31,7 @@ import numba
 import numpy as np
 
 from mfsim.jit import kernel
+from mfsim.solvers.obstacles import obstacle_collisions  # noqa: F401  (pass 5, with the walls)
 
 # Pairs closer than this fraction of h have no usable direction n_ij.
 _COINCIDENT = 1e-9
@@ -84,91 +85,6 @@ def box_walls(x, lo, hi):
                 x[i, a] = lo[a]
             elif x[i, a] > hi[a]:
                 x[i, a] = hi[a]
-
-
-@kernel(parallel=True)
-def obstacle_collisions(x, x_prev, dt, kind, oa, ob, radius, friction, restitution):
-    """Project particles out of solid obstacles (after relaxation, before the velocity update).
-
-    kind (m,) 0 sphere (centre oa, radius), 1 box (oa min, ob max), 2 plane (point oa, unit
-    normal ob; solid behind it). On contact the implied velocity u = (x - x_prev) / dt is split
-    at the surface normal n: u_n < 0 (into the solid) becomes -restitution u_n, the tangential
-    part loses the fraction ``friction``; x_prev is set so that the velocity update yields it
-    (Clavet 2005 sec. 6 resolves collisions on positions the same way).
-    """
-    n, d = x.shape
-    m = kind.shape[0]
-    for i in numba.prange(n):
-        for o in range(m):
-            k = kind[o]
-            nrm0 = 0.0
-            nrm1 = 0.0
-            nrm2 = 0.0
-            depth = 0.0
-            if k == 0:
-                r2 = 0.0
-                for a in range(d):
-                    t = x[i, a] - oa[o, a]
-                    r2 += t * t
-                if r2 >= radius[o] * radius[o]:
-                    continue
-                r = math.sqrt(r2)
-                depth = radius[o] - r
-                if r > 0.0:
-                    nrm0 = (x[i, 0] - oa[o, 0]) / r
-                    nrm1 = (x[i, 1] - oa[o, 1]) / r
-                    if d == 3:
-                        nrm2 = (x[i, 2] - oa[o, 2]) / r
-                else:
-                    nrm1 = 1.0
-            elif k == 1:
-                inside = True
-                best = 1e300
-                axis = 0
-                sign = 1.0
-                for a in range(d):
-                    lo = x[i, a] - oa[o, a]
-                    hi = ob[o, a] - x[i, a]
-                    if lo <= 0.0 or hi <= 0.0:
-                        inside = False
-                        break
-                    if lo < best:
-                        best, axis, sign = lo, a, -1.0
-                    if hi < best:
-                        best, axis, sign = hi, a, 1.0
-                if not inside:
-                    continue
-                depth = best
-                if axis == 0:
-                    nrm0 = sign
-                elif axis == 1:
-                    nrm1 = sign
-                else:
-                    nrm2 = sign
-            else:
-                s = 0.0
-                for a in range(d):
-                    s += (x[i, a] - oa[o, a]) * ob[o, a]
-                if s >= 0.0:
-                    continue
-                depth = -s
-                nrm0 = ob[o, 0]
-                nrm1 = ob[o, 1]
-                if d == 3:
-                    nrm2 = ob[o, 2]
-            # velocity implied by this step's motion, split at the surface normal
-            un = 0.0
-            for a in range(d):
-                na = nrm0 if a == 0 else (nrm1 if a == 1 else nrm2)
-                un += (x[i, a] - x_prev[i, a]) / dt * na
-            for a in range(d):
-                na = nrm0 if a == 0 else (nrm1 if a == 1 else nrm2)
-                u = (x[i, a] - x_prev[i, a]) / dt
-                ut = u - un * na
-                un_new = -restitution[o] * un if un < 0.0 else un
-                u_new = (1.0 - friction[o]) * ut + un_new * na
-                x[i, a] += depth * na
-                x_prev[i, a] = x[i, a] - dt * u_new
 
 
 @kernel(parallel=True)

@@ -12,6 +12,8 @@ of the passes a scene needs, like :class:`mfsim.solvers.ddr.DDRSolver`:
                  surface tension eq. (12)                                 [if any sigma]
     gravity      v += dt g (the body force rho g over rho)                  [if g != 0]
     integrate    symplectic Euler: v += dt f / rho (eq. (8)); x += dt v
+    obstacles    out of [[obstacles]]: normal velocity into a solid -> -restitution * it,
+                 tangential velocity loses the fraction friction      [if there are any]
     walls        project into the box, outward normal velocity -> -restitution * it
                  (onto its closed sides, when some are open)
     outflow      particles beyond an open side leave           [if the scene opens one]
@@ -34,6 +36,7 @@ from mfsim.solvers import outflow as O
 from mfsim.solvers import sph_kernels as K
 from mfsim.solvers.ddr_kernels import apply_gravity_uniform, state_check
 from mfsim.solvers.neighbours import NeighbourList, seeding_order
+from mfsim.solvers.obstacles import obstacle_collisions_velocity
 from mfsim.solvers.plan import Pass, PlanSolver
 from mfsim.solvers.sph_params import SPHArrays
 from mfsim.solvers.timestep import sph_stable_dt
@@ -193,6 +196,15 @@ class SPHSolver(PlanSolver):
                 lambda: K.integrate(x, v, f, rho, self.dt),
             )
         )
+        if a.obstacle_kind.shape[0] > 0:
+            ob = a.obstacle_args()
+            plan.append(
+                Pass(
+                    "obstacles",
+                    f"{a.obstacles_summary()}, friction, restitution",
+                    lambda: obstacle_collisions_velocity(x, v, *ob),
+                )
+            )
         lo, hi, e = a.domain_min, a.domain_max, s.wall_restitution
         if a.has_open_sides:
             olo, ohi, sides = a.open_lo, a.open_hi, ", ".join(a.open_side_names())
