@@ -12,6 +12,7 @@ nav:
   - Using mfsim:
       - Running scenes: usage.md
       - Scene file reference: scene.md
+      - Mesh obstacles: obstacles.md
       - Choosing parameters: parameters.md
       - Time steps: time_steps.md
       - Frame files (HDF5): hdf5.md

@@ -2,7 +2,7 @@
 
 Numba's on-disk cache goes to a fresh directory per test session, so the suite always compiles
 the kernels it tests (a stale cache cannot hide a broken kernel) and never writes into the
-source tree. This runs before anything imports numba.
+source tree; so do the mesh obstacles' cached distance fields. This runs before anything imports numba.
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from pathlib import Path
 
 _CACHE = tempfile.mkdtemp(prefix="mfsim-numba-cache-")
 os.environ["NUMBA_CACHE_DIR"] = _CACHE
+# mesh obstacles' distance fields too (not .mfsim_cache/ beside the shipped scenes)
+os.environ["MFSIM_SDF_CACHE"] = tempfile.mkdtemp(prefix="mfsim-sdf-cache-")
 
 import h5py  # noqa: E402
 import numpy as np  # noqa: E402

@@ -26,6 +26,9 @@ def collide(a, x, x_prev, dt=0.5):
         a.obstacle_radius,
         a.obstacle_friction,
         a.obstacle_restitution,
+        a.obstacle_sdf,
+        a.obstacle_sdf_start,
+        a.obstacle_sdf_dims,
     )
     return x, (x - x_prev) / dt
 

@@ -156,7 +156,7 @@ def test_shipped_scene_validates_and_runs(path, tmp_path):
     data.setdefault("simulation", {}).pop("end_time", None)
     data["simulation"]["steps"] = 3
     data.setdefault("output", {})["every"] = 1
-    small = scene_from_dict(data, str(path))
+    small = scene_from_dict(data, str(path), base_dir=path.parent)  # mesh files beside it
     res = run_scene(small, tmp_path / "smoke.h5", progress=False)
     assert res.frames == 4 and res.n_particles > 100
     assert scene.simulation.n_steps >= 100

@@ -100,7 +100,7 @@ center = [10.0, 5.0, 2.0]
 radius = 1.5
 
 [[obstacles]]                  # optional solids that particles collide with
-shape = "sphere"               # "sphere" (center, radius), "box" (min, max) or "plane" (point, normal)
+shape = "sphere"               # "sphere" (center, radius), "box" (min, max), "plane" (point, normal), "mesh" (file)
 center = [10.0, 15.0, 2.0]
 radius = 1.0
 friction = 0.0                 # fraction of tangential velocity lost on contact (0..1)
@@ -115,6 +115,13 @@ max = [6.0, 22.0, 4.0]
 shape = "plane"                # the solid is behind the plane; normal points into the fluid side
 point = [0.0, 0.5, 0.0]
 normal = [0.0, 1.0, 0.0]
+
+[[obstacles]]
+shape = "mesh"                 # a closed triangle mesh (3D only; docs/obstacles.md)
+file = "meshes/torus.obj"      # OBJ, STL or PLY, relative to the scene file
+scale = 1.0                    # factor on the file's coordinates
+translate = [10.0, 2.0, 2.0]   # added after scaling
+# sdf_spacing = 0.25           # its signed distance grid's spacing; default h/4
 
 [output]
 path = "out.h5"                # the command line's -o overrides it

@@ -107,6 +107,7 @@ def check_resumable(scene: Scene, out: Path, src: str) -> int | None:
                 f"{out}: cannot resume with a changed scene: {diff[0]}{more} ({src}); "
                 "run with --overwrite to start over"
             )
+        _check_meshes_unchanged(scene, run.attrs.get("obstacle_meshes"), out)
         if run.status == "complete":
             return run.n_frames
         if not run.checkpoint_steps():
@@ -123,6 +124,35 @@ def check_resumable(scene: Scene, out: Path, src: str) -> int | None:
             file=sys.stderr,
         )
     return None
+
+
+def _check_meshes_unchanged(scene: Scene, stored, out: Path) -> None:
+    """Refuse to resume when a mesh obstacle's file is not the one the run started with (the
+    SHA-256 of its bytes, recorded in ``obstacle_meshes``)."""
+    if stored is None:
+        return
+    import hashlib
+
+    from mfsim.scene.meshes import mesh_path
+
+    try:
+        records = json.loads(decode_attr(stored))
+    except ValueError:
+        return
+    for rec in records:
+        k = rec.get("obstacle")
+        if not isinstance(k, int) or k >= len(scene.obstacles):
+            continue
+        path = mesh_path(scene, k)
+        try:
+            now = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError:
+            continue  # the mesh checks say what is wrong with it
+        if now != rec.get("sha256"):
+            raise InputError(
+                f"obstacles[{k}].file: {path} is not the mesh {out} was started with (its "
+                "SHA-256 differs); run with --overwrite to start over"
+            )
 
 
 def decode_attr(v) -> str:

@@ -11,7 +11,10 @@ Layout (all readable with plain h5py)::
                           adaptive steps), every (0 with adaptive steps), checkpoint_every,
                           frames_planned,
                           domain_min, domain_max, n_particles, particle_mass (the mass
-                          model: DDR "unit" or "density", SPH "spacing" or "lattice")
+                          model: DDR "unit" or "density", SPH "spacing" or "lattice"),
+                          obstacle_meshes (JSON, only with mesh obstacles: per mesh its
+                          obstacle index, file, sha256 of the file, scale, translate,
+                          triangles, sdf_origin, sdf_spacing, sdf_dims)
     /status               scalar |S1024: "running" (or killed), "complete", "failed: ...",
                           "interrupted: ..."
     /fluids               compound table, one row per fluid (row index = particle label):

@@ -6,7 +6,8 @@ field on a grid (:mod:`mfsim.scene.sdf`) that the collision passes sample. The g
 mesh's bounding box (clipped to the domain) with a margin of :data:`MARGIN_CELLS` cells, at
 ``sdf_spacing`` (default h/4); it may hold at most :data:`MAX_POINTS` points.
 
-The field is computed once and cached in ``.mfsim_cache/`` beside the scene file, under a name
+The field is computed once and cached in ``.mfsim_cache/`` beside the scene file (or in the
+folder ``MFSIM_SDF_CACHE`` names), under a name
 made of the SHA-256 of the mesh file's bytes and of every grid parameter (:func:`cache_key`).
 A cache file is written to a temporary name and renamed (atomic), and is checked when read:
 its magic line, its key, its size and the SHA-256 of its values. A file that fails any check
@@ -22,6 +23,7 @@ import hashlib
 import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +43,8 @@ BAND_CELLS = 3
 #: bumped whenever the computed field would change, so old cache files are not used
 ALGORITHM = 1
 CACHE_DIR = ".mfsim_cache"
+#: names another folder for the cache files (one for every scene)
+CACHE_ENV = "MFSIM_SDF_CACHE"
 MAGIC = b"mfsim-sdf 1\n"
 
 
@@ -144,7 +148,9 @@ def read_mesh(path: Path, key: str) -> tuple[np.ndarray, np.ndarray, str]:
     if not raw.strip():
         raise InputError(f"{key}: {path}: the file is empty")
     try:
-        m = meshio.read(path, file_format=fmt)
+        with warnings.catch_warnings():  # meshio warns on some malformed files; we say why
+            warnings.simplefilter("ignore")
+            m = meshio.read(path, file_format=fmt)
         pts = np.asarray(m.points, dtype=np.float64)
         faces = []
         for block in m.cells:
@@ -277,8 +283,11 @@ def cache_key(mesh: Mesh, obs, grid: MeshGrid) -> str:
 
 
 def cache_path(scene: Scene, key: str) -> Path:
-    """Where the field of cache key ``key`` is kept: ``.mfsim_cache/`` beside the scene."""
-    return scene.base_dir / CACHE_DIR / f"sdf-{key}.bin"
+    """Where the field of cache key ``key`` is kept: ``.mfsim_cache/`` beside the scene, or
+    the folder the environment variable ``MFSIM_SDF_CACHE`` names."""
+    folder = os.environ.get(CACHE_ENV, "").strip()
+    base = Path(folder) if folder else scene.base_dir / CACHE_DIR
+    return base / f"sdf-{key}.bin"
 
 
 def read_cache(path: Path, key: str, dims: tuple[int, int, int]) -> np.ndarray | None:
