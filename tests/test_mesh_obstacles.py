@@ -149,7 +149,10 @@ def mesh_file(tmp_path: Path, name: str, verts, tris) -> str:
 
 
 SPHERE = {"center": [3.0, 2.0, 3.0], "radius": 1.2}
-BOX = {"min": [2.0, 1.0, 2.2], "max": [4.5, 2.5, 3.9]}
+# wider than the falling block: the fluid lands on the top face, where the box's field is
+# linear (trilinear interpolation is exact), rather than on edges, where the field's normal
+# turns smoothly and the analytic box's jumps from face to face
+BOX = {"min": [0.8, 1.0, 0.8], "max": [5.2, 2.5, 5.2]}
 
 
 def analytic_and_mesh(tmp_path, kind):
@@ -239,6 +242,8 @@ def test_no_particle_inside_the_mesh_after_any_step(tmp_path, solver):
     for _ in range(40 if solver == "ddr" else 100):
         s.step()
         inside = np.all((s.x >= o) & (s.x <= a.obstacle_b[0]), axis=1)
+        if not inside.any():
+            continue
         phi = trilinear(values, o, sp, s.x[inside])
         # the pass moves each particle to the zero level of the field it samples; what is
         # left is rounding

@@ -55,6 +55,28 @@ def test_plane_restitution_and_friction(base2d):
     np.testing.assert_allclose(x, [[1.0, 2.5]])
 
 
+def test_sph_pass_applies_the_same_rule_to_velocities(base2d):
+    from mfsim.solvers.obstacles import obstacle_collisions_velocity
+
+    a = arrays_for(
+        [
+            {
+                "shape": "plane",
+                "point": [0.0, 2.0],
+                "normal": [0.0, 2.0],
+                "restitution": 0.5,
+                "friction": 0.25,
+            }
+        ],
+        base2d,
+    )
+    x, v = np.array([[1.4, 1.8], [1.0, 2.5]]), np.array([[0.8, -0.8], [0.3, -0.1]])
+    obstacle_collisions_velocity(x, v, *a.obstacle_args())
+    # 0.2 below the plane, moving into it: out to the plane, v_n -> -0.5 v_n, v_t -> 0.75 v_t
+    np.testing.assert_allclose(x, [[1.4, 2.0], [1.0, 2.5]], atol=1e-15)
+    np.testing.assert_allclose(v, [[0.8 * 0.75, 0.4], [0.3, -0.1]], atol=1e-15)
+
+
 def test_sphere_and_box_push_to_the_nearest_surface(base2d):
     a = arrays_for(
         [

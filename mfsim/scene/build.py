@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mfsim.config.schema import Scene
+from mfsim.scene.meshes import mesh_arrays
 from mfsim.scene.seeding import seed_blocks_with_spacing
 
 if TYPE_CHECKING:
@@ -208,28 +209,17 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
     m = len(scene.obstacles)
     oa, ob = np.zeros((m, d)), np.zeros((m, d))
     orad = np.zeros(m)
-    sdf_parts, sdf_start, sdf_dims, meshes = (
-        [],
-        np.zeros(m, np.int64),
-        np.zeros((m, 3), np.int64),
-        [],
-    )
     for k, obs in enumerate(scene.obstacles):
         if obs.shape == "mesh":
-            from mfsim.scene.meshes import mesh_sdf
-
-            f = mesh_sdf(scene, k)
-            oa[k], ob[k], orad[k] = f.grid.origin, f.grid.upper, f.grid.spacing
-            sdf_start[k], sdf_dims[k] = sum(p.size for p in sdf_parts), f.grid.dims
-            sdf_parts.append(f.values.reshape(-1))
-            meshes.append({"obstacle": k, **f.record(), "cache": f.cache})
-        elif obs.shape == "sphere":
+            continue  # below
+        if obs.shape == "sphere":
             oa[k], orad[k] = obs.center, obs.radius
         elif obs.shape == "box":
             oa[k], ob[k] = obs.min, obs.max
         else:
             nrm = np.asarray(obs.normal, dtype=np.float64)
             oa[k], ob[k] = obs.point, nrm / np.linalg.norm(nrm)
+    sdf, sdf_start, sdf_dims, meshes = mesh_arrays(scene, oa, ob, orad)
     open_lo, open_hi = np.zeros(d, dtype=np.bool_), np.zeros(d, dtype=np.bool_)
     for side in scene.domain.open:
         axis, end = "xyz".index(side[0]), side[2:]
@@ -267,7 +257,7 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         obstacle_radius=orad,
         obstacle_friction=np.array([o.friction for o in scene.obstacles], dtype=np.float64),
         obstacle_restitution=np.array([o.restitution for o in scene.obstacles], dtype=np.float64),
-        obstacle_sdf=np.concatenate(sdf_parts) if sdf_parts else np.zeros(0),
+        obstacle_sdf=sdf,
         obstacle_sdf_start=sdf_start,
         obstacle_sdf_dims=sdf_dims,
         obstacle_meshes=meshes,

@@ -405,3 +405,24 @@ def mesh_sdf(scene: Scene, k: int) -> MeshSDF:
         translate=[float(v) for v in (obs.translate or [0.0, 0.0, 0.0])],
         cache=status,
     )
+
+
+def mesh_arrays(scene: Scene, oa: np.ndarray, ob: np.ndarray, radius: np.ndarray):
+    """The mesh obstacles as the collision kernels take them (:mod:`mfsim.solvers.obstacles`):
+    fills their rows of oa, ob (m, 3) with their grid's origin and far corner and of radius
+    (m,) with its spacing, and returns (sdf (total,) float64, sdf_start (m,) int64, sdf_dims
+    (m, 3) int64, records: per mesh :meth:`MeshSDF.record` with "obstacle" and "cache")."""
+    m = len(scene.obstacles)
+    parts, start, dims, records = [], np.zeros(m, np.int64), np.zeros((m, 3), np.int64), []
+    at = 0
+    for k, obs in enumerate(scene.obstacles):
+        if obs.shape != "mesh":
+            continue
+        f = mesh_sdf(scene, k)
+        oa[k], ob[k], radius[k] = f.grid.origin, f.grid.upper, f.grid.spacing
+        start[k], dims[k] = at, f.grid.dims
+        at += f.values.size
+        parts.append(f.values.reshape(-1))
+        records.append({"obstacle": k, **f.record(), "cache": f.cache})
+    sdf = np.concatenate(parts) if parts else np.zeros(0)
+    return sdf, start, dims, records
