@@ -456,3 +456,20 @@ def test_shipped_mesh_is_closed_and_small():
     verts, tris, _ = M.read_mesh(root / "configs" / "meshes" / "torus.obj", "k")
     assert 100 <= tris.shape[0] <= 1000
     assert os.path.getsize(root / "configs" / "meshes" / "torus.obj") < 50_000
+
+
+def test_sweep_variants_find_the_mesh_beside_the_base_scene(tmp_path):
+    from mfsim.sweep.spec import load_sweep
+
+    (tmp_path / "scenes").mkdir()
+    verts, tris = box_mesh([2.0, 1.0, 2.0], [4.0, 2.0, 4.0])
+    obs = {"shape": "mesh", "file": mesh_file(tmp_path / "scenes", "b.obj", verts, tris)}
+    (tmp_path / "scenes" / "base.toml").write_text(_toml(scene3d(tmp_path, [obs])))
+    (tmp_path / "sweep.toml").write_text(
+        'base = "scenes/base.toml"\n[parameters]\n"simulation.dt" = [0.1, 0.2]\n'
+        '[output]\ndir = "runs"\n'
+    )
+    sw = load_sweep(tmp_path / "sweep.toml")
+    for v in sw.variants:
+        assert Path(v.data["obstacles"][0]["file"]) == (tmp_path / "scenes" / "b.obj").resolve()
+        assert "12 triangles" in M.check_meshes(v.scene)[0]

@@ -253,7 +253,8 @@ class Domain(_Strict):
 
 
 class Obstacle(_Strict):
-    """``[[obstacles]]``: a solid that particles collide with (projected out of it).
+    """``[[obstacles]]``: a solid that particles collide with (projected out of it): a sphere,
+    a box, the half-space behind a plane, or a closed triangle mesh (docs/obstacles.md).
 
     On contact the normal velocity into the solid becomes ``-restitution`` times itself and
     the tangential velocity loses the fraction ``friction``.

@@ -226,6 +226,7 @@ def load_sweep(path: str | Path, check_memory: bool = True) -> Sweep:
         data = copy.deepcopy(base_data)
         for k, v in zip(keys, combo):
             set_key(data, k, v)
+        _mesh_files_from(data, base_path.parent)
         target = out_abs / f"{name}.h5"
         data.setdefault("output", {})
         if isinstance(data["output"], dict):
@@ -236,6 +237,18 @@ def load_sweep(path: str | Path, check_memory: bool = True) -> Sweep:
             memory(scene, src)
         sweep.variants.append(Variant(i, name, dict(zip(keys, combo)), data, scene, target))
     return sweep
+
+
+def _mesh_files_from(data: dict, folder: Path) -> None:
+    """Make the relative ``[[obstacles]] file`` paths of a variant absolute, from the base
+    scene's folder (variants run from their data, wherever the workers are)."""
+    obstacles = data.get("obstacles")
+    if not isinstance(obstacles, list):
+        return
+    for obs in obstacles:
+        f = obs.get("file") if isinstance(obs, dict) else None
+        if isinstance(f, str) and f and not Path(f).expanduser().is_absolute():
+            obs["file"] = str(folder / f)
 
 
 def _is_path(key: str, target: str) -> bool:
