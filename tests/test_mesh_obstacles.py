@@ -286,6 +286,8 @@ def test_run_file_records_the_mesh_and_cache_gives_the_same_run(tmp_path, monkey
             "sdf_dims": rec[0]["sdf_dims"],
         }
     ]
+    info = CliRunner().invoke(main, ["info", str(tmp_path / "a.h5")])
+    assert "obstacles[0]: mesh ball.obj (sha256 " in info.output and "320 triangles" in info.output
     # the same scene, another mesh in the file: not resumed
     mesh_file(tmp_path, "ball.obj", verts * 1.01, tris)
     with pytest.raises(InputError, match=r"obstacles\[0\]\.file: .* is not the mesh"):

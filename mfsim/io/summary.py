@@ -41,6 +41,12 @@ def run_summary(path: str) -> list[str]:
                 for k, name in enumerate(run.fluid_names)
             )
             out.append(f"  particle mass: {at.get('particle_mass', '?')}; mass densities: {dens}")
+        for rec in _mesh_records(at.get("obstacle_meshes")):
+            out.append(
+                f"  obstacles[{rec.get('obstacle')}]: mesh {rec.get('file')} (sha256 "
+                f"{str(rec.get('sha256'))[:12]}..., scale {rec.get('scale')}, translate "
+                f"{rec.get('translate')}), {rec.get('triangles')} triangles"
+            )
         if run.has_active:
             sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
             if last is not None:
@@ -83,3 +89,16 @@ def run_summary(path: str) -> list[str]:
         complete = str(run.status) == "complete"
         out.append(f"  completed: {'yes' if complete else 'no'}")
     return out
+
+
+def _mesh_records(attr) -> list[dict]:
+    """The run file's ``obstacle_meshes`` records (none if absent or unreadable)."""
+    import json
+
+    if attr is None:
+        return []
+    try:
+        recs = json.loads(attr.decode() if isinstance(attr, bytes) else str(attr))
+    except ValueError:
+        return []
+    return [r for r in recs if isinstance(r, dict)] if isinstance(recs, list) else []
