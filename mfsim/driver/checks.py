@@ -298,7 +298,9 @@ def validation_report(
 
     Makes the checks of :func:`preflight` (with the same options, ``lock=False``) before a
     particle is seeded; only then seeds the blocks (a bar on stderr when seeding takes a
-    while) and plans the solver, compiling nothing. Raises :class:`InputError`.
+    while) and plans the solver without compiling its kernels (a mesh obstacle's distance
+    field is computed, or read from its cache, which compiles the field's kernels once).
+    Raises :class:`InputError`.
     """
     from mfsim.driver.hints import dt_hint, seeding_hints
     from mfsim.scene import build_arrays
