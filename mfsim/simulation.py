@@ -72,9 +72,11 @@ parameters and ``sim.step_index``, ``sim.time``, ``sim.dt`` (the last step's) th
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Callable, Iterator
 
+import numba
 import numpy as np
 
 from mfsim.config import scene_from_dict
@@ -87,6 +89,12 @@ from mfsim.solvers.neighbours import SortedNeighbourList
 from mfsim.solvers.plan import Solver
 from mfsim.solvers.timestep import FrameTimes, cfl_dt, max_speed
 from mfsim.solvers.timestep import next_step as _next_step
+from mfsim.threads import ThreadGovernor, resolve_threads
+
+
+def _log_threads(msg: str) -> None:
+    """Where a :class:`Simulation` says that it changed its thread count, by default."""
+    logging.getLogger("mfsim").warning("mfsim: %s", msg)
 
 
 class Simulation:
@@ -95,12 +103,18 @@ class Simulation:
     ``scene``: a validated :class:`Scene` or a TOML-shaped dict (validated here; ``source``
     names it in error messages). ``arrays``: the scene's seeded arrays, if built (and edited)
     beforehand. ``guards``: check every step (default). ``warm_up``: compile the kernels now
-    (default).
+    (default). ``threads``: the thread count of every step, or ``"auto"`` (default: the
+    scene's ``[simulation] threads``, itself ``"auto"`` by default): from 1 up to numba's
+    count in force at each step, the count that steps fastest as the run goes
+    (:class:`~mfsim.threads.ThreadGovernor`); results are the same for any count. ``log``
+    receives one line at each change of the thread count (default: a warning of the
+    ``mfsim`` logger; None: silent).
 
     Attributes: ``scene``, ``arrays`` (:class:`~mfsim.scene.build.SceneArrays`), ``solver``
     (a :class:`~mfsim.solvers.plan.Solver`), ``guard`` (None without guards),
     ``compile_seconds`` (of :meth:`warm_up`; 0 before it), ``timed_steps`` (steps timed since
-    the last :meth:`reset_timers`).
+    the last :meth:`reset_timers`), ``threads`` (the fixed count, or None) and ``governor``
+    (the :class:`~mfsim.threads.ThreadGovernor` of ``"auto"``, else None).
     """
 
     def __init__(
@@ -111,8 +125,16 @@ class Simulation:
         guards: bool = True,
         warm_up: bool = True,
         source: str = "scene",
+        threads: int | str | None = None,
+        log: Callable[[str], None] | None = _log_threads,
     ):
         self.scene = scene if isinstance(scene, Scene) else scene_from_dict(scene, source)
+        #: the fixed thread count of every step, or None: chosen as the run goes
+        #: (:class:`~mfsim.threads.ThreadGovernor`, ``threads = "auto"``)
+        self.threads = resolve_threads(
+            self.scene.simulation.threads if threads is None else threads
+        )
+        self.governor = ThreadGovernor(log) if self.threads is None else None
         self.arrays = a = build_arrays(self.scene) if arrays is None else arrays
         self.solver: Solver = make_solver(a, self.scene.simulation.solver)
         # the energy bound of the seeded state: a resumed run checks exactly what a whole one does
@@ -238,6 +260,27 @@ class Simulation:
         return _next_step(self.solver.time, bound, self.frame_times)
 
     def _step(self, timed: bool) -> None:
+        gov, before = self.governor, numba.get_num_threads()
+        if gov is None:
+            # a fixed count, at most numba's (a scene may name more threads than a machine has)
+            threads = min(self.threads, numba.config.NUMBA_NUM_THREADS)
+        else:
+            threads = gov.threads_for_step()
+        if threads != before:
+            numba.set_num_threads(threads)
+        nb = self.solver.neighbours
+        if isinstance(nb, SortedNeighbourList):
+            nb.reschedule(threads)  # lists built at another count: spread the slabs again
+        w0, c0 = time.perf_counter(), time.process_time()
+        try:
+            self._step_at(timed)
+        finally:
+            if threads != before:
+                numba.set_num_threads(before)  # the caller's count, as it was
+        if gov is not None:
+            gov.after_step(time.perf_counter() - w0, time.process_time() - c0)
+
+    def _step_at(self, timed: bool) -> None:
         if self.adaptive:
             t0 = time.perf_counter()
             s = self.solver

@@ -36,8 +36,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
+import signal
 import statistics
 import subprocess
 import sys
@@ -74,7 +76,7 @@ def scaled_scene(target: int) -> dict:
     return data
 
 
-def worker(target: int, steps: int, order: str, threads: int, skin: float | None) -> dict:
+def worker(target: int, steps: int, order: str, threads: int | str, skin: float | None) -> dict:
     import tempfile
 
     import numba
@@ -84,12 +86,17 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
     from mfsim.driver.output import FrameOutput
     from mfsim.driver.run import step_and_store
 
-    numba.set_num_threads(threads)
+    if threads != "auto":
+        numba.set_num_threads(threads)
     data = scaled_scene(target)
     data["simulation"]["order"] = order
     if skin is not None:
         data["simulation"]["neighbour_skin"] = skin
-    sim = Simulation(scene_from_dict(data, "three_fluids (scaled)"))  # kernels compiled
+    # "auto": numba's threads at most, fewer while the cores are busy (mfsim.threads); an
+    # int: that many on every step
+    sim = Simulation(
+        scene_from_dict(data, "three_fluids (scaled)"), threads=threads, log=_stderr
+    )  # kernels compiled
     arrays, nb = sim.arrays, sim.solver.neighbours
     n = arrays.n
     # let the initial transient start before timing (lists rebuild more often at first)
@@ -107,6 +114,7 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
         wall = step_and_store(sim, output, steps + 1, timed=True)  # from step 2 (1 was untimed)
     cpu = time.process_time() - c0
     folder.cleanup()
+    gov = sim.governor
     return {
         "code": "mfsim",
         "particles": n,
@@ -129,7 +137,23 @@ def worker(target: int, steps: int, order: str, threads: int, skin: float | None
         "candidates_per_particle": int(nb.offsets[-1]) / max(n, 1),
         "compile_or_cache_seconds": sim.compile_seconds,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        # "auto": the thread count at each change, after how many steps (none: never changed)
+        "thread_switches": [] if gov is None else [list(h) for h in gov.history],
+        "threading_layer": _layer(),
     }
+
+
+def _layer() -> str:
+    import numba
+
+    try:
+        return numba.threading_layer()
+    except ValueError:  # no parallel region ran (sequential order)
+        return "-"
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
 
 
 def measure(args, peer) -> tuple[list[dict], list[dict], str | None]:
@@ -210,7 +234,38 @@ def main() -> None:
         default=["sequential", "parallel"],
         choices=["sequential", "parallel"],
     )
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument(
+        "--threads",
+        type=threads_arg,
+        nargs="+",
+        default=None,
+        help="thread counts of the parallel order, or auto (mfsim's default: fewer threads "
+        "while the cores are busy); default 1 2, and 1 2 auto with --load",
+    )
+    ap.add_argument(
+        "--load",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="K",
+        help="also time every run with K competing single-threaded processes running "
+        "(each kind of --load-kinds in turn), beside the same runs with none, and print "
+        "the throughput under load against one thread's under the same load",
+    )
+    ap.add_argument(
+        "--load-kinds",
+        nargs="+",
+        default=["busy", "mfsim"],
+        choices=["busy", "mfsim"],
+        help="busy: a plain CPU loop; mfsim: `mfsim run --threads 1` of a scene (default: both)",
+    )
+    ap.add_argument(
+        "--doc",
+        type=Path,
+        default=None,
+        help="with --load: write the table into this Markdown file, between its "
+        f"{DOC_BEGIN} and {DOC_END} lines",
+    )
     ap.add_argument(
         "--skins",
         type=float,
@@ -243,6 +298,11 @@ def main() -> None:
             json.dumps(worker(args.worker, args.steps, args.order, args.threads[0], args.skins[0]))
         )
         return
+
+    if args.threads is None:
+        args.threads = [1, 2, "auto"] if args.load else [1, 2]
+    if args.load:
+        sys.exit(load_main(args))
 
     peer = None if args.no_peer else find_peer()
     rows, peer_rows, failure = measure(args, peer)
@@ -327,6 +387,258 @@ def main() -> None:
 
 
 PEER_WORKDIR = Path(tempfile.gettempdir()) / "mfsim-bench-peer"
+
+
+def threads_arg(text: str) -> int | str:
+    """--threads entries: a positive integer or auto."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: threads are at least 1")
+    return n
+
+
+# -- under load -----------------------------------------------------------------------------
+
+DOC_BEGIN = "<!-- bench_run --load: begin -->"
+DOC_END = "<!-- bench_run --load: end -->"
+
+#: the competitor of --load-kinds busy: one thread that never sleeps
+BUSY = "while True:\n    pass\n"
+
+
+class Competitors:
+    """K competing processes of one kind, running while the ``with`` block runs, killed (their
+    whole process group) when it ends, by an exception or Ctrl-C too.
+
+    ``busy``: a plain Python CPU loop. ``mfsim``: ``mfsim run --threads 1`` of
+    configs/three_fluids.toml with a million steps and a frame every 1000, into a temporary
+    folder (one thread of mfsim's own stepping; restarted by :meth:`check` if it ended)."""
+
+    def __init__(self, kind: str, k: int):
+        self.kind, self.k = kind, int(k)
+        self.procs: list[subprocess.Popen] = []
+        self.folder: tempfile.TemporaryDirectory | None = None
+        self.restarts = 0
+
+    def _command(self, i: int) -> list[str]:
+        if self.kind == "busy":
+            return [sys.executable, "-c", BUSY]
+        assert self.folder is not None
+        scene = Path(self.folder.name) / "load.toml"
+        if not scene.exists():
+            text = SCENE.read_text().replace("steps = 400", "steps = 1000000")
+            text = text.replace("every = 10", "every = 1000")
+            scene.write_text(text)
+        out = Path(self.folder.name) / f"load{i}.h5"
+        return [sys.executable, "-m", "mfsim", "run", str(scene), "-o", str(out)] + [
+            "--overwrite",
+            "-q",
+            "--threads",
+            "1",
+        ]
+
+    def _start(self, i: int) -> subprocess.Popen:
+        # its own session, so that killing its group ends whatever it started too
+        return subprocess.Popen(
+            self._command(i),
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+
+    def __enter__(self) -> "Competitors":
+        if self.kind == "mfsim":
+            self.folder = tempfile.TemporaryDirectory(prefix="mfsim-bench-load-")
+        try:
+            self.procs = [self._start(i) for i in range(self.k)]
+        except BaseException:
+            self.stop()
+            raise
+        if self.kind == "mfsim":
+            time.sleep(3.0)  # past its start (imports, seeding, loading the kernels)
+        return self
+
+    def check(self) -> None:
+        """Restart a competitor that ended (an mfsim run that finished or failed)."""
+        for i, p in enumerate(self.procs):
+            if p.poll() is not None:
+                self.procs[i] = self._start(i)
+                self.restarts += 1
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.procs = []
+        if self.folder is not None:
+            self.folder.cleanup()
+            self.folder = None
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def load_cases(args) -> list[tuple[str, int]]:
+    """(kind, K) of every case, quiet (("none", 0)) first."""
+    cases = [("none", 0)]
+    for k in args.load:
+        if k > 0:
+            cases += [(kind, k) for kind in args.load_kinds]
+    return cases
+
+
+def run_worker(size: int, steps: int, threads, skin) -> dict:
+    cmd = [sys.executable, __file__, "--worker", str(size), "--steps", str(steps)]
+    cmd += ["--order", "parallel", "--threads", str(threads)]
+    if skin is not None:
+        cmd += ["--skins", str(skin)]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        last = (out.stderr.strip().splitlines() or ["no message"])[-1]
+        raise RuntimeError(f"the {size}-particle run on {threads} thread(s) failed: {last}")
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    row["log"] = [ln for ln in out.stderr.splitlines() if ln.startswith("threads:")]
+    return row
+
+
+def measure_load(args) -> list[dict]:
+    """Every size, round, load case and thread count: a worker run (its own process) with
+    the case's competitors running throughout."""
+    rows: list[dict] = []
+    for size in args.sizes:
+        steps = args.steps or max(10, min(200, 20_000_000 // size))
+        for rnd in range(args.rounds):
+            for kind, k in load_cases(args):
+                for threads in args.threads:
+                    with Competitors(kind, k) as comp:
+                        row = run_worker(size, steps, threads, args.skins[0])
+                        comp.check()
+                    row.update(load=kind, load_k=k, round=rnd, restarts=comp.restarts)
+                    rows.append(row)
+                    print(
+                        f"  {size} particles, load {case_name(kind, k)}, {threads} threads: "
+                        f"{row['particle_steps_per_second']:.3g} particle-steps/s "
+                        f"(cpu/wall {row['cpu_over_wall']:.2f})",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+    return rows
+
+
+def case_name(kind: str, k: int) -> str:
+    if kind == "none":
+        return "none"
+    what = "busy loop" if kind == "busy" else "mfsim run"
+    return f"{k} {what}{'s' if k > 1 else ''}"
+
+
+def load_table(rows: list[dict]) -> list[str]:
+    """The Markdown table of a --load run: throughput of every case and thread count, against
+    one thread's under the same load (and round) and against two threads' quiet."""
+
+    def pss(kind, k, t, rnd, n):
+        for r in rows:
+            if (r["load"], r["load_k"], r["threads"], r["round"], r["particles"]) == (
+                kind,
+                k,
+                t,
+                rnd,
+                n,
+            ):
+                return r["particle_steps_per_second"]
+        return float("nan")
+
+    out = [
+        "| particles | round | load | threads | cpu/wall | particle-steps/s "
+        "| / 1 thread, same load | / 2 threads, quiet | thread changes (step: threads) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        one = pss(r["load"], r["load_k"], 1, r["round"], r["particles"])
+        quiet2 = pss("none", 0, 2, r["round"], r["particles"])
+        sw = r.get("thread_switches") or []
+        changes = ", ".join(f"{s}: {t}" for s, t in sw) if sw else "-"
+        if r["threads"] != "auto":
+            changes = "fixed"
+        out.append(
+            f"| {r['particles']} | {r['round'] + 1} | {case_name(r['load'], r['load_k'])} | "
+            f"{r['threads']} | {r['cpu_over_wall']:.2f} | "
+            f"{r['particle_steps_per_second']:.3g} | "
+            f"{r['particle_steps_per_second'] / one:.2f} | "
+            f"{r['particle_steps_per_second'] / quiet2:.2f} | {changes} |"
+        )
+    return out
+
+
+def write_doc(path: Path, block: list[str]) -> None:
+    """Replace the lines between DOC_BEGIN and DOC_END of ``path`` with ``block``."""
+    text = path.read_text(encoding="utf-8")
+    if DOC_BEGIN not in text or DOC_END not in text:
+        sys.exit(f"bench_run: --doc {path}: no {DOC_BEGIN} ... {DOC_END} block in it")
+    head, rest = text.split(DOC_BEGIN, 1)
+    _, tail = rest.split(DOC_END, 1)
+    path.write_text(head + DOC_BEGIN + "\n" + "\n".join(block) + "\n" + DOC_END + tail)
+
+
+def load_main(args) -> int:
+    """--load: measure, print the table (and the JSON, the doc block); 1 if a run failed."""
+    from mfsim.cpu import cpu_name
+
+    # SIGTERM as Ctrl-C: the with blocks end, so the competitors are killed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    cpu = cpu_name()
+    load0 = os.getloadavg()
+    failure = None
+    try:
+        rows = measure_load(args)
+    except RuntimeError as exc:
+        rows, failure = [], str(exc)
+    load1 = os.getloadavg()
+    cmd = "python scripts/bench_run.py " + " ".join(sys.argv[1:])
+    layers = sorted({r.get("threading_layer", "-") for r in rows}) or ["-"]
+    block = [
+        f"`{cmd}`",
+        "",
+        f"**{cpu}**, {os.cpu_count()} logical CPUs, numba threading layer "
+        f"{', '.join(layers)}; load average (1, 5, 15 min) "
+        f"{', '.join(f'{x:.2f}' for x in load0)} at the start and "
+        f"{', '.join(f'{x:.2f}' for x in load1)} at the end.",
+        "",
+        *load_table(rows),
+    ]
+    print("\n".join(block))
+    if args.json:
+        args.json.write_text(
+            json.dumps(
+                {
+                    "rows": rows,
+                    "command": cmd,
+                    "cpu": cpu,
+                    "loadavg_start": load0,
+                    "loadavg_end": load1,
+                    "failure": failure,
+                },
+                indent=2,
+            )
+        )
+    if args.doc and rows and failure is None:
+        write_doc(args.doc, block)
+    if failure:
+        print(f"bench_run: {failure}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def find_peer():

@@ -12,6 +12,23 @@ import click
 from mfsim.cli.common import status_log
 
 
+class _Threads(click.ParamType):
+    """--threads: a positive integer, or auto."""
+
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int) or str(value).strip().lower() == "auto":
+            return value if isinstance(value, int) else "auto"
+        try:
+            n = int(value)
+        except ValueError:
+            n = 0
+        if n < 1:
+            self.fail(f"{value!r} is not a positive integer or auto", param, ctx)
+        return n
+
+
 @click.command("run")
 @click.argument("scene", type=click.Path(path_type=str))
 @click.option(
@@ -37,10 +54,12 @@ from mfsim.cli.common import status_log
 )
 @click.option(
     "--threads",
-    type=click.IntRange(min=1),
+    type=_Threads(),
     default=None,
-    help="Threads for the parallel passes (default: all cores, or NUMBA_NUM_THREADS); "
-    "results do not depend on it.",
+    help="Threads for the parallel passes: N on every step, or auto: up to numba's count "
+    "(all cores, or NUMBA_NUM_THREADS), fewer while other processes keep the cores busy "
+    "(default: the scene's [simulation] threads, auto unless set); results do not depend "
+    "on it.",
 )
 def run_command(
     scene: str,
@@ -49,7 +68,7 @@ def run_command(
     resume: bool,
     quiet: bool,
     verbose: bool,
-    threads: int | None,
+    threads: int | str | None,
 ) -> None:
     """Run the TOML SCENE and store its frames in an HDF5 file.
 
@@ -60,7 +79,6 @@ def run_command(
     from mfsim.driver import run_scene
 
     sc = load_scene(scene)
-    _set_threads(threads)
     run_scene(
         sc,
         output,
@@ -70,13 +88,15 @@ def run_command(
         log=status_log(quiet),
         scene_path=scene,
         verbose=verbose and not quiet,
+        threads=_threads_option(threads),
     )
 
 
-def _set_threads(threads: int | None) -> None:
-    """numba.set_num_threads, with a one-line error past the machine's thread limit."""
-    if threads is None:
-        return
+def _threads_option(threads: int | str | None) -> int | str | None:
+    """--threads as run_scene takes it, with a one-line error past the thread limit numba
+    was started with."""
+    if threads is None or threads == "auto":
+        return threads
     import numba
 
     from mfsim.errors import InputError
@@ -86,7 +106,7 @@ def _set_threads(threads: int | None) -> None:
             f"--threads: {threads} is more than the {numba.config.NUMBA_NUM_THREADS} "
             "threads numba was started with (set NUMBA_NUM_THREADS)"
         )
-    numba.set_num_threads(threads)
+    return threads
 
 
 @click.command("resume")

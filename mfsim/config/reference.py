@@ -34,6 +34,7 @@ gravity = [0.0, -0.02, 0.0]    # default: -0.02 along the second axis (y up)
 seed = 0                       # seeds the block jitter (numpy PCG64)
 neighbour_skin = 0.1           # Verlet skin, fraction of h (0..1); 0 rebuilds the lists every pass
 order = "parallel"             # "parallel": slab sweeps on all threads; "sequential": the reference order
+threads = "auto"               # "auto": fewer threads while other processes hold the cores; or an integer
 
 [ddr]
 stiffness = 0.004              # k, Sakamoto eq. (3)

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_valid
 
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+PositiveInt = Annotated[int, Field(ge=1)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Vector = list[FiniteFloat]
 
@@ -75,6 +76,14 @@ class Simulation(_Strict):
         "impulse passes, a few such particles are patched instead). In the sequential order "
         "only speed depends on it; in the parallel order it also sets the grid cells, so the "
         "particle order (scripts/bench_run.py --skins compares values).",
+    )
+    threads: Literal["auto"] | PositiveInt = Field(
+        "auto",
+        description='Threads of the parallel passes. "auto": numba\'s thread count '
+        "(NUMBA_NUM_THREADS) at most, fewer while other processes keep the cores busy "
+        "(probed as the run goes, back up when they leave; each change is logged once); an "
+        "integer: that many on every step (at most numba's). mfsim run --threads overrides "
+        "it. Results do not depend on it (docs/performance.md).",
     )
     order: Literal["parallel", "sequential"] = Field(
         "parallel",

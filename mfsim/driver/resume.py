@@ -29,7 +29,11 @@ def effective_scene(scene: Scene) -> dict:
 
 
 #: keys a resumed run may change: they do not affect any frame
-RESUMABLE_CHANGES = {("output", "path"), ("output", "checkpoint_every")}
+RESUMABLE_CHANGES = {
+    ("output", "path"),
+    ("output", "checkpoint_every"),
+    ("simulation", "threads"),
+}
 
 
 def scene_differences(stored: dict, current: dict) -> list[str]:

@@ -142,6 +142,7 @@ def run_scene(
     handle_signals: bool = True,
     after_step: Callable[[int], None] | None = None,
     verbose: bool = False,
+    threads: int | str | None = None,
 ) -> RunResult:
     """Run a validated scene and store its frames and checkpoints.
 
@@ -150,7 +151,8 @@ def run_scene(
     ``log`` receives one-line status messages. ``after_step(step)`` is called after each step
     is stored (for tests and monitoring); a signal number it returns stops the run as that
     signal would (checkpoint, status, :class:`RunInterrupted`): how Dask workers stop. ``verbose`` times every pass and logs the split at
-    the end. Raises :class:`InputError` before writing anything if
+    the end. ``threads``: the thread count of every step, or ``"auto"`` (default: the scene's
+    ``[simulation] threads``; see :class:`~mfsim.simulation.Simulation`). Raises :class:`InputError` before writing anything if
     the input or output is bad, :class:`BlowUpError` (after marking the file's status) if a
     numerical guard trips, :class:`RunInterrupted` after SIGINT or SIGTERM.
     """
@@ -166,6 +168,7 @@ def run_scene(
             handle_signals=handle_signals,
             after_step=after_step,
             verbose=verbose,
+            threads=threads,
         )
     finally:
         pre.lock.release()
@@ -181,6 +184,7 @@ def _run_locked(
     handle_signals: bool,
     after_step,
     verbose: bool,
+    threads: int | str | None = None,
 ) -> RunResult:
     """:func:`run_scene` once the checks have passed and the output is locked."""
     out, resuming = pre.out, pre.resuming
@@ -192,7 +196,13 @@ def _run_locked(
         return RunResult(out, 0, 0, pre.done, 0.0, 0.0, resumed_from=None if adaptive else steps)
 
     # seeded, solver built, guards set (the one stepper)
-    sim = Simulation(scene, arrays=build_arrays(scene, progress=progress), warm_up=False)
+    sim = Simulation(
+        scene,
+        arrays=build_arrays(scene, progress=progress),
+        warm_up=False,
+        threads=threads,
+        log=say,
+    )
     arrays = sim.arrays
     n = arrays.n
     store_active = arrays.has_open_sides  # frames/active: only when particles can leave

@@ -207,6 +207,7 @@ class SortedNeighbourList(NeighbourList):
         super().__init__(h, skin)
         self.slabs = np.zeros(2, dtype=np.int64)
         self.tasks = np.full((2, 1, 1), -1, dtype=np.int64)  # see slab_schedule
+        self._slab_work = np.zeros(1, dtype=np.int64)
         self._tmp: np.ndarray | None = None
         self._buffers: dict[str, np.ndarray] = {}
         self.cell = self.cutoff
@@ -317,12 +318,20 @@ class SortedNeighbourList(NeighbourList):
             self.indices,
             self._buffer("fill", n, np.int64)[:n],
         )
-        self.tasks = slab_schedule(np.diff(self.offsets[self.slabs]), numba.get_num_threads())
+        self._slab_work = np.diff(self.offsets[self.slabs])
+        self.tasks = slab_schedule(self._slab_work, numba.get_num_threads())
         self.cell = cell
         self._grid = (start, sdims, lo, axes)
         self.n_extra = 0
         self.builds += 1
         return perm
+
+    def reschedule(self, threads: int) -> None:
+        """Spread the slabs over ``threads`` tasks (:func:`slab_schedule`) if the lists were
+        built for another count: the stepper changed the thread count between rebuilds. The
+        slabs, and so the results, stay the same."""
+        if self.tasks.shape[1] != max(1, int(threads)) and self.builds:
+            self.tasks = slab_schedule(self._slab_work, threads)
 
     def warm_up(self, d: int) -> None:
         """Compile (or load) the kernels of a patched refresh, which a run may first need many

@@ -1,0 +1,185 @@
+"""The thread count of the steps: the governor's choices, and frames that do not depend on them."""
+
+import numba
+import numpy as np
+import pytest
+
+from mfsim import Simulation
+from mfsim.config import scene_from_dict
+from mfsim.threads import ThreadGovernor, resolve_threads
+
+
+class Clock:
+    """A clock the test moves by hand (seconds)."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def feed(gov, clock, speed, steps):
+    """Run ``steps`` steps through the governor; ``speed(threads)`` gives (wall, cpu) of a
+    step at that many threads. Returns the thread count of every step."""
+    used = []
+    for _ in range(steps):
+        t = gov.threads_for_step()
+        wall, cpu = speed(t)
+        clock.t += wall
+        gov.after_step(wall, cpu)
+        used.append(t)
+    return used
+
+
+@pytest.fixture
+def two_threads():
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two threads")
+    old = numba.get_num_threads()
+    numba.set_num_threads(2)
+    yield
+    numba.set_num_threads(old)
+
+
+def quiet(t):
+    """Two free cores: two threads step in 0.55 of one thread's time, each with its core."""
+    wall = 0.1 if t == 1 else 0.055
+    return wall, wall * t
+
+
+def loaded(t):
+    """One busy process beside: two threads get 1.2 cores and wait at every barrier (5x
+    slower); one thread has its core."""
+    wall = 0.1 if t == 1 else 0.5
+    return wall, wall * (1.0 if t == 1 else 1.2)
+
+
+def test_free_cores_keep_all_threads(two_threads):
+    clock = Clock()
+    gov = ThreadGovernor(clock=clock, runnable=lambda: None, cores=2)
+    used = feed(gov, clock, quiet, 400)
+    assert set(used) == {2} and gov.switches == 0  # never even probed: CPU share was full
+
+
+def test_a_busy_core_drops_to_one_thread_and_the_threads_come_back_when_it_leaves(two_threads):
+    clock, lines = Clock(), []
+    gov = ThreadGovernor(lines.append, clock=clock, runnable=lambda: None, cores=2)
+    used = feed(gov, clock, loaded, 300)
+    # two steps show 1.2 of 2 cores; three probe steps on 1 thread are faster: kept
+    assert used[:5] == [2, 2, 1, 1, 1] and used.count(1) > 0.9 * len(used)
+    assert gov.current == 1 and gov.history[0] == (5, 1)
+    probes_up = sum(1 for a, b in zip(used, used[1:]) if a == 1 and b == 2)
+    # probes of two threads come ever less often (2 s, 4 s, ... up to 20 s of stepping)
+    assert 1 <= probes_up <= 6
+    assert len(lines) == 1 and "stepping on 1" in lines[0]
+    used = feed(gov, clock, quiet, 400)  # the load leaves: the next probe of 2 threads wins
+    assert gov.current == 2 and used[-1] == 2
+    assert len(lines) == 2 and "free again" in lines[1]
+
+
+def test_probes_of_more_threads_wait_while_the_kernel_counts_the_cores_busy(two_threads):
+    """With one other thread runnable on two cores (/proc/loadavg's count), two threads are
+    probed only every 20 s of stepping; with none, as soon as the back-off allows."""
+    clock = Clock()
+    busy = ThreadGovernor(clock=clock, runnable=lambda: 2, cores=2)  # this thread + one other
+    used = feed(busy, clock, loaded, 600)  # 60 s at one thread
+    ups = sum(1 for a, b in zip(used, used[1:]) if a == 1 and b == 2)
+    assert busy.current == 1 and ups == 3  # at 20, 40 and 60 s
+    clock = Clock()
+    free = ThreadGovernor(clock=clock, runnable=lambda: None, cores=2)
+    used = feed(free, clock, loaded, 600)
+    ups_free = sum(1 for a, b in zip(used, used[1:]) if a == 1 and b == 2)
+    assert ups_free > ups  # 2, 4, 8, 16, 20, 20 s apart
+
+
+def test_a_low_cpu_share_that_one_thread_does_not_beat_keeps_two(two_threads):
+    """The CPU share asks for a probe, but one thread is slower still: two stay, and the next
+    probe waits (ever longer) instead of every window."""
+    clock = Clock()
+    gov = ThreadGovernor(clock=clock, runnable=lambda: None, cores=2)
+    used = feed(gov, clock, lambda t: (0.1, 0.1) if t == 2 else (0.2, 0.2), 300)
+    assert gov.current == 2 and gov.switches == 0
+    # each losing probe stops after its first (slower) step; 2, 4, 8, 16, 20 s apart
+    assert 2 <= used.count(1) <= 6
+
+
+def test_the_ceiling_is_numbas_count_at_each_step(two_threads):
+    clock = Clock()
+    gov = ThreadGovernor(clock=clock, runnable=lambda: None, cores=2)
+    feed(gov, clock, loaded, 20)
+    assert gov.current == 1
+    numba.set_num_threads(1)  # the caller asks for one thread: nothing to govern
+    assert feed(gov, clock, quiet, 50) == [1] * 50
+
+
+def test_resolve_threads():
+    assert resolve_threads("auto") is None and resolve_threads(None) is None
+    assert resolve_threads(3) == 3
+
+
+class Scripted:
+    """A governor whose thread counts are given in advance (one per step, then the last)."""
+
+    def __init__(self, counts):
+        self.counts, self.k = list(counts), 0
+
+    def threads_for_step(self):
+        t = self.counts[min(self.k, len(self.counts) - 1)]
+        self.k += 1
+        return t
+
+    def after_step(self, wall, cpu):
+        pass
+
+
+def frames(sim, steps):
+    out = []
+    for _ in sim.iter_steps(steps):
+        x, v, _ = sim.frame()
+        out.append(np.concatenate([x.ravel(), v.ravel()]))
+    return out
+
+
+def test_threads_switched_mid_run_give_the_frames_of_fixed_threads(two_threads, two_fluid_scene):
+    """1 and 2 threads alternating in runs of a few steps, between and across list rebuilds
+    (the slabs spread again over the new count: Simulation reschedules them), give the frames
+    of a run on 1 thread and of one on 2, bit for bit."""
+    data = two_fluid_scene(3).model_dump(mode="json")
+    data["domain"]["max"] = [24.0, 6.0, 3.0]  # 8+ slabs: both threads get work
+    data["blocks"][0]["max"] = [24.0, 3.0, 3.0]
+    scene = scene_from_dict(data, "threads")
+    steps = 40
+    fixed = {t: frames(Simulation(scene, threads=t), steps) for t in (1, 2)}
+    sim = Simulation(scene, threads="auto", log=None)
+    counts = [2, 2, 1, 1, 1, 2, 1, 2, 2, 2, 1] * 4
+    sim.governor = Scripted(counts)
+    lanes = []
+    switched = []
+    for _ in sim.iter_steps(steps):
+        x, v, _ = sim.frame()
+        switched.append(np.concatenate([x.ravel(), v.ravel()]))
+        lanes.append(int(sim.solver.neighbours.tasks.shape[1]))
+    assert set(lanes) == {1, 2}  # the slab schedule followed the count
+    assert numba.get_num_threads() == 2  # the caller's count, restored after every step
+    for k in range(steps):
+        assert np.array_equal(fixed[1][k], fixed[2][k]), f"step {k + 1}"
+        assert np.array_equal(switched[k], fixed[2][k]), f"step {k + 1}"
+
+
+def test_a_real_governor_under_a_starved_cpu_share_gives_the_same_frames(
+    two_threads, two_fluid_scene, monkeypatch
+):
+    """The governor itself, told that the process gets a tenth of a core (process CPU time
+    stands still): it probes one thread, and whatever it keeps, the frames are those of a
+    fixed two-thread run."""
+    import mfsim.simulation as S
+
+    data = two_fluid_scene(3).model_dump(mode="json")
+    scene = scene_from_dict(data, "threads")
+    fixed = frames(Simulation(scene, threads=2), 30)
+    monkeypatch.setattr(S.time, "process_time", lambda: 0.0)
+    sim = Simulation(scene, log=None)
+    got = frames(sim, 30)
+    assert sim.governor is not None and sim.governor.steps == 30 and sim.governor.probes >= 1
+    assert all(np.array_equal(a, b) for a, b in zip(got, fixed))
