@@ -114,7 +114,8 @@ class Simulation:
     (a :class:`~mfsim.solvers.plan.Solver`), ``guard`` (None without guards),
     ``compile_seconds`` (of :meth:`warm_up`; 0 before it), ``timed_steps`` (steps timed since
     the last :meth:`reset_timers`), ``threads`` (the fixed count, or None) and ``governor``
-    (the :class:`~mfsim.threads.ThreadGovernor` of ``"auto"``, else None).
+    (the :class:`~mfsim.threads.ThreadGovernor` of ``"auto"`` in the parallel order, else
+    None).
     """
 
     def __init__(
@@ -134,9 +135,12 @@ class Simulation:
         self.threads = resolve_threads(
             self.scene.simulation.threads if threads is None else threads
         )
-        self.governor = ThreadGovernor(log) if self.threads is None else None
+        self.governor: ThreadGovernor | None = None
         self.arrays = a = build_arrays(self.scene) if arrays is None else arrays
         self.solver: Solver = make_solver(a, self.scene.simulation.solver)
+        if self.threads is None and getattr(self.solver, "order", None) == "parallel":
+            # only the parallel order's passes run on several threads: nothing to govern else
+            self.governor = ThreadGovernor(log)
         # the energy bound of the seeded state: a resumed run checks exactly what a whole one does
         self.guard = (
             Guard(
@@ -261,11 +265,13 @@ class Simulation:
 
     def _step(self, timed: bool) -> None:
         gov, before = self.governor, numba.get_num_threads()
-        if gov is None:
+        if gov is not None:
+            threads = gov.threads_for_step()
+        elif self.threads is not None:
             # a fixed count, at most numba's (a scene may name more threads than a machine has)
             threads = min(self.threads, numba.config.NUMBA_NUM_THREADS)
         else:
-            threads = gov.threads_for_step()
+            threads = before  # "auto" in the sequential order: one thread's passes
         if threads != before:
             numba.set_num_threads(threads)
         nb = self.solver.neighbours

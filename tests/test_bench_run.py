@@ -49,3 +49,61 @@ def test_rows_without_a_round_are_one_round():
     rows = [{k: v for k, v in row(8424, 2, 9.0e5, 0).items() if k != "round"}]
     peer = [{k: v for k, v in row(8400, 2, 4.5e5, 0).items() if k != "round"}]
     assert bench_run.ratios_by_case(rows, peer) == {(8400, 2): [2.0]}
+
+
+def test_competitors_are_killed_when_the_timed_run_fails():
+    """--load's busy processes end with the with block, also when it raises (a failed run,
+    Ctrl-C)."""
+    import pytest
+
+    procs = []
+    with pytest.raises(RuntimeError):
+        with bench_run.Competitors("busy", 2) as comp:
+            procs = list(comp.procs)
+            assert len(procs) == 2 and all(p.poll() is None for p in procs)
+            raise RuntimeError("the run failed")
+    assert procs and all(p.poll() is not None for p in procs)
+
+
+def load_row(load, k, threads, speed, rnd=0, switches=()):
+    return {
+        "particles": 88740,
+        "load": load,
+        "load_k": k,
+        "threads": threads,
+        "round": rnd,
+        "cpu_over_wall": 1.0,
+        "particle_steps_per_second": speed,
+        "thread_switches": [list(s) for s in switches],
+    }
+
+
+def test_load_table_divides_by_one_thread_under_the_same_load_and_two_quiet():
+    rows = [
+        load_row("none", 0, 1, 1.0e6),
+        load_row("none", 0, 2, 2.0e6),
+        load_row("busy", 1, 1, 8.0e5),
+        load_row("busy", 1, 2, 2.0e5),
+        load_row("busy", 1, "auto", 7.2e5, switches=[(5, 1)]),
+    ]
+    lines = bench_run.load_table(rows)
+    cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines[2:]]
+    assert [c[6:8] for c in cells] == [
+        ["1.00", "0.50"],
+        ["2.00", "1.00"],
+        ["1.00", "0.40"],
+        ["0.25", "0.10"],
+        ["0.90", "0.36"],
+    ]
+    assert cells[4][8] == "5: 1" and cells[3][8] == "fixed"
+
+
+def test_doc_block_is_replaced_between_its_markers(tmp_path):
+    doc = tmp_path / "perf.md"
+    doc.write_text(
+        f"# P\n\nbefore\n{bench_run.DOC_BEGIN}\nold table\n{bench_run.DOC_END}\nafter\n"
+    )
+    bench_run.write_doc(doc, ["| new |", "|---|"])
+    assert doc.read_text() == (
+        f"# P\n\nbefore\n{bench_run.DOC_BEGIN}\n| new |\n|---|\n{bench_run.DOC_END}\nafter\n"
+    )
