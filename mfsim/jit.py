@@ -56,6 +56,42 @@ from numba.core.caching import FunctionCache
 
 FLAGS: dict = {"cache": True, "error_model": "numpy"}
 
+#: libgomp's environment variables of how its threads wait: a user's choice wins
+WAIT_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
+
+
+def start_threads() -> str:
+    """Start numba's thread pool now, with OpenMP threads that sleep while they wait.
+
+    numba's OpenMP layer (GNU libgomp) by default spins a thread that waits for work (some
+    300,000 iterations) before it sleeps. A step runs dozens of parallel regions; beside other
+    busy processes a spinning thread holds a core that the thread with work needs, and two
+    threads then step several times slower than one. So unless ``OMP_WAIT_POLICY`` or
+    ``GOMP_SPINCOUNT`` is set, the pool starts with ``OMP_WAIT_POLICY=PASSIVE`` (libgomp reads
+    it as it loads), which is then taken out of the environment again, so that processes
+    mfsim starts do not inherit it. Returns the threading layer's name ("" if numba's pool
+    could not be started here; the kernels then start it as usual)."""
+    from numba.np.ufunc import parallel
+
+    if getattr(parallel, "_is_initialized", False) or any(v in os.environ for v in WAIT_VARIABLES):
+        return _layer()
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    try:
+        parallel._launch_threads()
+    except Exception:  # a layer that cannot load here: numba says so at the first kernel
+        return ""
+    finally:
+        os.environ.pop("OMP_WAIT_POLICY", None)
+    return _layer()
+
+
+def _layer() -> str:
+    try:
+        return numba.threading_layer()
+    except ValueError:
+        return ""
+
+
 PATHS = ("8", "4", "0")
 _path: str | None = None
 
@@ -130,6 +166,8 @@ def kernel(fn=None, *, path_key: bool = True, **extra):
     themselves (the probe), which must not ask for the path.
     """
     flags = {**FLAGS, **extra}
+    if flags.get("parallel"):
+        start_threads()
 
     def build(f):
         disp = numba.njit(**flags)(f)

@@ -105,7 +105,8 @@ class ThreadGovernor:
             self.current = ceiling if self.current is None else min(self.current, ceiling)
             self._reset_window()
             self.probe = None
-            self._next_up = self.clock() + self._up_every
+            self._last_up = self.clock()
+            self._next_up = self._last_up + self._up_every
         now = self.clock()
         if self.probe is None and self.current < self.ceiling and now >= self._next_up:
             if len(self._walls) >= self.window and (

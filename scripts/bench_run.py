@@ -260,6 +260,14 @@ def main() -> None:
         help="busy: a plain CPU loop; mfsim: `mfsim run --threads 1` of a scene (default: both)",
     )
     ap.add_argument(
+        "--no-spin-baseline",
+        dest="spin_baseline",
+        action="store_false",
+        help="with --load: leave out the runs on the most threads with libgomp's default "
+        "waiting (threads spin before they sleep, GOMP_SPINCOUNT=300000), the waiting "
+        "mfsim replaces with OMP_WAIT_POLICY=PASSIVE",
+    )
+    ap.add_argument(
         "--doc",
         type=Path,
         default=None,
@@ -499,12 +507,23 @@ def load_cases(args) -> list[tuple[str, int]]:
     return cases
 
 
-def run_worker(size: int, steps: int, threads, skin) -> dict:
+#: libgomp's own default spin before a waiting thread sleeps (its documentation's figure):
+#: set, it keeps mfsim from starting its threads with OMP_WAIT_POLICY=PASSIVE (mfsim.jit)
+SPIN_DEFAULT = "300000"
+
+
+def run_worker(size: int, steps: int, threads, skin, spin: bool = False) -> dict:
+    """One timed run in its own process; ``spin``: with libgomp's default waiting (threads
+    spin before they sleep) instead of mfsim's passive one."""
     cmd = [sys.executable, __file__, "--worker", str(size), "--steps", str(steps)]
     cmd += ["--order", "parallel", "--threads", str(threads)]
     if skin is not None:
         cmd += ["--skins", str(skin)]
-    out = subprocess.run(cmd, capture_output=True, text=True)
+    env = dict(os.environ)
+    if spin:
+        env.pop("OMP_WAIT_POLICY", None)
+        env["GOMP_SPINCOUNT"] = SPIN_DEFAULT
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if out.returncode != 0:
         last = (out.stderr.strip().splitlines() or ["no message"])[-1]
         raise RuntimeError(f"the {size}-particle run on {threads} thread(s) failed: {last}")
@@ -521,14 +540,18 @@ def measure_load(args) -> list[dict]:
         steps = args.steps or max(10, min(200, 20_000_000 // size))
         for rnd in range(args.rounds):
             for kind, k in load_cases(args):
-                for threads in args.threads:
+                runs = [(t, False) for t in args.threads]
+                if args.spin_baseline:
+                    runs.append((max(t for t in args.threads if t != "auto"), True))
+                for threads, spin in runs:
                     with Competitors(kind, k) as comp:
-                        row = run_worker(size, steps, threads, args.skins[0])
+                        row = run_worker(size, steps, threads, args.skins[0], spin)
                         comp.check()
-                    row.update(load=kind, load_k=k, round=rnd, restarts=comp.restarts)
+                    row.update(load=kind, load_k=k, round=rnd, restarts=comp.restarts, spin=spin)
                     rows.append(row)
                     print(
-                        f"  {size} particles, load {case_name(kind, k)}, {threads} threads: "
+                        f"  {size} particles, load {case_name(kind, k)}, {threads} threads"
+                        f"{' (spinning waits)' if spin else ''}: "
                         f"{row['particle_steps_per_second']:.3g} particle-steps/s "
                         f"(cpu/wall {row['cpu_over_wall']:.2f})",
                         file=sys.stderr,
@@ -550,13 +573,8 @@ def load_table(rows: list[dict]) -> list[str]:
 
     def pss(kind, k, t, rnd, n):
         for r in rows:
-            if (r["load"], r["load_k"], r["threads"], r["round"], r["particles"]) == (
-                kind,
-                k,
-                t,
-                rnd,
-                n,
-            ):
+            key = (r["load"], r["load_k"], r["threads"], r["round"], r["particles"])
+            if key == (kind, k, t, rnd, n) and not r.get("spin"):
                 return r["particle_steps_per_second"]
         return float("nan")
 
@@ -572,9 +590,10 @@ def load_table(rows: list[dict]) -> list[str]:
         changes = ", ".join(f"{s}: {t}" for s, t in sw) if sw else "-"
         if r["threads"] != "auto":
             changes = "fixed"
+        threads = f"{r['threads']}" + (" (spinning waits)" if r.get("spin") else "")
         out.append(
             f"| {r['particles']} | {r['round'] + 1} | {case_name(r['load'], r['load_k'])} | "
-            f"{r['threads']} | {r['cpu_over_wall']:.2f} | "
+            f"{threads} | {r['cpu_over_wall']:.2f} | "
             f"{r['particle_steps_per_second']:.3g} | "
             f"{r['particle_steps_per_second'] / one:.2f} | "
             f"{r['particle_steps_per_second'] / quiet2:.2f} | {changes} |"
