@@ -625,7 +625,13 @@ def load_main(args) -> int:
     except RuntimeError as exc:
         rows, failure = [], str(exc)
     load1 = os.getloadavg()
-    cmd = "python scripts/bench_run.py " + " ".join(sys.argv[1:])
+    argv, skip = [], False
+    for a in sys.argv[1:]:  # the command as the docs give it: --json FILE changes no figure
+        if skip or a == "--json" or a.startswith("--json="):
+            skip = a == "--json"
+            continue
+        argv.append(a)
+    cmd = "python scripts/bench_run.py " + " ".join(argv)
     layers = sorted({r.get("threading_layer", "-") for r in rows}) or ["-"]
     block = [
         f"`{cmd}`",
