@@ -183,3 +183,51 @@ def test_a_real_governor_under_a_starved_cpu_share_gives_the_same_frames(
     got = frames(sim, 30)
     assert sim.governor is not None and sim.governor.steps == 30 and sim.governor.probes >= 1
     assert all(np.array_equal(a, b) for a, b in zip(got, fixed))
+
+
+@pytest.mark.parametrize("value", ["auto", 1, 3])
+def test_the_threads_key_takes_auto_or_a_count(base2d, value):
+    base2d["simulation"]["threads"] = value
+    assert scene_from_dict(base2d, "s").simulation.threads == value
+
+
+@pytest.mark.parametrize("value", [0, "two", 1.5])
+def test_a_bad_threads_key_is_one_line_naming_it(base2d, value):
+    from mfsim.errors import InputError
+
+    base2d["simulation"]["threads"] = value
+    with pytest.raises(InputError) as exc:
+        scene_from_dict(base2d, "s.toml")
+    msg = str(exc.value)
+    assert "simulation.threads" in msg and "\n" not in msg
+
+
+def test_a_run_resumes_with_another_thread_setting(base2d):
+    """The thread count changes no frame, so a resumed run may change it."""
+    from mfsim.driver.resume import scene_differences
+
+    stored = dict(base2d, simulation=dict(base2d["simulation"], threads="auto"))
+    current = dict(base2d, simulation=dict(base2d["simulation"], threads=1))
+    assert scene_differences(stored, current) == []
+    current["simulation"]["steps"] = 7
+    assert scene_differences(stored, current) != []
+
+
+def test_a_fixed_count_past_numbas_runs_on_numbas(two_fluid_scene):
+    """A scene written for a bigger machine: threads = 64 runs on numba's count, and the
+    caller's count is left as it was."""
+    before = numba.get_num_threads()
+    sim = Simulation(two_fluid_scene(2), threads=64)
+    assert sim.governor is None and sim.threads == 64
+    seen = []
+    sim.solver.plan.insert(
+        0, type(sim.solver.plan[0])("probe", "", lambda: seen.append(numba.get_num_threads()))
+    )
+    sim.step(2)
+    assert seen == [numba.config.NUMBA_NUM_THREADS] * 2
+    assert numba.get_num_threads() == before
+
+
+def test_the_sequential_order_has_no_governor(two_fluid_scene):
+    assert Simulation(two_fluid_scene(2, order="sequential")).governor is None
+    assert Simulation(two_fluid_scene(2)).governor is not None
