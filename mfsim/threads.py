@@ -15,8 +15,9 @@ with one busy process step several times slower than one thread does beside it.
   get their cores, and it *probes* fewer threads (as many as the CPU time says the process
   got, at least one fewer);
 - while on fewer threads than the ceiling it probes more now and then (every ``up_every``
-  seconds of stepping, doubled after every probe that loses, up to ``up_every_max``), so that
-  the threads come back when the load leaves;
+  seconds of stepping, doubled after every probe that loses, up to ``up_every_max``; while
+  the kernel's count of runnable threads, /proc/loadavg, leaves no core free, only every
+  ``up_every_max``), so that the threads come back when the load leaves;
 - a probe runs a few steps at the other count and compares their median wall time with the
   median of the steps just before it at the current count; the probe's count is kept only if
   it is faster by a margin. A probe whose first step is far slower stops after that step.
@@ -53,7 +54,9 @@ class ThreadGovernor:
     steps of CPU over wall, a probe of ``probe_steps`` steps against the median of the last
     ``window`` at the current count, kept if faster than ``keep`` times it; a probe stops
     after its first step if that is slower than ``abort`` times the median; a share of CPU
-    under ``starved`` of the threads' asks for a probe of fewer.
+    under ``starved`` of the threads' asks for a probe of fewer. ``clock`` (seconds),
+    ``runnable`` (the machine's runnable threads, or None: :func:`runnable_threads`) and
+    ``cores`` (:func:`usable_cores`) are for tests.
     """
 
     def __init__(
