@@ -231,3 +231,26 @@ def test_a_fixed_count_past_numbas_runs_on_numbas(two_fluid_scene):
 def test_the_sequential_order_has_no_governor(two_fluid_scene):
     assert Simulation(two_fluid_scene(2, order="sequential")).governor is None
     assert Simulation(two_fluid_scene(2)).governor is not None
+
+
+def test_mfsim_run_says_a_change_of_threads_in_its_log(tmp_path, base2d, monkeypatch):
+    """run_scene hands its log to the governor: a change is one status line."""
+    import mfsim.simulation as S
+    from mfsim.config import scene_from_dict
+    from mfsim.driver import run_scene
+
+    class Says(Scripted):
+        def __init__(self, log):
+            super().__init__([numba.get_num_threads()])
+            self.log = log
+
+        def threads_for_step(self):
+            if self.k == 2:
+                self.log("threads: stepping on 1")
+            return super().threads_for_step()
+
+    monkeypatch.setattr(S, "ThreadGovernor", Says)
+    base2d["simulation"]["steps"] = 4
+    lines = []
+    run_scene(scene_from_dict(base2d, "s"), tmp_path / "o.h5", progress=True, log=lines.append)
+    assert lines.count("threads: stepping on 1") == 1

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,6 +131,18 @@ def step_and_store(
     return time.perf_counter() - t_loop
 
 
+def _above_bar(say: Callable[[str], None]) -> Callable[[str], None]:
+    """``say`` for lines that come while the progress bar runs (the thread count's changes):
+    a terminal's bar is cleared for the line and drawn again below it."""
+    from tqdm import tqdm
+
+    def line(msg: str) -> None:
+        with tqdm.external_write_mode(file=sys.stderr):
+            say(msg)
+
+    return line
+
+
 def run_scene(
     scene: Scene,
     output: str | Path | None = None,
@@ -201,7 +214,7 @@ def _run_locked(
         arrays=build_arrays(scene, progress=progress),
         warm_up=False,
         threads=threads,
-        log=say,
+        log=_above_bar(say),
     )
     arrays = sim.arrays
     n = arrays.n
