@@ -254,3 +254,28 @@ def test_mfsim_run_says_a_change_of_threads_in_its_log(tmp_path, base2d, monkeyp
     lines = []
     run_scene(scene_from_dict(base2d, "s"), tmp_path / "o.h5", progress=True, log=lines.append)
     assert lines.count("threads: stepping on 1") == 1
+
+
+_START = (
+    "import os; import mfsim.solvers.ddr_kernels; from numba.np.ufunc import parallel; "
+    "print(parallel._is_initialized, os.environ.get('OMP_WAIT_POLICY'))"
+)
+
+
+@pytest.mark.parametrize("user", [None, "ACTIVE"])
+def test_threads_start_with_passive_waits_that_children_do_not_inherit(user):
+    """The pool starts when the first parallel kernel is defined; OMP_WAIT_POLICY=PASSIVE is
+    only in the environment while it starts, and a user's own setting is left alone."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    if user:
+        env["OMP_WAIT_POLICY"] = user
+    out = subprocess.run(
+        [sys.executable, "-c", _START], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    started, policy = out.stdout.split()
+    assert started == ("True" if user is None else "False") and policy == str(user)
