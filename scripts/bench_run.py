@@ -38,6 +38,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import signal
 import statistics
@@ -436,9 +437,8 @@ class Competitors:
         assert self.folder is not None
         scene = Path(self.folder.name) / "load.toml"
         if not scene.exists():
-            text = SCENE.read_text().replace("steps = 400", "steps = 1000000")
-            text = text.replace("every = 10", "every = 1000")
-            scene.write_text(text)
+            text = re.sub(r"(?m)^steps = \d+", "steps = 1000000", SCENE.read_text())
+            scene.write_text(re.sub(r"(?m)^every = \d+", "every = 1000", text))
         out = Path(self.folder.name) / f"load{i}.h5"
         return [sys.executable, "-m", "mfsim", "run", str(scene), "-o", str(out)] + [
             "--overwrite",

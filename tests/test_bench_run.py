@@ -107,3 +107,12 @@ def test_doc_block_is_replaced_between_its_markers(tmp_path):
     assert doc.read_text() == (
         f"# P\n\nbefore\n{bench_run.DOC_BEGIN}\n| new |\n|---|\n{bench_run.DOC_END}\nafter\n"
     )
+
+
+def test_the_competing_mfsim_run_is_a_long_run_of_the_shipped_scene(tmp_path):
+    comp = bench_run.Competitors("mfsim", 1)
+    comp.folder = type("F", (), {"name": str(tmp_path)})()
+    cmd = comp._command(0)
+    text = (tmp_path / "load.toml").read_text()
+    assert "steps = 1000000" in text and "every = 1000" in text
+    assert cmd[-2:] == ["--threads", "1"] and str(tmp_path / "load.toml") in cmd
