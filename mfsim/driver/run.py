@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,6 +131,18 @@ def step_and_store(
     return time.perf_counter() - t_loop
 
 
+def _above_bar(say: Callable[[str], None]) -> Callable[[str], None]:
+    """``say`` for lines that come while the progress bar runs (the thread count's changes):
+    a terminal's bar is cleared for the line and drawn again below it."""
+    from tqdm import tqdm
+
+    def line(msg: str) -> None:
+        with tqdm.external_write_mode(file=sys.stderr):
+            say(msg)
+
+    return line
+
+
 def run_scene(
     scene: Scene,
     output: str | Path | None = None,
@@ -142,6 +155,7 @@ def run_scene(
     handle_signals: bool = True,
     after_step: Callable[[int], None] | None = None,
     verbose: bool = False,
+    threads: int | str | None = None,
 ) -> RunResult:
     """Run a validated scene and store its frames and checkpoints.
 
@@ -150,7 +164,8 @@ def run_scene(
     ``log`` receives one-line status messages. ``after_step(step)`` is called after each step
     is stored (for tests and monitoring); a signal number it returns stops the run as that
     signal would (checkpoint, status, :class:`RunInterrupted`): how Dask workers stop. ``verbose`` times every pass and logs the split at
-    the end. Raises :class:`InputError` before writing anything if
+    the end. ``threads``: the thread count of every step, or ``"auto"`` (default: the scene's
+    ``[simulation] threads``; see :class:`~mfsim.simulation.Simulation`). Raises :class:`InputError` before writing anything if
     the input or output is bad, :class:`BlowUpError` (after marking the file's status) if a
     numerical guard trips, :class:`RunInterrupted` after SIGINT or SIGTERM.
     """
@@ -166,6 +181,7 @@ def run_scene(
             handle_signals=handle_signals,
             after_step=after_step,
             verbose=verbose,
+            threads=threads,
         )
     finally:
         pre.lock.release()
@@ -181,6 +197,7 @@ def _run_locked(
     handle_signals: bool,
     after_step,
     verbose: bool,
+    threads: int | str | None = None,
 ) -> RunResult:
     """:func:`run_scene` once the checks have passed and the output is locked."""
     out, resuming = pre.out, pre.resuming
@@ -192,7 +209,13 @@ def _run_locked(
         return RunResult(out, 0, 0, pre.done, 0.0, 0.0, resumed_from=None if adaptive else steps)
 
     # seeded, solver built, guards set (the one stepper)
-    sim = Simulation(scene, arrays=build_arrays(scene, progress=progress), warm_up=False)
+    sim = Simulation(
+        scene,
+        arrays=build_arrays(scene, progress=progress),
+        warm_up=False,
+        threads=threads,
+        log=_above_bar(say),
+    )
     arrays = sim.arrays
     n = arrays.n
     store_active = arrays.has_open_sides  # frames/active: only when particles can leave
