@@ -13,7 +13,11 @@ What is timed is the run from its start (after one untimed step): by default 200
 HDF5 every ``[output] every`` steps, checkpoints), timed as the passes "guards" and "output".
 With gravity not scaled, the 100k blocks collapse and splash from step ~60 (up to 14 % of the
 particles past half the skin between refreshes, the neighbour count up by a half), and at
-step 88 the guard stops that run (a particle moves 2.03 h in one step).
+fixed dt 0.2 the guard stops that run at step 94 (a particle moves 2.04 h in one step).
+``--gravity shipped`` runs that scene as shipped, with adaptive time steps
+(``time_step = "adaptive"``, dt 0.2 the largest step, the default CFL number), and reports
+the simulated time per wall second beside the particle-steps per second (its steps are
+shorter while the blocks splash).
 
     python scripts/bench_run.py                      # 10k and 100k particles
     python scripts/bench_run.py --sizes 10000 --steps 50 --json bench.json
@@ -53,9 +57,15 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "configs" / "three_fluids.toml"
 
 
-def scaled_scene(target: int) -> dict:
+#: "scaled": gravity / s at fixed dt (the default); "shipped": the scene's gravity with
+#: adaptive time steps (set by --gravity, passed on to the worker processes)
+GRAVITY = "scaled"
+
+
+def scaled_scene(target: int, gravity: str = "scaled") -> dict:
     """three_fluids.toml with every length but spacing and h scaled by s to reach ~target
-    particles, and gravity divided by s."""
+    particles, and gravity divided by s (``gravity="shipped"``: the scene's own gravity, with
+    adaptive time steps of at most its dt)."""
     from mfsim.config import scene_from_dict
     from mfsim.scene.seeding import seed_blocks
 
@@ -73,7 +83,14 @@ def scaled_scene(target: int) -> dict:
     # gravity / s keeps g * height, so the blocks reach the shipped scene's speeds: with g
     # unchanged, the 100k scene's splash (parallel order) throws a particle 2.03 h in one
     # step at step 88, which mfsim run's guard stops as an explosion
-    data["simulation"]["gravity"] = [g / s for g in data["simulation"]["gravity"]]
+    if gravity == "shipped":
+        sim = data["simulation"]
+        sim["time_step"] = "adaptive"
+        sim["end_time"] = sim.pop("steps") * sim["dt"]  # the benchmark's steps end it first
+        out = data.setdefault("output", {})
+        out["interval"] = out.pop("every", 10) * data["simulation"]["dt"]
+    else:
+        data["simulation"]["gravity"] = [g / s for g in data["simulation"]["gravity"]]
     return data
 
 
@@ -89,7 +106,7 @@ def worker(target: int, steps: int, order: str, threads: int | str, skin: float 
 
     if threads != "auto":
         numba.set_num_threads(threads)
-    data = scaled_scene(target)
+    data = scaled_scene(target, GRAVITY)
     data["simulation"]["order"] = order
     if skin is not None:
         data["simulation"]["neighbour_skin"] = skin
@@ -111,6 +128,7 @@ def worker(target: int, steps: int, order: str, threads: int | str, skin: float 
     builds0 = nb.builds
     patches0 = getattr(nb, "patches", 0)
     c0 = time.process_time()
+    t0 = sim.time
     with FrameOutput.create(sim, Path(folder.name) / "bench.h5", steps=steps + 1) as output:
         wall = step_and_store(sim, output, steps + 1, timed=True)  # from step 2 (1 was untimed)
     cpu = time.process_time() - c0
@@ -131,6 +149,8 @@ def worker(target: int, steps: int, order: str, threads: int | str, skin: float 
         "seconds": wall,
         "particle_steps_per_second": n * steps / wall,
         "seconds_per_step": wall / steps,
+        "gravity": GRAVITY,
+        "simulated_time_per_second": (sim.time - t0) / wall,
         "pass_seconds_per_step": sim.pass_seconds_per_step(),
         "neighbour_builds": nb.builds - builds0,
         "builds_per_step": (nb.builds - builds0) / steps,
@@ -185,6 +205,7 @@ def measure(args, peer) -> tuple[list[dict], list[dict], str | None]:
                         ]
                         if skin is not None:
                             cmd += ["--skins", str(skin)]
+                        cmd += ["--gravity", GRAVITY]
                         out = subprocess.run(cmd, capture_output=True, text=True)
                         if out.returncode != 0:  # e.g. a guard stopped the run: say why, once
                             last = (out.stderr.strip().splitlines() or ["no message"])[-1]
@@ -298,9 +319,18 @@ def main() -> None:
         "taken within each round and its median printed (default 1)",
     )
     ap.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    ap.add_argument(
+        "--gravity",
+        choices=("scaled", "shipped"),
+        default="scaled",
+        help="scaled: gravity / s at fixed dt (default); shipped: the scene's gravity with "
+        "adaptive time steps",
+    )
     ap.add_argument("--order", default="parallel", help=argparse.SUPPRESS)
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    global GRAVITY
+    GRAVITY = args.gravity
 
     if args.worker is not None:
         print(
@@ -316,20 +346,12 @@ def main() -> None:
     peer = None if args.no_peer else find_peer()
     rows, peer_rows, failure = measure(args, peer)
 
+    # the step's order; a pass not named here (a scene feature) goes before the guards
+    known = ["timestep", "gravity", "neighbours", "interface", "viscosity", "predict", "relax"]
+    known += ["obstacles", "walls", "velocity", "outflow", "guards", "output"]
     passes = sorted(
         {k for r in rows for k in r["pass_seconds_per_step"]},
-        key=lambda k: [
-            "gravity",
-            "neighbours",
-            "interface",
-            "viscosity",
-            "predict",
-            "relax",
-            "walls",
-            "velocity",
-            "guards",
-            "output",
-        ].index(k),
+        key=lambda k: known.index(k) if k in known else known.index("guards") - 0.5,
     )
     head = (
         [
@@ -342,6 +364,7 @@ def main() -> None:
             "steps",
             "particle-steps/s",
             "s/step",
+            "sim time/s",
         ]
         + [f"{p} s" for p in passes]
         + ["builds/step", "patches/step", "cand/particle", "compile s", "peak MB"]
@@ -359,6 +382,7 @@ def main() -> None:
             f"{r['steps']}",
             f"{r['particle_steps_per_second']:.3g}",
             f"{r['seconds_per_step']:.3g}",
+            f"{r.get('simulated_time_per_second', float('nan')):.3g}",
         ]
         cells += [f"{r['pass_seconds_per_step'].get(p, 0.0):.3g}" for p in passes]
         cells += [
@@ -519,6 +543,7 @@ def run_worker(size: int, steps: int, threads, skin, spin: bool = False) -> dict
     cmd += ["--order", "parallel", "--threads", str(threads)]
     if skin is not None:
         cmd += ["--skins", str(skin)]
+    cmd += ["--gravity", GRAVITY]
     env = dict(os.environ)
     if spin:
         env.pop("OMP_WAIT_POLICY", None)
