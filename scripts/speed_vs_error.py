@@ -53,12 +53,21 @@ The protocol (docs/speed_vs_error.md has the results and the reading):
    serial). The dam break's time unit is put in seconds at Martin and Moyce's a = 2.25 in.
 
 6. **SPlisHSPlasH** (DFSPH, where ``scripts/splash_peer.py`` finds it): the same 3D dam break
-   (same a in particles, same depth and tank in units of a) at a = 2.25 in, water, its shipped
-   DFSPH settings (adaptive CFL step, 0.01 % average density error), free-slip walls.
+   (same a in particles, so the same particle spacing, same depth and tank in units of a) at
+   a = 2.25 in, water, its shipped DFSPH settings (adaptive CFL step, free-slip walls) but for
+   its density-error tolerance ``maxError`` (the average of rho / rho0 - 1 its pressure solve
+   iterates down to), set to each compression level (``--splash-error levels``; ``shipped``:
+   the scene's 0.05 %): DFSPH's own bound on the density excess, against the excess of the
+   column's bottom layer that the other two are calibrated to.
+
+7. **Order**: level by level, and within a level SPlisHSPlasH, DDR and SPH in turn, so a change
+   in the load of a shared machine falls on all three alike (``results.json`` keeps its cases
+   solver by solver).
 
 Scenes: ``bubbles`` (the x-y cross-section of configs/bubbles.toml, 2D: the stable dt ratio lines)
 and ``dam_break`` (Martin and Moyce's n^2 = 2 column in 3D: a wide, 2a high, ``--dam-depth`` a
-deep in a 6a x 3a tank, about ``--dam-particles`` particles).
+deep in a 6a x 3a tank, about ``--dam-particles`` particles, by default 100 000: the full size
+is ``python scripts/speed_vs_error.py --scenes dam_break``).
 
     python scripts/speed_vs_error.py --quick --out speed_vs_error_quick
     python scripts/speed_vs_error.py --out sve_full --doc docs/speed_vs_error.md \\
@@ -658,10 +667,14 @@ def _ship_script(pool) -> None:
 
 
 # ----------------------------------------------------------------------------- SPlisHSPlasH
-def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) -> dict:
+def splash_dam_break(
+    phys: dict, threads: int, workdir: Path, timeout: float, max_error: float | None = None
+) -> dict:
     """SPlisHSPlasH (DFSPH) on the physical dam break at a = 2.25 in: the same particles across
     a and through the depth, the same tank in units of a, water (density 1000, nu = 1e-6 m^2/s,
-    free-slip walls), its shipped DFSPH settings; front and density error as :func:`run_one`."""
+    free-slip walls), its shipped DFSPH settings but for ``max_error`` (a fraction: DFSPH's
+    average density-error tolerance ``maxError``, which it takes in percent; None: the shipped
+    0.05 %); front and density error as :func:`run_one`."""
     sys.path.insert(0, str(ROOT / "scripts"))
     import splash_peer as P
 
@@ -690,6 +703,8 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
             "particleAttributes": "velocity;density",
         }
     )
+    if max_error is not None:
+        cfg["DFSPH"] = dict(cfg.get("DFSPH", {}), maxError=100.0 * max_error)
     P.no_export(cfg)
     cfg.update({"enableVTKExport": True, "dataExportFPS": fps})
     L, H = 6.0 * a, 3.0 * a
@@ -730,7 +745,7 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
             }
         ],
     }
-    tag = f"mm3d_{n}x{2 * n}x{nz}"
+    tag = f"mm3d_{n}x{2 * n}x{nz}" + (f"_e{max_error:g}" if max_error is not None else "")
     out_dir = Path(workdir).resolve() / f"out_{tag}_t{threads}"
     done = finished_splash_run(out_dir, Path(workdir).resolve() / f"{tag}.json", scene)
     if done is not None:  # the same scene ran to its end before (a resumed protocol)
@@ -769,6 +784,8 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
     return {
         "code": f"SPlisHSPlasH {log.get('version', '?')} DFSPH",
         "solver": "splash",
+        "level": max_error,
+        "max_error_percent": cfg.get("DFSPH", {}).get("maxError"),
         "kind": "dam_break",
         "n": log.get("fluid_particles"),
         "threads": threads,
@@ -794,6 +811,17 @@ def splash_dam_break(phys: dict, threads: int, workdir: Path, timeout: float) ->
         "command": command,
         "particle_radius": r,
     }
+
+
+def run_splash_row(results: dict, phys: dict, threads: int, tol, args, log) -> None:
+    """One SPlisHSPlasH run (``threads``, DFSPH tolerance ``tol``) into ``results["splash"]``,
+    kept in order of tolerance (largest first) and threads."""
+    what = f"DFSPH maxError {100 * tol:g} %" if tol is not None else "shipped settings"
+    log(f"SPlisHSPlasH dam break, {threads} thread(s), {what}")
+    row = splash_dam_break(phys, threads, args.out / "splash", args.splash_timeout, tol)
+    rows = results.setdefault("splash", []) + [row]
+    rows.sort(key=lambda r: (-(r.get("level") or 0.0), r["threads"]))
+    results["splash"] = rows
 
 
 def finished_splash_run(out_dir: Path, scene_path: Path, scene: dict):
@@ -969,16 +997,19 @@ def table(results: dict) -> str:
         for c in cases.values():
             for r in sorted(c["runs"], key=lambda r: r["dt"]):
                 t = r.get("wall_per_second") if kind == "dam_break" else r.get("wall_per_time")
-                st = "yes" if r["stable"] else "no: " + r["why"].split(":", 1)[-1].strip()[:60]
+                st = "yes" if r["stable"] else "no: " + r["why"].split(":", 1)[-1].strip()[:80]
                 lines.append(
                     f"| {c['solver']} | {100 * c['level']:g} % | {r['dt']:.4g} | {st} | "
                     f"{fmt(t)} | {fmt(r.get(err[0]))} | {fmt(r.get(err[1]))} |"
                 )
         if kind == "dam_break":
             for r in results.get("splash", []):
+                tol = r.get("level")
                 lines.append(
                     f"| SPlisHSPlasH ({r['threads']} thr., {r['n']} particles, mean dt "
-                    f"{fmt(r['mean_dt'])} s) | - | adaptive | yes | "
+                    f"{fmt(r['mean_dt'])} s, "
+                    f"{fmt(r.get('pressure_iterations_per_step'))} pressure iterations a step) "
+                    f"| {'-' if tol is None else f'{100 * tol:g} %'} | adaptive | yes | "
                     f"{fmt(r['wall_per_second'])} | {fmt(r['front_error'])} | "
                     f"{fmt(r['density_error'])} |"
                 )
@@ -1023,12 +1054,15 @@ def plot(results: dict, path: Path) -> bool:
                 )
         if kind == "dam_break":
             for r in results.get("splash", []):
+                tol = r.get("level")
                 ax.plot(
                     [r["wall_per_second"]],
                     [max(r[err], 1e-5)],
-                    "k*",
-                    ms=11,
-                    label=f"SPlisHSPlasH ({r['threads']} thr.)",
+                    "k" + ("*" if tol is None else marks.get(tol, "*")),
+                    ms=11 if tol is None else 8,
+                    mfc="none" if r["threads"] > 1 else "k",
+                    label=f"SPlisHSPlasH ({r['threads']} thr."
+                    + (f", maxError {100 * tol:g} %)" if tol is not None else ")"),
                 )
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -1218,6 +1252,13 @@ def main(argv: list[str] | None = None) -> int:
         help="SPlisHSPlasH on the dam break (auto: where splash_peer finds it)",
     )
     ap.add_argument("--splash-threads", default="2", help="comma-separated thread counts")
+    ap.add_argument(
+        "--splash-error",
+        choices=("levels", "shipped"),
+        default="levels",
+        help="DFSPH's density-error tolerance (maxError): each --levels compression "
+        "(default), or the shipped scene's 0.05 %%",
+    )
     ap.add_argument("--splash-timeout", type=float, default=3600.0)
     ap.add_argument("--resume", action="store_true", help="keep the cases results.json has")
     ap.add_argument(
@@ -1337,7 +1378,9 @@ def _main(args, argv, levels: list, solvers: list, scenes: list, pool) -> int:
         phys = phys_of[name]()
         rel, crv = (dam_rel, dam_curve) if name == "dam_break" else (args.rel, curve)
         cases = results["cases"].setdefault(name, {})
-        if name == "dam_break" and args.splash != "no" and not results.get("splash"):
+        planned = [f"{s}@{lev:g}" for s in solvers for lev in levels]
+        splash_rows = []  # (threads, DFSPH tolerance or None) still to run, level by level
+        if name == "dam_break" and args.splash != "no":
             sys.path.insert(0, str(ROOT / "scripts"))
             import splash_peer as P
 
@@ -1346,16 +1389,19 @@ def _main(args, argv, levels: list, solvers: list, scenes: list, pool) -> int:
                 log(f"SPlisHSPlasH: {problem}")
                 return 1
             if not problem:
-                rows = []
-                for t in [int(v) for v in args.splash_threads.split(",")]:
-                    log(f"SPlisHSPlasH dam break, {t} thread(s)")
-                    rows.append(
-                        splash_dam_break(phys, t, args.out / "splash", args.splash_timeout)
-                    )
-                results["splash"] = rows
+                have = {(r["threads"], r.get("level")) for r in results.get("splash", [])}
+                tols = levels if args.splash_error == "levels" else [None]
+                splash_rows = [
+                    (t, tol)
+                    for tol in tols
+                    for t in [int(v) for v in args.splash_threads.split(",")]
+                    if (t, tol) not in have
+                ]
+        if pool is not None:
+            for t, tol in splash_rows:  # SPlisHSPlasH in this process, before the tasks
+                run_splash_row(results, phys, t, tol, args, log)
                 save()
-        for solver in solvers:
-            if pool is not None:
+            for solver in solvers:
                 chains.append(
                     {
                         "scene": name,
@@ -1369,19 +1415,27 @@ def _main(args, argv, levels: list, solvers: list, scenes: list, pool) -> int:
                         "ddr_model": args.ddr_model,
                     }
                 )
-                continue
-            k_prev = None
-            for level in levels:
+            continue
+        # level by level, the solvers (and SPlisHSPlasH) in turn within each level, so that a
+        # change in the load of a shared machine falls on all of them alike; the cases are
+        # stored solver by solver, level by level, whatever order they ran in
+        k_prev = dict.fromkeys(solvers)
+        for level in levels:
+            for t, tol in [r for r in splash_rows if r[1] == level or r[1] is None]:
+                run_splash_row(results, phys, t, tol, args, log)
+                save()
+            splash_rows = [r for r in splash_rows if r[1] != level and r[1] is not None]
+            for solver in solvers:
                 key = f"{solver}@{level:g}"
                 if key in cases:
-                    k_prev = next_start(cases[key], level, k_prev)
+                    k_prev[solver] = next_start(cases[key], level, k_prev[solver])
                     continue
                 log(f"{name} {solver} compression {100 * level:g} %")
                 c = protocol_case(
                     phys,
                     solver,
                     level,
-                    k_prev,
+                    k_prev[solver],
                     crv,
                     threads,
                     rel,
@@ -1390,7 +1444,10 @@ def _main(args, argv, levels: list, solvers: list, scenes: list, pool) -> int:
                     args.ddr_model,
                 )
                 cases[key] = c
-                k_prev = next_start(c, level, k_prev)
+                k_prev[solver] = next_start(c, level, k_prev[solver])
+                for k in planned:
+                    if k in cases:
+                        cases[k] = cases.pop(k)
                 save()
     if chains:
         had = {name: set(results["cases"][name]) for name in scenes}

@@ -180,6 +180,55 @@ def test_run_checked_tells_stable_from_exploding():
     assert not bad.stable and bad.steps < 40 and bad.why
 
 
+def _stored(data: dict) -> tuple[float, object]:
+    from mfsim.simulation import Simulation
+
+    run = Simulation(copy.deepcopy(data), guards=False, warm_up=False, source="test")
+    return C.stored_energy(run.solver), run
+
+
+def test_stored_energy_is_sph_own_equation_of_state_on_its_own_density():
+    e5, run = _stored(C.with_stiffness(tiny_sph(), 5.0))
+    e50, _ = _stored(C.with_stiffness(tiny_sph(), 50.0))
+    # the free surface and the walls leave the seeded lattice off its rest density: energy
+    assert e5 > 0.0
+    # the density does not depend on k, so the store of p = k (rho - rho0) is linear in k
+    assert e50 == pytest.approx(10.0 * e5, rel=1e-12)
+    run.warm_up()
+    run.step()  # its first density pass, on the seeded positions
+    s = run.solver
+    ratio = s.rho / s.rest
+    want = np.dot(s.mass, 5.0 * (np.log(ratio) + 1.0 / ratio - 1.0)) / s.mass.sum()
+    assert e5 == pytest.approx(want, rel=1e-9)  # round-off of two summation orders
+
+
+def test_stored_energy_of_ddr_is_its_relaxation_potential():
+    e1, run = _stored(TINY)
+    e2, _ = _stored(C.with_stiffness(TINY, 2.0))
+    assert e1 > 0.0 and e2 == pytest.approx(2.0 * e1, rel=1e-12)
+    s = run.solver
+    x, n, h = s.x, s.x.shape[0], 1.0
+    rho = np.zeros(n)
+    for i in range(n):  # eq. (1), the slow way
+        r = np.linalg.norm(x - x[i], axis=1)
+        q = r[(r < h) & (r > 0.0)] / h
+        rho[i] = np.sum((1.0 - q) ** 2)
+    assert e1 == pytest.approx(np.mean(h / 8.0 * (rho - 3.0) ** 2), rel=1e-9)
+
+
+def test_run_checked_counts_the_seeded_store_and_still_catches_blow_ups():
+    # at k = 200 the seeded SPH column turns its store into more kinetic energy than the free
+    # fall from the lid gives (about 0.9 per unit mass against 0.4) and then settles: stable
+    dt = 0.02
+    calm = C.with_stiffness(tiny_sph(), 200.0)
+    ok = C.run_checked(calm, dt, 2.0)
+    assert ok.stable, ok.why
+    assert ok.kinetic_peak > 0.4 and ok.kinetic_peak < 0.4 + ok.stored_energy
+    # at k = 800 the same step is past the acoustic limit: the energy runs far past the store
+    bad = C.run_checked(C.with_stiffness(tiny_sph(), 800.0), dt, 2.0)
+    assert not bad.stable and "e_0" in bad.why
+
+
 # --------------------------------------------------------------------------- the command
 def _run(args):
     res = CliRunner().invoke(main, args)

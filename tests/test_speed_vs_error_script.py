@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -126,3 +127,44 @@ def test_bad_cluster_options_exit_2_and_write_nothing(sve, tmp_path, capsys, ext
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and words in err and "\n" not in err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_3d_dam_break_mode_at_tiny_size(sve, tmp_path):
+    """The 3D dam break (the mode whose full size is ``--dam-particles 100000``) at 100
+    particles (5 across a, 10 up, 2 deep: the smallest whose calibration column has a bottom
+    layer): one physical scene, the same spacing for both solvers, each calibrated and its dt
+    bracketed, the front measured against Martin and Moyce over the run."""
+    phys = sve.dam_break_physical(120, 0.5, 3, 0.5)
+    ddr, sph = sve.realise(phys, "ddr"), sve.realise(phys, "sph")
+    assert ddr["simulation"]["dimensions"] == sph["simulation"]["dimensions"] == 3
+    assert ddr["protocol"]["spacing"] == sph["protocol"]["spacing"]  # one resolution
+    s = phys["resolution"]
+    assert sph["simulation"]["kernel_radius"] == pytest.approx(s / sve.SPH_SPACING[3])
+    out = tmp_path / "dam3d"
+    args = ["--scenes", "dam_break", "--dam-particles", "120", "--dam-time", "0.5"]
+    args += ["--levels", "0.1", "--dam-rel", "0.5", "--dam-curve", "", "--splash", "no"]
+    assert sve.main([*args, "--threads", "1", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    cases = res["cases"]["dam_break"]
+    assert list(cases) == ["ddr@0.1", "sph@0.1"]
+    p = phys["protocol"]
+    assert (p["n_across"], p["n_depth"]) == (5, 2)
+    for key, c in cases.items():
+        assert c["reached"], key
+        # the calibration ends within 10 % of its target (calibrate_stiffness's tolerance)
+        assert abs(c["compression"] - 0.1) <= 0.1 * 0.1 + 1e-12, key
+        assert c["n"] == 5 * 10 * 2, key
+        stable = [r for r in c["runs"] if r["stable"]]
+        assert stable and c["dt_unstable"] is not None, key
+        for r in stable:
+            assert r["wall_per_second"] > 0.0, key
+            T, Z = np.array(r["T"]), np.array(r["Z"])
+            # sampled every 0.1 in T from the column's foot (Z = 1 + half a spacing) to the
+            # end, the front inside the 6 a tank
+            assert T[0] == 0.0 and T[-1] == pytest.approx(0.5, abs=0.1), key
+            assert Z[0] == pytest.approx(1.0 + 0.5 * s / p["a"])
+            assert np.all((Z > 0.0) & (Z < 6.0)), key
+            # its error: Martin and Moyce's first point, T = 0.41, Z = 1.11
+            z = np.interp(0.41, T, Z)
+            assert r["front_error"] == pytest.approx(abs(z - 1.11), rel=1e-9), key

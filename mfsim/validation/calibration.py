@@ -34,9 +34,12 @@ Stability
 ---------
 :func:`run_checked` is the one stability test: after every step the runtime guards of
 :class:`mfsim.solvers.guards.Guard` (finite state, inside the box, under 2 h a step, kinetic
-energy bounded) and, stricter, mean kinetic energy per unit mass under v_ff^2 / 2
-(v_ff = sqrt(2 |g| H_box), the free-fall speed from the lid to the floor: more is energy from
-nowhere) and no particle moving more than h in one step; at the end, no particle at the lid (the
+energy bounded) and, stricter, the mean kinetic energy per unit mass (mass-weighted) under
+v_ff^2 / 2 + e_0 (v_ff = sqrt(2 |g| H_box), the free-fall speed from the lid to the floor; e_0
+the elastic energy per unit mass that the seeded state stores under the solver's own pressure
+law, :func:`stored_energy`: a conservative run cannot have more kinetic energy than gravity and
+that store can give it, so more is energy from nowhere) and no particle moving more than h in
+one step; at the end, no particle at the lid (the
 fluids never reach it in a sane run: a particle there was thrown by an explosion). A dt is
 stable when the run to the scene's end time passes. :func:`largest_stable_dt` brackets the
 limit by factors of 2 and bisects (geometric mean) until the bracket is within 5 %; it assumes
@@ -415,6 +418,8 @@ class Checked:
     v: np.ndarray | None = None
     labels: np.ndarray | None = None
     samples: list = field(default_factory=list)  #: what ``sample`` returned, every sample_every
+    kinetic_peak: float = 0.0  #: the largest mean kinetic energy per unit mass of the run
+    stored_energy: float = 0.0  #: e_0 of the seeded state (:func:`stored_energy`)
 
     @property
     def simulated_time(self) -> float:
@@ -451,9 +456,12 @@ def run_checked(
     lo, hi, h = arrays.domain_min, arrays.domain_max, arrays.h
     g = float(np.max(np.linalg.norm(arrays.gravity, axis=1))) if arrays.gravity.size else 0.0
     v_ff2 = 2.0 * g * float(hi[1] - lo[1])
+    e0 = stored_energy(solver)
+    mass = getattr(solver, "mass", None)
     guard = Guard(solver.x, solver.v, solver.labels, arrays.gravity, lo, hi, h, dt)
     every = max(1, int(round(sample_every / dt))) if sample_every else 0
     out = Checked(stable=True, why="", steps=0, dt=float(dt), seconds=0.0, n=arrays.n)
+    out.stored_energy = e0
     n_steps = arrays.n_steps
     for step in range(1, n_steps + 1):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -468,12 +476,16 @@ def run_checked(
             out.stable, out.why = False, str(exc)
             break
         sp2 = np.einsum("ij,ij->i", va, va)
-        if v_ff2 > 0.0 and 0.5 * float(sp2.mean()) > 0.5 * v_ff2:
+        ke = 0.5 * float(
+            sp2.mean() if mass is None else np.dot(mass[: sp2.size], sp2) / mass[: sp2.size].sum()
+        )
+        out.kinetic_peak = max(out.kinetic_peak, ke)
+        if v_ff2 > 0.0 and ke > 0.5 * v_ff2 + e0:
             out.stable, out.why = (
                 False,
                 (
-                    f"step {step}: kinetic energy per unit mass "
-                    f"{0.5 * sp2.mean():.3g} > v_ff^2 / 2 = {0.5 * v_ff2:.3g}"
+                    f"step {step}: kinetic energy per unit mass {ke:.3g} > v_ff^2 / 2 + e_0 "
+                    f"= {0.5 * v_ff2:.3g} + {e0:.3g}"
                 ),
             )
             break
@@ -497,6 +509,67 @@ def run_checked(
         out.samples.append(sample(solver, out.steps * dt))
     out.x, out.v, out.labels = np.array(x, copy=True), np.array(v, copy=True), np.array(lab)
     return out
+
+
+def stored_energy(solver) -> float:
+    """e_0: the mean elastic energy per unit mass (mass-weighted) of the solver's current state
+    under its own pressure law, the energy it can turn into motion besides gravity's.
+
+    * SPH (MSKG05, p = k (rho - rho0)): e_i = k (ln(rho_i / rho0_i) + rho0_i / rho_i - 1), the
+      integral of p / rho^2 from rho0 (zero at the rest density, positive off it), rho_i from
+      the solver's own density (mass or number form) over the current positions.
+    * DDR: Clavet's relaxation pushes each pair apart by (P_i + P_j) (1 - q) / 2 per unit mass
+      and time squared, minus the gradient of U = sum_i (h / 8) k_t k (rho_i - rho0_i)^2 with
+      rho_i = sum_j (1 - q)^2 (eq. (1)) and rho0_i the rest density its pressure eq. (3) uses;
+      e_0 is U over the particles. The near-pressure and interface terms are left out, so DDR's
+      bound is, if anything, tighter than its energy budget.
+
+    Other solvers: 0. Evaluated on the seeded state (the start of the run)."""
+    from mfsim.solvers.neighbours import NeighbourList
+
+    na = int(getattr(solver, "n_active", solver.x.shape[0]))
+    x = np.ascontiguousarray(solver.x[:na], dtype=np.float64)
+    a = solver.arrays
+    h = float(a.h)
+    if getattr(solver, "name", None) not in ("sph", "ddr") or na == 0:
+        return 0.0
+    nb = NeighbourList(h, 0.0)
+    nb.build(x)
+    i = np.repeat(np.arange(na), np.diff(nb.offsets))  # every ordered pair (i, j), j != i
+    j = nb.indices.astype(np.int64)
+    r = np.linalg.norm(x[j] - x[i], axis=1)
+    i, j, r = i[r < h], j[r < h], r[r < h]
+    lab = np.asarray(solver.labels[:na])
+    if solver.name == "sph":
+        from mfsim.solvers import sph_kernels as K
+
+        s = solver.params
+        c_poly = K.kernel_constants(a.d, h)[0]
+        m, rest = solver.mass[:na], solver.rest[:na]
+        w = c_poly * (h * h - r * r) ** 3
+        w0 = c_poly * h**6
+        if s.density == "number":
+            rho = m * (w0 + np.bincount(i, w, na))
+        else:
+            rho = m * w0 + np.bincount(i, m[j] * w, na)
+        ratio = rho / rest
+        e = float(s.stiffness) * (np.log(ratio) + 1.0 / ratio - 1.0)
+        return float(np.dot(m, e) / m.sum())
+    w = (1.0 - r / h) ** 2
+    nf = int(a.n_fluids)
+    part = np.zeros((nf, na))  # rho_i^L: the density of fluid L's neighbours around i
+    for L in range(nf):
+        part[L] = np.bincount(i, w * (lab[j] == L), na)
+    rho = part.sum(axis=0)
+    rest = np.asarray(a.rest_density, dtype=np.float64)
+    if nf == 1:
+        rho0 = np.full(na, rest[0])
+    else:  # eq. (3): the neighbours' rest densities weighted by their share of rho_i
+        rho0 = np.divide(rest @ part, rho, out=np.zeros(na), where=rho > 0)
+    kt = np.asarray(a.tension, dtype=np.float64)[lab]
+    u = 0.125 * h * kt * float(a.stiffness) * (rho - rho0) ** 2
+    m = solver.mass[:na] if getattr(solver, "mass", None) is not None else None
+    return float(u.mean() if m is None else u.sum() / m.sum())  # U is an energy, not per mass
 
 
 @dataclass
