@@ -98,7 +98,6 @@ import copy
 import json
 import math
 import os
-import platform
 import sys
 import time
 import tomllib
@@ -914,7 +913,9 @@ ERROR_NAMES = {
 
 
 def sooner_lines(results: dict) -> list[str]:
-    """Which code reaches each error level at the least wall time per simulated time."""
+    """Which code reaches each error level at the least wall time per simulated time, and at
+    the least CPU time (wall time times the run's share of a core: on a shared machine the
+    closer to what one core of its own would take, for one-thread runs)."""
     out = []
     names = {"ddr": "DDR", "sph": "SPH", "splash": "SPlisHSPlasH"}
     for kind, errs in (
@@ -928,13 +929,24 @@ def sooner_lines(results: dict) -> list[str]:
         if not runs:
             continue
         key_t = "wall_per_second" if kind == "dam_break" else "wall_per_time"
-        unit = "wall s per simulated s" if kind == "dam_break" else "wall s per time unit"
-        for err in errs:
+        per = "simulated s" if kind == "dam_break" else "time unit"
+
+        def wall(r):
+            return r.get(key_t)
+
+        def cpu(r):  # wall time times the run's share of a core: its CPU seconds
+            w, share = r.get(key_t), r.get("cpu_over_wall")
+            return None if w is None or share is None else w * share
+
+        for err, clock, what in [
+            (e, c, w) for e in errs for c, w in ((wall, "wall"), (cpu, "CPU"))
+        ]:
+            unit = f"{what} s per {per}"
             parts = []
             for lev in ERROR_LEVELS[err]:
                 best = {}
                 for r in runs:
-                    e, t = r.get(err), r.get(key_t)
+                    e, t = r.get(err), clock(r)
                     if e is None or t is None or not math.isfinite(e) or e > lev:
                         continue
                     s = r["solver"]
@@ -951,7 +963,8 @@ def sooner_lines(results: dict) -> list[str]:
                     + (f"; {others}" if others else "; the others never get there")
                     + ")"
                 )
-            out.append(f"{kind}, {ERROR_NAMES[err]} at or under " + "; ".join(parts) + ".")
+            head = f"{kind}, {ERROR_NAMES[err]}" + (", on CPU time," if what == "CPU" else "")
+            out.append(f"{head} at or under " + "; ".join(parts) + ".")
     return out
 
 
@@ -989,10 +1002,10 @@ def table(results: dict) -> str:
         lines += [
             "",
             (
-                f"| solver | target | dt | stable | {tcol} | {ERROR_NAMES[err[0]]} | "
-                f"{ERROR_NAMES[err[1]]} |"
+                f"| solver | target | dt | stable | {tcol} | CPU share | "
+                f"{ERROR_NAMES[err[0]]} | {ERROR_NAMES[err[1]]} |"
             ),
-            "|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for c in cases.values():
             for r in sorted(c["runs"], key=lambda r: r["dt"]):
@@ -1000,7 +1013,8 @@ def table(results: dict) -> str:
                 st = "yes" if r["stable"] else "no: " + r["why"].split(":", 1)[-1].strip()[:80]
                 lines.append(
                     f"| {c['solver']} | {100 * c['level']:g} % | {r['dt']:.4g} | {st} | "
-                    f"{fmt(t)} | {fmt(r.get(err[0]))} | {fmt(r.get(err[1]))} |"
+                    f"{fmt(t)} | {fmt(r.get('cpu_over_wall'), '.2f')} | "
+                    f"{fmt(r.get(err[0]))} | {fmt(r.get(err[1]))} |"
                 )
         if kind == "dam_break":
             for r in results.get("splash", []):
@@ -1010,8 +1024,8 @@ def table(results: dict) -> str:
                     f"{fmt(r['mean_dt'])} s, "
                     f"{fmt(r.get('pressure_iterations_per_step'))} pressure iterations a step) "
                     f"| {'-' if tol is None else f'{100 * tol:g} %'} | adaptive | yes | "
-                    f"{fmt(r['wall_per_second'])} | {fmt(r['front_error'])} | "
-                    f"{fmt(r['density_error'])} |"
+                    f"{fmt(r['wall_per_second'])} | {fmt(r.get('cpu_over_wall'), '.2f')} | "
+                    f"{fmt(r['front_error'])} | {fmt(r['density_error'])} |"
                 )
         lines.append("")
     return "\n".join(lines)
@@ -1082,26 +1096,10 @@ def plot(results: dict, path: Path) -> bool:
 
 
 def cpu_name() -> str:
-    info = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if ":" in line:
-                k, v = line.split(":", 1)
-                info.setdefault(k.strip(), v.strip())
-    except OSError:
-        return platform.processor() or platform.machine()
-    flags = info.get("flags", "").split()
-    simd = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "no AVX2"
-    fam, mod = info.get("cpu family", "?"), info.get("model", "?")
-    name = info.get("model name", "?")
-    # a bare model name: say which generation the family and model are
-    series = {("25", "1"): "7003-series (Zen 3", ("25", "17"): "9004-series (Zen 4"}
-    if name.strip() == "AMD EPYC" and (fam, mod) in series:
-        return (
-            f"AMD EPYC {series[(fam, mod)]}, family {fam} model {mod}), "
-            f"{os.cpu_count()} vCPUs, {simd}"
-        )
-    return f"{name} (family {fam} model {mod}), {os.cpu_count()} vCPUs, {simd}"
+    """The CPU (:func:`mfsim.cpu.cpu_name`) and how many CPUs this process sees."""
+    from mfsim.cpu import cpu_name as name
+
+    return f"{name()}, {os.cpu_count()} vCPUs"
 
 
 def write_doc(results: dict, path: Path, command: str, section: str = "main") -> None:
