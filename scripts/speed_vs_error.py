@@ -1173,7 +1173,7 @@ def main(argv: list[str] | None = None) -> int:
         "--dam-particles",
         type=int,
         default=None,
-        help="dam break particles (default 100000, quick 4000)",
+        help="dam break particles, about (default 100000, quick 1500)",
     )
     ap.add_argument("--dam-depth", type=float, default=0.5, help="dam break depth, in a")
     ap.add_argument(
