@@ -6,8 +6,8 @@ Each case is a hydrostatic column of one fluid (6 h wide, 8 h deep, 3 h deep in 
 above it, gravity 0.05 along -y, h = 1) seeded at its at-rest spacing
 (:func:`mfsim.scene.calibrate.spacing_at_rest`), run to T = 40 under the calibration's one
 stability test (:func:`mfsim.validation.calibration.run_checked`: the guards, no particle
-moving more than h in a step, the kinetic energy under the free fall from the lid, nobody at
-the lid at the end). The largest stable dt is bisected to 3 %
+moving more than h in a step, the kinetic energy under the free fall from the lid plus the
+elastic energy the seeded column stores, nobody at the lid at the end). The largest stable dt is bisected to 3 %
 (:func:`~mfsim.validation.calibration.largest_stable_dt`). The table gives, at the stable
 end of each bracket, k rho0 dt^2 / h and k_near rho0 dt^2 / h (k_tension = 1): the first is
 what :data:`mfsim.solvers.timestep.RELAX_K` bounds, the second (cases with k_near >> k)

@@ -49,7 +49,7 @@ import math
 
 import numpy as np
 
-#: DDR relaxation: k_tension k rho0 dt^2 / h below this (measured limits 0.16-0.48)
+#: DDR relaxation: k_tension k rho0 dt^2 / h below this (measured limits 0.19-0.48)
 RELAX_K = 0.15
 #: DDR near pressure alone: k_tension k_near rho0 dt^2 / h below this (measured 0.96-1.9)
 RELAX_NEAR = 0.8
