@@ -146,7 +146,22 @@ class Simulation:
         """Compile (or load) every kernel the solver may call, leaving the state as it is;
         returns the seconds it took (also in :attr:`compile_seconds`)."""
         t0 = time.perf_counter()
-        self.solver.warm_up()
+        emission = getattr(self.solver, "emission", None)
+        if emission is not None:  # the warm-up step's notes are not the run's
+            emission.quiet = True
+        try:
+            self.solver.warm_up()
+        finally:
+            if emission is not None:
+                emission.quiet = False
+        if emission is not None:
+            from mfsim.solvers.emit import too_close
+            from mfsim.solvers.neighbours import seeding_order
+
+            s = self.solver
+            too_close(s.x[:0], s.x[:0], 1.0)
+            for dt in (np.float64, np.float32):  # frames are re-ordered once some are emitted
+                seeding_order(s.ids, s.x, s.v, s.labels, dt)
         self.compile_seconds = time.perf_counter() - t0
         return self.compile_seconds
 
@@ -249,6 +264,9 @@ class Simulation:
             s.step(timed=timed, dt=dt, t_after=t_after)
             t0 = time.perf_counter()
             na = s.n_active  # those still in: particles that left do not count
+            emission = getattr(s, "emission", None)
+            if emission is not None:  # nor those emitted after the step (at the prefix's end)
+                na -= emission.last_count
             dv = s.v[:na] - vb[s.ids[:na]]
             self.accel_max = max_speed(dv) / s.dt
             if timed:
@@ -345,9 +363,20 @@ class Simulation:
         self.accel_max = float(state.get("accel_max", 0.0))
 
     def frame(self, dtype=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x (n, d), v (n, d), labels (n,)) in seeding order, without copying where the
-        solver keeps that order (do not change them); x and v of float type ``dtype``."""
-        return self.solver.frame_arrays(dtype)
+        """(x (m, d), v (m, d), labels (m,)) in seeding order, of the m = :attr:`n_exist`
+        particles that exist, without copying where the solver keeps that order (do not
+        change them); x and v of float type ``dtype``."""
+        x, v, lab = self.solver.frame_arrays(dtype)
+        m = self.n_exist
+        if m < x.shape[0]:
+            return x[:m], v[:m], lab[:m]
+        return x, v, lab
+
+    @property
+    def n_exist(self) -> int:
+        """Particles that exist: all but those the emitters have not emitted yet (the first
+        n_exist of the seeding order)."""
+        return int(getattr(self.solver, "n_exist", self.arrays.n))
 
     def describe(self) -> str:
         """One line naming the solver's plan of passes."""
@@ -374,24 +403,24 @@ class Simulation:
 
     @property
     def positions(self) -> np.ndarray:
-        """(n, d) positions in seeding order (a copy)."""
-        return np.array(self.solver.frame_arrays()[0])
+        """(m, d) positions in seeding order of the m particles that exist (a copy)."""
+        return np.array(self.frame()[0])
 
     @property
     def velocities(self) -> np.ndarray:
-        """(n, d) velocities in seeding order (a copy)."""
-        return np.array(self.solver.frame_arrays()[1])
+        """(m, d) velocities in seeding order of the m particles that exist (a copy)."""
+        return np.array(self.frame()[1])
 
     @property
     def labels(self) -> np.ndarray:
-        """(n,) fluid index of each particle, seeding order (a copy)."""
-        return np.array(self.solver.frame_arrays()[2])
+        """(m,) fluid index of each particle that exists, seeding order (a copy)."""
+        return np.array(self.frame()[2])
 
     @property
     def active(self) -> np.ndarray:
-        """(n,) bool, seeding order: False for particles that left through an open side
+        """(m,) bool, seeding order, the particles that exist: False for particles that left through an open side
         (``[domain] open``; their positions and velocities stay where they left)."""
-        return self.solver.active_mask()
+        return self.solver.active_mask()[: self.n_exist]
 
     @property
     def n_active(self) -> int:

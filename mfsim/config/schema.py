@@ -316,6 +316,43 @@ class Block(_Strict):
     )
 
 
+class Emitter(_Strict):
+    """``[[emitters]]``: an opening that pours particles of one fluid into the scene.
+
+    Layers of particles (a lattice of ``spacing`` across the opening) enter at ``speed``
+    along ``direction``, a new layer each time the last one has moved ``spacing`` downstream
+    (``speed / spacing`` layers per time unit, timed from the simulated time), from ``start``
+    to ``end``. A layer that would come closer than half a spacing to a particle already in
+    the simulation waits (the emitter pauses until the opening is clear). Arrays for every
+    particle the schedule can emit are allocated before the run (docs/emitters.md).
+    """
+
+    fluid: str = Field(description="Name of a [[fluids]] entry.")
+    shape: Literal["disc", "rect"] = Field(
+        "disc",
+        description='"disc" (center, radius; in 2D a segment of half-length radius) or '
+        '"rect" (center, size).',
+    )
+    center: Vector = Field(description="Centre of the opening (inside the domain).")
+    direction: Vector = Field(description="Direction of the flow (any length but zero).")
+    radius: PositiveFloat | None = Field(None, description="disc: radius of the opening.")
+    size: list[PositiveFloat] | None = Field(
+        None,
+        description="rect: widths of the opening across the flow, one per other axis in "
+        "order (direction along y in 3D: x then z; one entry in 2D).",
+    )
+    speed: PositiveFloat = Field(description="Speed of the entering particles.")
+    spacing: PositiveFloat | None = Field(
+        None,
+        description="Particle spacing across and along the flow (default: the spacing of "
+        "the fluid's first block, else h/2).",
+    )
+    start: NonNegFloat = Field(0.0, description="Simulated time of the first layer.")
+    end: NonNegFloat | None = Field(
+        None, description="No layer is due from this time on (default: the end of the run)."
+    )
+
+
 class Output(_Strict):
     """``[output]``: where and how often frames are stored."""
 
@@ -352,6 +389,7 @@ class Scene(_Strict):
     fluids: Annotated[list[Fluid], Field(min_length=1, max_length=255)]
     blocks: Annotated[list[Block], Field(min_length=1)]
     obstacles: list[Obstacle] = Field(default_factory=list)
+    emitters: list[Emitter] = Field(default_factory=list)
     output: Output = Field(default_factory=Output)
 
     @model_serializer(mode="wrap")
@@ -488,6 +526,8 @@ class Scene(_Strict):
             if obs.shape == "plane" and not any(c != 0.0 for c in obs.normal):
                 raise ValueError(f"{p}.normal: must not be the zero vector")
 
+        _check_emitters(self, names, vec)
+
         out, adaptive = self.output, self.simulation.adaptive
         if adaptive and "every" in out.model_fields_set:
             raise ValueError(
@@ -562,3 +602,52 @@ class Scene(_Strict):
         g = [0.0] * self.simulation.dimensions
         g[1] = -0.02
         return g
+
+
+def _check_emitters(scene: Scene, names: list[str], vec) -> None:
+    """The rules of ``[[emitters]]``: a known fluid, a non-zero direction, the opening inside
+    the domain, start before end (each raises naming the key)."""
+    from mfsim.scene.emitters import emitter_spacing, opening_points, run_end_time
+
+    d = scene.simulation.dimensions
+    lo, hi = scene.domain.min, scene.domain.max
+    for k, em in enumerate(scene.emitters):
+        p = f"emitters[{k}]"
+        if em.fluid not in names:
+            raise ValueError(f'{p}.fluid: unknown fluid "{em.fluid}" (known: {", ".join(names)})')
+        vec(f"{p}.center", em.center)
+        vec(f"{p}.direction", em.direction)
+        if not any(c != 0.0 for c in em.direction):
+            raise ValueError(f"{p}.direction: must not be the zero vector")
+        if em.shape == "disc":
+            if em.radius is None:
+                raise ValueError(f"{p}.radius: a disc emitter needs center and radius")
+            if em.size is not None:
+                raise ValueError(f"{p}.size: not used by a disc emitter (use radius)")
+        else:
+            if em.size is None:
+                raise ValueError(f"{p}.size: a rect emitter needs center and size")
+            if em.radius is not None:
+                raise ValueError(f"{p}.radius: not used by a rect emitter (use size)")
+            if len(em.size) != d - 1:
+                raise ValueError(
+                    f"{p}.size: expected {d - 1} entr{'y' if d == 2 else 'ies'} (the widths "
+                    f"across the flow in {d}D), got {len(em.size)}"
+                )
+        if em.end is not None and not em.start < em.end:
+            raise ValueError(f"{p}.end: must be greater than {p}.start ({em.end} <= {em.start})")
+        t_end = run_end_time(scene)
+        if em.start >= t_end:
+            raise ValueError(
+                f"{p}.start: {em.start} is not before the end of the run ({t_end:g}); no layer "
+                "would enter"
+            )
+        spacing = emitter_spacing(scene, em)
+        pts = opening_points(em, spacing)
+        for a in range(d):
+            if float(pts[:, a].min()) < lo[a] or float(pts[:, a].max()) > hi[a]:
+                raise ValueError(
+                    f"{p}.center: the opening extends outside the domain along axis {a} "
+                    f"([{float(pts[:, a].min()):g}, {float(pts[:, a].max()):g}] not inside "
+                    f"[{lo[a]}, {hi[a]}])"
+                )

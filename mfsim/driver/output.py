@@ -115,6 +115,7 @@ class FrameOutput:
             precision=out.precision,
             store_velocities=out.velocities,
             store_active=a.has_open_sides,  # can leave
+            store_count=a.emitters is not None,  # enter as the run goes
             state_template=sim.state(),
         )
         return cls(sim, writer, Path(path), steps)
@@ -170,7 +171,7 @@ class FrameOutput:
             x,
             v,
             lab,
-            active=self.sim.active if self.store_active else None,
+            active=self.sim.active if self.store_active else None,  # of those that exist
             dt=self.sim.dt if step > 0 else 0.0,  # frame 0: no step made it
         )
 

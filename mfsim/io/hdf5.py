@@ -24,6 +24,10 @@ Layout (all readable with plain h5py)::
     /frames/active        (F, n) uint8: 1 = still in the simulation, 0 = left through an open
                           side (frozen where it left); only when the scene has open sides
                           ([domain] open); absent: every particle is active
+    /frames/count         (F,) int64: the particles that exist in frame k, the first count[k]
+                          rows (the rest are unwritten); only when the scene has emitters
+                          ([[emitters]]: particles get their seeding index as they are
+                          emitted); absent: every row exists
     /frames/time          (F,) float64
     /frames/dt            (F,) float64: the length of the step that ended at the frame (0
                           for frame 0); absent in files written before it
@@ -44,7 +48,8 @@ its record. HDF5's own structures (object headers, B-trees, heaps) never change 
 process killed at any moment leaves a file h5py opens, whose frames with ``step >= 0`` are
 complete, and whose newest valid checkpoint slot continues the run (``mfsim resume``).
 
-Particles are stored in seeding order in every frame. Version 1 files (one group per frame,
+Particles are stored in seeding order in every frame (with emitters: those that exist, the
+first ``/frames/count`` rows). Version 1 files (one group per frame,
 ``/frames/000000``, status as a root attribute, no checkpoints) are still read.
 """
 
@@ -149,6 +154,10 @@ DATASET_ATTRS = {
     "frames/active": {
         "description": "1: in the simulation; 0: left through an open side "
         "(position and velocity frozen where it left)"
+    },
+    "frames/count": {
+        "description": "particles that exist in the frame (emitters emit as the run goes): "
+        "the first count rows of positions, velocities, labels and active"
     },
     "frames/time": {"units": "scene time"},
     "frames/dt": {
@@ -278,7 +287,7 @@ def recoverable_frames(path: str | Path) -> list[int] | None:
             out = []
             parts = [
                 g[name]
-                for name in ("positions", "velocities", "labels", "active", "time", "dt")
+                for name in ("positions", "velocities", "labels", "active", "count", "time", "dt")
                 if name in g
             ]
             for k in range(int(steps.shape[0])):
@@ -367,6 +376,7 @@ class FrameWriter:
         self.velocities = self.frames.get("velocities")
         self.labels = self.frames["labels"]
         self.active = self.frames.get("active")
+        self.count = self.frames.get("count")  # scenes with emitters
         self.time = self.frames["time"]
         self.dts = self.frames.get("dt")  # absent in files written before it
         self.step = self.frames["step"]
@@ -391,11 +401,13 @@ class FrameWriter:
         precision: str = "float32",
         store_velocities: bool = True,
         store_active: bool = False,
+        store_count: bool = False,
         state_template: dict | None = None,
     ) -> "FrameWriter":
         """A new file for ``frames`` frames of ``n_particles`` (written to a temporary name).
 
-        ``store_active``: add ``/frames/active`` (for scenes whose particles can leave).
+        ``store_active``: add ``/frames/active`` (for scenes whose particles can leave);
+        ``store_count``: add ``/frames/count`` (for scenes whose particles are emitted).
         """
         path = Path(path)
         _remove_stale_parts(path)
@@ -424,6 +436,8 @@ class FrameWriter:
             contiguous_dataset(g, "labels", (frames, n), np.uint8)
             if store_active:
                 contiguous_dataset(g, "active", (frames, n), np.uint8)
+            if store_count:
+                contiguous_dataset(g, "count", (frames,), np.int64, fill=0)
             contiguous_dataset(g, "time", (frames,), np.float64, fill=np.nan)
             contiguous_dataset(g, "dt", (frames,), np.float64, fill=np.nan)
             contiguous_dataset(g, "step", (frames,), np.int64, fill=-1)
@@ -490,18 +504,23 @@ class FrameWriter:
         active: np.ndarray | None = None,
         dt: float | None = None,
     ) -> None:
-        """Store frame ``self.n_frames``: positions x (n, d), velocities v, labels (n,),
-        (files with ``/frames/active``) ``active`` (n,) bool, None meaning all active, and
-        ``dt`` the length of the step that ended at it (files with ``/frames/dt``)."""
+        """Store frame ``self.n_frames``: positions x (m, d), velocities v, labels (m,),
+        (files with ``/frames/active``) ``active`` (m,) bool, None meaning all active, and
+        ``dt`` the length of the step that ended at it (files with ``/frames/dt``). m: every
+        particle, or (files with ``/frames/count``) those that exist, the first m rows."""
         k = self.n_frames
         if k >= self.frames_planned:
             raise ValueError(f"frame {k} beyond the {self.frames_planned} planned")
-        self.positions[k] = x.astype(self.dtype, copy=False)
+        m = labels.shape[0]
+        rows = np.s_[k] if self.count is None else np.s_[k, :m]
+        self.positions[rows] = x.astype(self.dtype, copy=False)
         if self.store_velocities and v is not None:
-            self.velocities[k] = v.astype(self.dtype, copy=False)
-        self.labels[k] = labels.astype(np.uint8, copy=False)
+            self.velocities[rows] = v.astype(self.dtype, copy=False)
+        self.labels[rows] = labels.astype(np.uint8, copy=False)
+        if self.count is not None:
+            self.count[k] = m
         if self.active is not None:
-            self.active[k] = (
+            self.active[rows] = (
                 np.ones(labels.shape[0], np.uint8)
                 if active is None
                 else np.asarray(active).astype(np.uint8, copy=False)
@@ -675,7 +694,7 @@ class RunFile:
             self.status = _decode(f["status"][()])
             g = f["frames"]
             nf = int(g["step"].shape[0])
-            for name in ("positions", "velocities", "labels", "active", "time", "dt"):
+            for name in ("positions", "velocities", "labels", "active", "count", "time", "dt"):
                 if name in g and (g[name].ndim < 1 or int(g[name].shape[0]) != nf):
                     raise InputError(
                         f"{self.path}: damaged mfsim frame file: /frames/{name} "
@@ -739,6 +758,18 @@ class RunFile:
         with open sides)."""
         return self.format_version >= 2 and "active" in self.file["frames"]
 
+    def count(self, k: int) -> int:
+        """The particles that exist in frame k: the first count(k) rows (all rows but in
+        files of scenes with emitters, ``/frames/count``)."""
+        g = self.file["frames"]
+        n = int(g["positions"].shape[1]) if self.format_version >= 2 else -1
+        if self.format_version < 2 or "count" not in g:
+            return n if n >= 0 else int(self.file["frames"][self._names[k]]["labels"].shape[0])
+        c = int(g["count"][k])
+        if not 0 <= c <= n:
+            raise ValueError(f"/frames/count[{k}] = {c} is not in [0, {n}]")
+        return c
+
     def checkpoint_steps(self) -> list[int]:
         """Steps of the valid checkpoints in the file, newest first (empty for version 1)."""
         if self.format_version < 2 or "checkpoint" not in self.file:
@@ -776,7 +807,7 @@ class RunFile:
                 continue
             try:
                 lab = (
-                    self.file["frames"]["labels"][k]
+                    self.file["frames"]["labels"][k, : self.count(k)]
                     if self.format_version >= 2
                     else self.file["frames"][self._names[k]]["labels"][()]
                 )
@@ -794,14 +825,15 @@ class RunFile:
     def _read_frame(self, k: int) -> Frame:
         if self.format_version >= 2:
             g = self.file["frames"]
+            rows = np.s_[k] if "count" not in g else np.s_[k, : self.count(k)]
             return Frame(
                 index=k,
                 step=int(g["step"][k]),
                 time=float(g["time"][k]),
-                positions=g["positions"][k],
-                velocities=g["velocities"][k] if "velocities" in g else None,
-                labels=g["labels"][k].astype(np.int32),
-                active=g["active"][k].astype(np.bool_) if "active" in g else None,
+                positions=g["positions"][rows],
+                velocities=g["velocities"][rows] if "velocities" in g else None,
+                labels=g["labels"][rows].astype(np.int32),
+                active=g["active"][rows].astype(np.bool_) if "active" in g else None,
                 dt=float(g["dt"][k]) if "dt" in g else None,
             )
         g = self.file["frames"][self._names[k]]

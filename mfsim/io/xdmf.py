@@ -74,21 +74,28 @@ def _heavy(ref: str, ds: h5py.Dataset) -> str:
 
 
 def _slab(ref: str, ds: h5py.Dataset):
-    """A function k -> frame k of the (F, ...) dataset ``ds`` as a HyperSlab DataItem of shape
-    ds.shape[1:] (everything but the start index is formatted once: h5py's ``shape`` and
-    ``dtype`` are slow to ask a thousand times)."""
+    """A function (k, m) -> frame k of the (F, n, ...) dataset ``ds`` as a HyperSlab DataItem
+    of its first m rows (m None: all n; everything but the start index and the row count is
+    formatted once: h5py's ``shape`` and ``dtype`` are slow to ask a thousand times)."""
     shape = tuple(int(x) for x in ds.shape)
     rank = len(shape)
     nt, prec = _number(ds.dtype)
-    rest = " ".join(["0"] * (rank - 1) + ["1"] * rank + ["1"] + [str(x) for x in shape[1:]])
+    inner = _dims(shape[2:])
     # the number type is repeated on the outer item, as some readers take it from there
-    head = (
-        f'<DataItem ItemType="HyperSlab" Dimensions="{_dims(shape[1:])}" '
-        f'NumberType="{nt}" Precision="{prec}">'
-        f'<DataItem Dimensions="3 {rank}" NumberType="UInt" Format="XML">'
-    )
-    tail = f" {rest}</DataItem>{_heavy(ref, ds)}</DataItem>"
-    return lambda k: f"{head}{k}{tail}"
+    heavy = _heavy(ref, ds)
+    stride = " ".join(["0"] * (rank - 1) + ["1"] * rank + ["1"])
+
+    def item(k: int, m: int | None = None) -> str:
+        rows = shape[1] if m is None else int(m)
+        dims = f"{rows} {inner}".strip() if rank > 1 else ""
+        return (
+            f'<DataItem ItemType="HyperSlab" Dimensions="{dims}" '
+            f'NumberType="{nt}" Precision="{prec}">'
+            f'<DataItem Dimensions="3 {rank}" NumberType="UInt" Format="XML">'
+            f"{k} {stride} {dims}</DataItem>{heavy}</DataItem>"
+        )
+
+    return item
 
 
 def _grid(
@@ -168,17 +175,20 @@ def _xdmf_text(f: h5py.File, h5_name: str, ref: str) -> str:
         lab_k = _slab(f"{ref}:/frames/labels", lab)
         act = g.get("active")
         act_k = None if act is None else _slab(f"{ref}:/frames/active", act)
+        # scenes with emitters: frame k holds its first count[k] rows
+        counts = g["count"][()] if "count" in g else None
         for k in np.flatnonzero(steps >= 0).tolist():
+            m = None if counts is None else int(counts[k])
             grids.append(
                 _grid(
                     f"frame_{k:06d}",
                     times[k],
-                    n,
+                    n if m is None else m,
                     d,
-                    pos_k(k),
-                    None if vel_k is None else vel_k(k),
-                    lab_k(k),
-                    None if act_k is None else act_k(k),
+                    pos_k(k, m),
+                    None if vel_k is None else vel_k(k, m),
+                    lab_k(k, m),
+                    None if act_k is None else act_k(k, m),
                 )
             )
     else:

@@ -11,9 +11,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mfsim.config.schema import Scene
+from mfsim.scene.emitters import build_emitters, reserve_particles
 from mfsim.scene.seeding import seed_blocks_with_spacing
 
 if TYPE_CHECKING:
+    from mfsim.scene.emitters import EmitterArrays
     from mfsim.solvers.sph_params import SPHArrays
 
 
@@ -72,10 +74,19 @@ class SceneArrays:
     #: (n,) float64 mass of each particle in seeding order, mass_density[L] * spacing^d (the
     #: spacing of the block that seeded it), with particle_mass = "density"; None with "unit"
     mass: np.ndarray | None = None
+    #: ``[[emitters]]`` (None without): the particle arrays then end with the particles the
+    #: emitters can emit, reserved (placed at their openings, with their velocities; rows
+    #: ``[n_seeded, n)``), which enter the simulation as they are emitted
+    emitters: EmitterArrays | None = None
 
     @property
     def n(self) -> int:
         return int(self.positions.shape[0])
+
+    @property
+    def n_seeded(self) -> int:
+        """Particles the blocks seed (all n without emitters)."""
+        return self.emitters.first if self.emitters is not None else self.n
 
     @property
     def d(self) -> int:
@@ -173,6 +184,9 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
     if ddr.particle_mass == "density":
         # a particle stands for its lattice cell: m = density * spacing^d (docs/method.md (M20))
         mass = np.ascontiguousarray(dens[lab] * spc**d)
+    emitters = build_emitters(scene, pos.shape[0], dens)
+    if emitters is not None:
+        pos, vel, lab, mass = reserve_particles(emitters, pos, vel, lab, mass)
     kinds = {"sphere": 0, "box": 1, "plane": 2}
     m = len(scene.obstacles)
     oa, ob = np.zeros((m, d)), np.zeros((m, d))
@@ -229,6 +243,7 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         particle_mass=ddr.particle_mass,
         mass_density=dens,
         mass=mass,
+        emitters=emitters,
     )
 
 

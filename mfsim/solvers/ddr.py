@@ -113,7 +113,7 @@ class DDRSolver(PlanSolver):
         self.step_index = 0
         self.time = 0.0
         self.dt = float(a.dt)  # the step's dt: the passes read it when they run
-        self.n_active = a.n
+        self.n_active = a.n_seeded  # emitters: reserved particles wait behind the seeded ones
         self._perm = np.empty(a.n if a.has_open_sides else 0, dtype=np.int64)
         self.mass = a.mass.astype(np.float64, copy=True) if masses_differ(a.mass) else None
         if self.order == "parallel":
@@ -122,6 +122,23 @@ class DDRSolver(PlanSolver):
             self.neighbours = NeighbourList(a.h, a.skin)
         self.pass_seconds: dict[str, float] = {}
         self.plan: list[Pass] = self._make_plan()
+        self._start_emission()
+
+    # -- emission ([[emitters]], mfsim.solvers.emit) ---------------------------------------
+    def _emission_arrays(self) -> tuple:
+        """The per-particle arrays in the current order (emission rotates their tails)."""
+        return (self.x, self.v, self.x_prev, self.labels, self.ids)
+
+    def _place(self, rows: slice, e: int) -> None:
+        """Rows of newly emitted particles of emitter e (x, v, labels set): at rest between
+        x_prev and x, masses in seeding order."""
+        self.x_prev[rows] = self.x[rows]
+        if self.arrays.mass is not None:
+            self.arrays.mass[self.ids[rows]] = self.arrays.emitters.mass[e]
+
+    def _emitted(self, n_before: int) -> None:
+        self._sync_mass()
+        super()._emitted(n_before)
 
     # -- neighbours and particle order --------------------------------------------------
     def _refresh(self, patch: bool = False, near: bool = False, v_live: bool = True) -> None:
@@ -464,11 +481,25 @@ class DDRSolver(PlanSolver):
             "step": self.step_index,
             "time": self.time,
             "dt": self.dt,
+            **self._emission_state(),
         }
+
+    def _emission_state(self) -> dict:
+        """The emitters' progress and the masses of the emitted particles (seeding order)."""
+        if self.emission is None:
+            return {}
+        st = self.emission.state()
+        if self.arrays.mass is not None:
+            st["emit_mass"] = self.arrays.mass[self.arrays.n_seeded :].copy()
+        return st
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`: the same order, lists rebuilt from the same positions."""
         n_active = int(state.get("n_active", self.arrays.n))  # absent: written before outflow
+        if self.emission is not None:
+            self.emission.set_state(state)
+            if self.arrays.mass is not None:
+                self.arrays.mass[self.arrays.n_seeded :] = state["emit_mass"]
         if n_active != self.n_active:
             self._set_active(n_active)
         self.ids[...] = state["ids"]

@@ -104,6 +104,29 @@ class PlanSolver:
     plan: list[Pass]
     n_active: int
     ids: np.ndarray
+    #: the emitters' progress (:class:`mfsim.solvers.emit.Emission`), None without emitters
+    emission = None
+
+    @property
+    def n_exist(self) -> int:
+        """Particles that exist (all n but those the emitters have not emitted yet): the first
+        ``n_exist`` of the seeding order."""
+        return self.emission.n_exist if self.emission is not None else int(self.ids.shape[0])
+
+    def _start_emission(self) -> None:
+        """With emitters: the emission's state, and the layers due at time 0 (call once the
+        plan is made)."""
+        em = self.arrays.emitters  # type: ignore[attr-defined]
+        if em is not None:
+            from mfsim.solvers.emit import Emission
+
+            self.emission = Emission(em)
+            self.emission.emit(self)
+
+    def _emitted(self, n_before: int) -> None:
+        """Particles were emitted behind the ``n_before`` active ones: lists rebuilt, plan
+        re-made over the longer prefix."""
+        self._set_active(self.n_active)
 
     def active_mask(self) -> np.ndarray:
         """(n,) bool in seeding order: True for the particles still in the simulation."""
@@ -135,6 +158,12 @@ class PlanSolver:
     def describe(self) -> str:
         """One line listing the plan, e.g. for the start-of-run log."""
         passes = " -> ".join(f"{p.name} ({p.detail})" for p in self.plan if p.name != "neighbours")
+        if self.emission is not None:
+            em = self.emission.em
+            passes += (
+                f" -> emit ({em.count} emitter(s), up to {em.capacity} particles, layers timed "
+                "from the simulated time)"
+            )
         return f"{passes}; {self._summary()}" if self._summary() else passes
 
     def step(
@@ -162,3 +191,10 @@ class PlanSolver:
             self.time = self.step_index * self.arrays.dt
         else:
             self.time = self.time + self.dt if t_after is None else float(t_after)
+        if self.emission is not None:  # the layers due by the time after the step
+            t0 = time.perf_counter()
+            self.emission.emit(self)
+            if timed:
+                self.pass_seconds["emit"] = self.pass_seconds.get("emit", 0.0) + (
+                    time.perf_counter() - t0
+                )

@@ -78,7 +78,7 @@ class SPHSolver(PlanSolver):
         self.step_index = 0
         self.time = 0.0
         self.dt = float(a.dt)  # the step's dt: the passes read it when they run
-        self.n_active = n
+        self.n_active = a.n_seeded  # emitters: reserved particles wait behind the seeded ones
         if a.has_open_sides:  # work arrays of the outflow pass
             self._perm = np.empty(n, dtype=np.int64)
             self._tmp_rows = np.empty((n, d))
@@ -88,6 +88,20 @@ class SPHSolver(PlanSolver):
         self.neighbours = NeighbourList(a.h, a.skin)
         self.pass_seconds: dict[str, float] = {}
         self.plan: list[Pass] = self._make_plan()
+        self._start_emission()
+
+    # -- emission ([[emitters]], mfsim.solvers.emit) ---------------------------------------
+    def _emission_arrays(self) -> tuple:
+        """The per-particle arrays (emission rotates their tails)."""
+        return (self.x, self.v, self.f, self.labels, self.ids, self.mass, self.rest, self.mu)
+
+    def _place(self, rows: slice, e: int) -> None:
+        """Rows of newly emitted particles (x, v, labels set): their fluid's parameters."""
+        s, lab = self.params, self.labels[rows]
+        self.mass[rows] = s.mass[lab]
+        self.rest[rows] = s.rest_density[lab]
+        self.mu[rows] = s.viscosity[lab]
+        self.f[rows] = 0.0
 
     # -- the plan -------------------------------------------------------------------------
     def _make_plan(self) -> list[Pass]:
@@ -270,10 +284,13 @@ class SPHSolver(PlanSolver):
             "step": self.step_index,
             "time": self.time,
             "dt": self.dt,
+            **(self.emission.state() if self.emission is not None else {}),
         }
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`."""
+        if self.emission is not None:
+            self.emission.set_state(state)
         self.x[...] = state["x"]
         self.v[...] = state["v"]
         self.labels[...] = state["labels"]
