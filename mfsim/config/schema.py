@@ -605,9 +605,11 @@ class Scene(_Strict):
 
 
 def _check_emitters(scene: Scene, names: list[str], vec) -> None:
-    """The rules of ``[[emitters]]``: a known fluid, a non-zero direction, the opening inside
-    the domain, start before end (each raises naming the key)."""
-    from mfsim.scene.emitters import emitter_spacing, opening_points, run_end_time
+    """The rules of ``[[emitters]]``: a known fluid, a non-zero direction, the opening's keys,
+    the opening inside the domain, start before end (each raises naming the key; speed and
+    spacing > 0 are the fields' own rules). An emitter that starts after the run ends is
+    valid and emits nothing."""
+    from mfsim.scene.emitters import emitter_spacing, opening_points
 
     d = scene.simulation.dimensions
     lo, hi = scene.domain.min, scene.domain.max
@@ -636,12 +638,6 @@ def _check_emitters(scene: Scene, names: list[str], vec) -> None:
                 )
         if em.end is not None and not em.start < em.end:
             raise ValueError(f"{p}.end: must be greater than {p}.start ({em.end} <= {em.start})")
-        t_end = run_end_time(scene)
-        if em.start >= t_end:
-            raise ValueError(
-                f"{p}.start: {em.start} is not before the end of the run ({t_end:g}); no layer "
-                "would enter"
-            )
         spacing = emitter_spacing(scene, em)
         pts = opening_points(em, spacing)
         for a in range(d):

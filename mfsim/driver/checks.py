@@ -49,6 +49,16 @@ def bytes_per_particle(scene: Scene, spacing: float) -> float:
     return neighbours + 150.0 * d + 120.0
 
 
+def emitter_bytes(scene: Scene) -> float:
+    """Rough bytes of the particles the emitters' schedule reserves (0 without emitters)."""
+    from mfsim.scene.emitters import emitter_capacity, emitter_spacing
+
+    return sum(
+        c * bytes_per_particle(scene, emitter_spacing(scene, em))
+        for em, c in zip(scene.emitters, emitter_capacity(scene))
+    )
+
+
 def check_memory(scene: Scene, source: str = "scene") -> float:
     """Refuse (InputError naming ``blocks``) a scene whose particles cannot fit in memory.
 
@@ -59,6 +69,7 @@ def check_memory(scene: Scene, source: str = "scene") -> float:
     need = 0.0
     for blk, c in zip(scene.blocks, counts):
         need += c * bytes_per_particle(scene, blk.spacing if blk.spacing is not None else 0.5 * h)
+    need += emitter_bytes(scene)
     have = available_memory()
     if need > 0.9 * have:
         big = int(np.argmax(counts))
@@ -187,6 +198,7 @@ def frames_bytes(scene: Scene, n: int) -> int:
     per_frame = (
         n * (d * item * (2 if scene.output.velocities else 1) + 1 + (1 if store_active else 0))
         + 16
+        + (8 if scene.emitters else 0)
     )
     if scene.simulation.adaptive:
         from mfsim.solvers.timestep import FrameTimes
@@ -241,6 +253,7 @@ def preflight(
     ``lock=False``. Allocates no particle array; raises :class:`InputError`.
     """
     from mfsim.io.lock import RunLock
+    from mfsim.scene.emitters import emitter_capacity
 
     src = scene_path or "scene"
     key = "-o" if output is not None else "output.path"
@@ -258,7 +271,7 @@ def preflight(
         held = RunLock(out).acquire()
     try:
         done = check_resumable(scene, out, src) if resuming else None
-        disk = 0 if resuming else frames_bytes(scene, sum(counts))
+        disk = 0 if resuming else frames_bytes(scene, sum(counts) + sum(emitter_capacity(scene)))
         if not resuming:
             check_disk(out, disk)
     except BaseException:
@@ -318,9 +331,28 @@ def validation_report(
     else:
         steps, bounds = f"{a.n_steps} steps of dt = {a.dt:g}", None
     out = [f"{scene_path}: valid ({scene.simulation.solver}, {a.d}D, {steps}, h = {a.h:g})"]
+    seeded = a.labels[: a.n_seeded]
+    em = a.emitters
     for k, name in enumerate(a.fluid_names):
-        out.append(f"  {name}: {int((a.labels == k).sum())} particles")
-    out.append(f"  total: {a.n} particles; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
+        line = f"  {name}: {int((seeded == k).sum())} particles"
+        if em is not None and np.any(em.label == k):
+            line += f", up to {int((a.labels[a.n_seeded :] == k).sum())} more emitted"
+        out.append(line)
+    if em is not None:
+        per = em.per_layer()
+        for e in range(em.count):
+            out.append(
+                f"  emitters[{e}]: {int(em.layers[e])} layers of {int(per[e])} particles "
+                f"({em.speed[e] / em.spacing[e]:.4g} layers per time unit from t = "
+                f"{em.start[e]:g} to {em.end[e]:g}, spacing {em.spacing[e]:g})"
+            )
+        total = (
+            f"{a.n} particles ({a.n_seeded} seeded, up to {a.n - a.n_seeded} emitted; the "
+            "arrays hold them all from the start)"
+        )
+    else:
+        total = f"{a.n} particles"
+    out.append(f"  total: {total}; solver arrays about {_mb(estimate_memory(a.n, a.d))}")
     if pre.resuming:
         what = (
             "complete: nothing to resume"

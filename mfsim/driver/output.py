@@ -66,6 +66,7 @@ def run_metadata(sim: Simulation, steps: int, scene_path: str = "") -> dict:
         "domain_min": a.domain_min,
         "domain_max": a.domain_max,
         "n_particles": a.n,
+        "n_seeded": a.n_seeded,
         "particle_mass": a.sph.particle_mass if a.sph is not None else a.particle_mass,
     }
 

@@ -260,6 +260,9 @@ def _run_locked(
         f"wrote {frames} frames to {out} in {seconds:.1f} s "
         f"({result.particle_steps_per_second:.3g} particle-steps/s)"
     )
+    if arrays.emitters is not None:
+        n = sim.n_exist  # those that exist
+        say(f"emitters: {n - arrays.n_seeded} of up to {arrays.n - arrays.n_seeded} emitted")
     if store_active:
         left = n - sim.n_active
         say(

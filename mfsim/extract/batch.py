@@ -342,7 +342,8 @@ def extract_run(
         grid = _build_grid(run, spacing, resolution)
         names = list(run.fluid_names)
         nf = len(names)
-        n_particles = max(int(run.frame(indices[0]).labels.shape[0]), 1)
+        # the most particles a frame holds (emitters: the last frames hold the most)
+        n_particles = max(run.count(indices[0]), run.count(indices[-1]), 1)
         need = estimate_memory(grid, nf, n_particles) * (workers or 1)  # a frame per worker
         limit = max_memory * 2**30 if max_memory is not None else 0.9 * available_memory()
         if need > limit:

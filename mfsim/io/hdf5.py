@@ -10,8 +10,10 @@ Layout (all readable with plain h5py)::
                           (cfl, interval: 0 with fixed steps), steps_planned (-1 with
                           adaptive steps), every (0 with adaptive steps), checkpoint_every,
                           frames_planned,
-                          domain_min, domain_max, n_particles, particle_mass (the mass
-                          model: DDR "unit" or "density", SPH "spacing" or "lattice")
+                          domain_min, domain_max, n_particles (rows of a frame), n_seeded
+                          (the particles the blocks seed; the rest are emitted), particle_mass
+                          (the mass model: DDR "unit" or "density", SPH "spacing" or
+                          "lattice")
     /status               scalar |S1024: "running" (or killed), "complete", "failed: ...",
                           "interrupted: ..."
     /fluids               compound table, one row per fluid (row index = particle label):
@@ -757,6 +759,12 @@ class RunFile:
         """Whether the file records which particles are active (``/frames/active``: a scene
         with open sides)."""
         return self.format_version >= 2 and "active" in self.file["frames"]
+
+    @property
+    def has_count(self) -> bool:
+        """Whether frames hold only the particles that exist (``/frames/count``: a scene with
+        emitters)."""
+        return self.format_version >= 2 and "count" in self.file["frames"]
 
     def count(self, k: int) -> int:
         """The particles that exist in frame k: the first count(k) rows (all rows but in

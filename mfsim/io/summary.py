@@ -41,12 +41,23 @@ def run_summary(path: str) -> list[str]:
                 for k, name in enumerate(run.fluid_names)
             )
             out.append(f"  particle mass: {at.get('particle_mass', '?')}; mass densities: {dens}")
+        exist = int(last.labels.shape[0]) if last is not None else n
+        if run.has_count:
+            ems = run.scene.get("emitters", [])
+            seeded = int(at.get("n_seeded", 0))
+            line = f"  emitters: {len(ems)}, room for {n - seeded} particles"
+            if last is not None:
+                line += (
+                    f"; {exist - seeded} emitted by the last frame (step {last.step}), "
+                    f"{exist} particles exist"
+                )
+            out.append(line)
         if run.has_active:
             sides = ", ".join(run.scene.get("domain", {}).get("open", [])) or "?"
             if last is not None:
                 out.append(
-                    f"  outflow: open at {sides}; {last.n_active} of {n} particles remain "
-                    f"in the last frame (step {last.step}), {n - last.n_active} left"
+                    f"  outflow: open at {sides}; {last.n_active} of {exist} particles remain "
+                    f"in the last frame (step {last.step}), {exist - last.n_active} left"
                 )
             else:
                 out.append(f"  outflow: open at {sides}")
