@@ -80,6 +80,11 @@ def build_sph_arrays(scene: Scene) -> SPHArrays:
             if k not in seen:
                 seen.add(k)
                 spacing[k] = blk.spacing if blk.spacing is not None else 0.5 * h
+        for em in scene.emitters:  # a fluid that only emitters bring: its first emitter's
+            k = names.index(em.fluid)
+            if k not in seen:
+                seen.add(k)
+                spacing[k] = em.spacing if em.spacing is not None else 0.5 * h
     if sph.particle_mass == "spacing":
         mass = rho0 * spacing**d
     else:
