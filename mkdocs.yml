@@ -14,6 +14,7 @@ nav:
       - Scene file reference: scene.md
       - Choosing parameters: parameters.md
       - Time steps: time_steps.md
+      - Emitters: emitters.md
       - Frame files (HDF5): hdf5.md
       - Interface meshes: extraction.md
       - Errors and exit codes: errors.md

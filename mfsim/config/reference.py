@@ -116,6 +116,25 @@ shape = "plane"                # the solid is behind the plane; normal points in
 point = [0.0, 0.5, 0.0]
 normal = [0.0, 1.0, 0.0]
 
+[[emitters]]                   # optional openings that pour particles in as the run goes
+fluid = "water"                # required: a fluid's name
+shape = "disc"                 # "disc" (center, radius; a segment in 2D) or "rect" (center, size)
+center = [4.0, 25.0, 2.0]      # required; the opening lies inside the domain
+direction = [1.0, 0.0, 0.0]    # required: the flow's direction (any non-zero length)
+radius = 0.8
+speed = 1.5                    # required: > 0; speed / spacing layers per time unit
+spacing = 0.5                  # default: the fluid's first block's spacing, else h / 2
+start = 0.0                    # time of the first layer
+end = 20.0                     # no layer from this time on; default: the end of the run
+
+[[emitters]]
+fluid = "oil"
+shape = "rect"
+center = [15.0, 28.0, 2.0]
+direction = [0.0, -1.0, 0.0]
+size = [2.0, 1.5]              # widths across the flow: the other axes in order (here x, z)
+speed = 1.0
+
 [output]
 path = "out.h5"                # the command line's -o overrides it
 every = 10                     # steps per stored frame (the last step is always stored)

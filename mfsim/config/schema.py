@@ -324,7 +324,7 @@ class Emitter(_Strict):
     (``speed / spacing`` layers per time unit, timed from the simulated time), from ``start``
     to ``end``. A layer that would come closer than 0.75 spacing to a particle already in
     the simulation waits (the emitter pauses until the opening is clear). Arrays for every
-    particle the schedule can emit are allocated before the run (docs/emitters.md).
+    particle the schedule can emit are allocated before the run ([Emitters](emitters.md)).
     """
 
     fluid: str = Field(description="Name of a [[fluids]] entry.")
