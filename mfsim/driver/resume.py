@@ -25,6 +25,13 @@ def effective_scene(scene: Scene) -> dict:
     for blk in data["blocks"]:
         if blk["spacing"] is None:
             blk["spacing"] = 0.5 * h
+    if not data.get("emitters"):  # as files written before emitters existed store it
+        data.pop("emitters", None)
+    for em, model in zip(data.get("emitters", []), scene.emitters):
+        if em["spacing"] is None:
+            from mfsim.scene.emitters import emitter_spacing
+
+            em["spacing"] = emitter_spacing(scene, model)
     return data
 
 

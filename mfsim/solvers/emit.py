@@ -38,9 +38,32 @@ from mfsim.scene.emitters import CLEARANCE, DUE_SLACK, EmitterArrays
 
 @kernel
 def too_close(pts, x, r2):
-    """Whether some point of pts (m, d) lies closer than sqrt(r2) to some row of x (n, d)."""
+    """Whether some point of pts (m, d) lies closer than sqrt(r2) to some row of x (n, d).
+
+    One pass over x: a row outside the points' bounding box grown by the radius is skipped
+    after d comparisons, so the cost is about n d plus m per row near the opening."""
     m, d = pts.shape
+    if m == 0:
+        return False
+    r = np.sqrt(r2)
+    lo = np.empty(d)
+    hi = np.empty(d)
+    for a in range(d):
+        lo[a] = pts[0, a]
+        hi[a] = pts[0, a]
+        for p in range(1, m):
+            lo[a] = min(lo[a], pts[p, a])
+            hi[a] = max(hi[a], pts[p, a])
+        lo[a] -= r
+        hi[a] += r
     for i in range(x.shape[0]):
+        near = True
+        for a in range(d):
+            if x[i, a] < lo[a] or x[i, a] > hi[a]:
+                near = False
+                break
+        if not near:
+            continue
         for p in range(m):
             s = 0.0
             for a in range(d):
