@@ -352,3 +352,55 @@ def test_validate_says_how_many_particles_the_run_holds(tmp_path):
 def test_emitter_after_the_run_emits_nothing(base2d):
     sim = Simulation(scene_from_dict(_scene(base2d, start=5.0, end=6.0)), warm_up=False)
     assert sim.arrays.n == sim.arrays.n_seeded and sim.n_exist == sim.arrays.n
+
+
+def test_openings_in_3d_lie_across_the_flow():
+    from mfsim.config.schema import Emitter
+    from mfsim.scene.emitters import flow_basis, opening_points
+
+    rect = Emitter(
+        fluid="w",
+        shape="rect",
+        center=[1.0, 5.0, 2.0],
+        direction=[0.0, -1.0, 0.0],
+        size=[2.0, 1.5],
+        speed=1.0,
+    )
+    p = opening_points(rect, 0.5)  # 4 points along x (width 2), 3 along z (width 1.5)
+    assert p.shape == (12, 3) and np.all(p[:, 1] == 5.0)
+    np.testing.assert_allclose(np.unique(p[:, 0]), [0.25, 0.75, 1.25, 1.75])
+    np.testing.assert_allclose(np.unique(p[:, 2]), [1.5, 2.0, 2.5])
+    disc = Emitter(
+        fluid="w", center=[0.0, 0.0, 0.0], direction=[1.0, 1.0, 0.5], radius=0.8, speed=1.0
+    )
+    q = opening_points(disc, 0.5)  # the 3 x 3 offsets of -0.5, 0, 0.5 lie within 0.8
+    u, across = flow_basis(disc.direction)
+    assert q.shape == (9, 3)
+    np.testing.assert_allclose(q @ u, 0.0, atol=1e-12)  # 1e-12: rounding of the basis
+    np.testing.assert_allclose(across @ across.T, np.eye(2), atol=1e-12)
+    assert np.max(np.linalg.norm(q, axis=1)) <= 0.8
+
+
+def test_a_3d_scene_pours():
+    d = {
+        "simulation": {"dimensions": 3, "dt": 0.2, "steps": 12, "gravity": [0.0, -0.05, 0.0]},
+        "ddr": {"stiffness": 1.0, "near_stiffness": 2.5},
+        "domain": {"min": [0.0, 0.0, 0.0], "max": [6.0, 6.0, 4.0]},
+        "fluids": [{"name": "water", "rest_density": 3.0}],
+        "blocks": [{"fluid": "water", "min": [0.0, 0.0, 0.0], "max": [6.0, 1.0, 4.0]}],
+        "emitters": [
+            {
+                "fluid": "water",
+                "center": [3.0, 5.0, 2.0],
+                "direction": [0.0, -1.0, 0.0],
+                "radius": 0.6,
+                "speed": 1.0,
+            }
+        ],
+    }
+    sim = Simulation(scene_from_dict(d))
+    per = sim.arrays.emitters.per_layer()[0]
+    assert per == 5  # spacing h/2 = 0.5: the centre and its 4 axis neighbours lie within 0.6
+    sim.step(12)
+    # 2 layers per time unit; by t = 2.4 the layers of t = 0, 0.5, ..., 2.0
+    assert _emitted(sim) == per * 5
