@@ -47,6 +47,10 @@ particles, and the active ones are the prefix ``[0, n_active)`` of the current o
 runs over prefix views. The outflow pass moves the particles that left to the tail (a stable
 partition), shrinks ``n_active``, forces a list rebuild and re-makes the plan.
 
+Emitters (``[[emitters]]``, :mod:`mfsim.solvers.emit`): the particles they can emit are
+reserved behind the active prefix (and those that left); after each step the layers due enter
+at the end of the prefix, the lists are rebuilt and the plan re-made, as after an outflow.
+
 Frames are always written in seeding order (:meth:`DDRSolver.frame_arrays`).
 
 Mass model (``[ddr] particle_mass``, docs/method.md (M20)): with ``"unit"`` (the paper) every

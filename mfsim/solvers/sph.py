@@ -21,7 +21,8 @@ Particles stay in seeding order (``ids`` is the identity) unless some leave thro
 are the prefix ``[0, n_active)``, the ones that left are moved behind it (a stable partition, so
 the active ones stay in seeding order) and the plan is re-made over the shorter prefix. Every
 force is a gather over a particle's own neighbour row (sorted by j), so a step's result does
-not depend on when the Verlet lists were rebuilt.
+not depend on when the Verlet lists were rebuilt. Emitters (:mod:`mfsim.solvers.emit`) grow the
+active prefix with the particles they reserve, after a step, in the same way.
 """
 
 from __future__ import annotations
