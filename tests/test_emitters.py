@@ -186,11 +186,12 @@ def test_masses_of_emitted_particles(base2d):
     s, a = sim.solver, sim.arrays
     assert s.mass is not None  # unequal masses: the mass kernels
     ids = s.ids[: s.n_active]
-    np.testing.assert_array_equal(s.mass[: s.n_active], a.mass[ids])
+    seed = s._mass_seed  # by seeding index
+    np.testing.assert_array_equal(s.mass[: s.n_active], seed[ids])
     emitted = ids[ids >= a.n_seeded]
     assert emitted.shape[0] == 3 * _layers(sim.time)
-    np.testing.assert_array_equal(a.mass[emitted], 2.0 * 0.5**2)
-    np.testing.assert_array_equal(a.mass[: a.n_seeded], 2.0 * 0.4**2)
+    np.testing.assert_array_equal(seed[emitted], 2.0 * 0.5**2)
+    np.testing.assert_array_equal(seed[: a.n_seeded], 2.0 * 0.4**2)
 
     d = _scene(base2d, "sph")
     d["fluids"].append({"name": "oil", "rest_density": 2.0, "density": 1.5})

@@ -120,6 +120,13 @@ class DDRSolver(PlanSolver):
         self.n_active = a.n_seeded  # emitters: reserved particles wait behind the seeded ones
         self._perm = np.empty(a.n if a.has_open_sides else 0, dtype=np.int64)
         self.mass = a.mass.astype(np.float64, copy=True) if masses_differ(a.mass) else None
+        # seeding-order masses, the solver's own: emission writes those of emitted particles
+        self._mass_seed = a.mass.copy() if a.mass is not None else None
+        # the lighter particle of a pair takes the larger share (over every mass the run can
+        # hold: emitters' reserved particles included, whatever order they are emitted in)
+        self._share = 0.5
+        if self.mass is not None:
+            self._share = float(a.mass.max() / (a.mass.min() + a.mass.max()))
         if self.order == "parallel":
             self.neighbours: NeighbourList = SortedNeighbourList(a.h, a.skin)
         else:
@@ -137,8 +144,8 @@ class DDRSolver(PlanSolver):
         """Rows of newly emitted particles of emitter e (x, v, labels set): at rest between
         x_prev and x, masses in seeding order."""
         self.x_prev[rows] = self.x[rows]
-        if self.arrays.mass is not None:
-            self.arrays.mass[self.ids[rows]] = self.arrays.emitters.mass[e]
+        if self._mass_seed is not None:
+            self._mass_seed[self.ids[rows]] = self.arrays.emitters.mass[e]
 
     def _emitted(self, n_before: int) -> None:
         self._sync_mass()
@@ -177,7 +184,7 @@ class DDRSolver(PlanSolver):
     def _sync_mass(self) -> None:
         """mass (current order) from the seeding-order masses: mass[i] = m[ids[i]]."""
         if self.mass is not None:
-            np.take(self.arrays.mass, self.ids, out=self.mass, mode="clip")
+            np.take(self._mass_seed, self.ids, out=self.mass, mode="clip")
 
     def _pairs(self, name: str, detail: str, kernel, slab_kernel, args: tuple, upper: bool):
         """A pair pass: the sequential kernel over [0, n) or its slab driver. ``args``: the
@@ -493,8 +500,8 @@ class DDRSolver(PlanSolver):
         if self.emission is None:
             return {}
         st = self.emission.state()
-        if self.arrays.mass is not None:
-            st["emit_mass"] = self.arrays.mass[self.arrays.n_seeded :].copy()
+        if self._mass_seed is not None:
+            st["emit_mass"] = self._mass_seed[self.arrays.n_seeded :].copy()
         return st
 
     def set_state(self, state: dict) -> None:
@@ -502,8 +509,8 @@ class DDRSolver(PlanSolver):
         n_active = int(state.get("n_active", self.arrays.n))  # absent: written before outflow
         if self.emission is not None:
             self.emission.set_state(state)
-            if self.arrays.mass is not None:
-                self.arrays.mass[self.arrays.n_seeded :] = state["emit_mass"]
+            if self._mass_seed is not None:
+                self._mass_seed[self.arrays.n_seeded :] = state["emit_mass"]
         if n_active != self.n_active:
             self._set_active(n_active)
         self.ids[...] = state["ids"]
@@ -530,9 +537,7 @@ class DDRSolver(PlanSolver):
         """The relaxation's and viscosity's bound on dt at fastest speed ``v_max``
         (:func:`mfsim.solvers.timestep.ddr_stable_dt`)."""
         a = self.arrays
-        share = 0.5
-        if self.mass is not None:  # the lighter particle of a pair takes the larger share
-            share = float(a.mass.max() / (a.mass.min() + a.mass.max()))
+        share = self._share
         return ddr_stable_dt(
             a.h,
             a.stiffness,
