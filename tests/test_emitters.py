@@ -403,5 +403,7 @@ def test_a_3d_scene_pours():
     per = sim.arrays.emitters.per_layer()[0]
     assert per == 5  # spacing h/2 = 0.5: the centre and its 4 axis neighbours lie within 0.6
     sim.step(12)
-    # 2 layers per time unit; by t = 2.4 the layers of t = 0, 0.5, ..., 2.0
+    # 2 layers per time unit; by t = 2.4 the layers of t = 0, 0.5, ..., 2.0 (the jet slows,
+    # as DDR pulls a thin stream together, but keeps more than half a spacing: no pause)
+    assert sim.solver.emission.notes == []
     assert _emitted(sim) == per * 5

@@ -322,7 +322,7 @@ class Emitter(_Strict):
     Layers of particles (a lattice of ``spacing`` across the opening) enter at ``speed``
     along ``direction``, a new layer each time the last one has moved ``spacing`` downstream
     (``speed / spacing`` layers per time unit, timed from the simulated time), from ``start``
-    to ``end``. A layer that would come closer than 0.75 spacing to a particle already in
+    to ``end``. A layer that would come closer than half a spacing to a particle already in
     the simulation waits (the emitter pauses until the opening is clear). Arrays for every
     particle the schedule can emit are allocated before the run ([Emitters](emitters.md)).
     """

@@ -26,10 +26,11 @@ import numpy as np
 #: the last bits when a layer falls on a step's end
 DUE_SLACK = 1e-9
 #: a new particle must keep this fraction of its emitter's spacing from every particle in the
-#: simulation (else the layer waits): a free stream's previous layer is one spacing ahead,
-#: and a lattice of the same spacing interleaved with the new one (0.71 spacing away on the
-#: diagonal) counts as an overlap
-CLEARANCE = 0.75
+#: simulation (else the layer waits): closer than half a spacing is an overlap. A free
+#: stream's previous layer is one spacing ahead; a cohesive jet that slows down (DDR pulls a
+#: thin stream towards its rest density) may close the gap to about 0.7 spacing and still
+#: pours on
+CLEARANCE = 0.5
 
 
 def run_end_time(scene) -> float:
