@@ -66,6 +66,7 @@ def run_metadata(sim: Simulation, steps: int, scene_path: str = "") -> dict:
         "domain_min": a.domain_min,
         "domain_max": a.domain_max,
         "n_particles": a.n,
+        "n_seeded": a.n_seeded,
         "particle_mass": a.sph.particle_mass if a.sph is not None else a.particle_mass,
         **_mesh_attrs(a),
     }
@@ -125,6 +126,7 @@ class FrameOutput:
             precision=out.precision,
             store_velocities=out.velocities,
             store_active=a.has_open_sides,  # can leave
+            store_count=a.emitters is not None,  # enter as the run goes
             state_template=sim.state(),
         )
         return cls(sim, writer, Path(path), steps)
@@ -180,7 +182,7 @@ class FrameOutput:
             x,
             v,
             lab,
-            active=self.sim.active if self.store_active else None,
+            active=self.sim.active if self.store_active else None,  # of those that exist
             dt=self.sim.dt if step > 0 else 0.0,  # frame 0: no step made it
         )
 

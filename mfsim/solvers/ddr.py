@@ -47,6 +47,10 @@ particles, and the active ones are the prefix ``[0, n_active)`` of the current o
 runs over prefix views. The outflow pass moves the particles that left to the tail (a stable
 partition), shrinks ``n_active``, forces a list rebuild and re-makes the plan.
 
+Emitters (``[[emitters]]``, :mod:`mfsim.solvers.emit`): the particles they can emit are
+reserved behind the active prefix (and those that left); after each step the layers due enter
+at the end of the prefix, the lists are rebuilt and the plan re-made, as after an outflow.
+
 Frames are always written in seeding order (:meth:`DDRSolver.frame_arrays`).
 
 Mass model (``[ddr] particle_mass``, docs/method.md (M20)): with ``"unit"`` (the paper) every
@@ -113,15 +117,39 @@ class DDRSolver(PlanSolver):
         self.step_index = 0
         self.time = 0.0
         self.dt = float(a.dt)  # the step's dt: the passes read it when they run
-        self.n_active = a.n
+        self.n_active = a.n_seeded  # emitters: reserved particles wait behind the seeded ones
         self._perm = np.empty(a.n if a.has_open_sides else 0, dtype=np.int64)
         self.mass = a.mass.astype(np.float64, copy=True) if masses_differ(a.mass) else None
+        # seeding-order masses, the solver's own: emission writes those of emitted particles
+        self._mass_seed = a.mass.copy() if a.mass is not None else None
+        # the lighter particle of a pair takes the larger share (over every mass the run can
+        # hold: emitters' reserved particles included, whatever order they are emitted in)
+        self._share = 0.5
+        if self.mass is not None:
+            self._share = float(a.mass.max() / (a.mass.min() + a.mass.max()))
         if self.order == "parallel":
             self.neighbours: NeighbourList = SortedNeighbourList(a.h, a.skin)
         else:
             self.neighbours = NeighbourList(a.h, a.skin)
         self.pass_seconds: dict[str, float] = {}
         self.plan: list[Pass] = self._make_plan()
+        self._start_emission()
+
+    # -- emission ([[emitters]], mfsim.solvers.emit) ---------------------------------------
+    def _emission_arrays(self) -> tuple:
+        """The per-particle arrays in the current order (emission rotates their tails)."""
+        return (self.x, self.v, self.x_prev, self.labels, self.ids)
+
+    def _place(self, rows: slice, e: int) -> None:
+        """Rows of newly emitted particles of emitter e (x, v, labels set): at rest between
+        x_prev and x, masses in seeding order."""
+        self.x_prev[rows] = self.x[rows]
+        if self._mass_seed is not None:
+            self._mass_seed[self.ids[rows]] = self.arrays.emitters.mass[e]
+
+    def _emitted(self, n_before: int) -> None:
+        self._sync_mass()
+        super()._emitted(n_before)
 
     # -- neighbours and particle order --------------------------------------------------
     def _refresh(self, patch: bool = False, near: bool = False, v_live: bool = True) -> None:
@@ -156,7 +184,7 @@ class DDRSolver(PlanSolver):
     def _sync_mass(self) -> None:
         """mass (current order) from the seeding-order masses: mass[i] = m[ids[i]]."""
         if self.mass is not None:
-            np.take(self.arrays.mass, self.ids, out=self.mass, mode="clip")
+            np.take(self._mass_seed, self.ids, out=self.mass, mode="clip")
 
     def _pairs(self, name: str, detail: str, kernel, slab_kernel, args: tuple, upper: bool):
         """A pair pass: the sequential kernel over [0, n) or its slab driver. ``args``: the
@@ -467,11 +495,25 @@ class DDRSolver(PlanSolver):
             "step": self.step_index,
             "time": self.time,
             "dt": self.dt,
+            **self._emission_state(),
         }
+
+    def _emission_state(self) -> dict:
+        """The emitters' progress and the masses of the emitted particles (seeding order)."""
+        if self.emission is None:
+            return {}
+        st = self.emission.state()
+        if self._mass_seed is not None:
+            st["emit_mass"] = self._mass_seed[self.arrays.n_seeded :].copy()
+        return st
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`state`: the same order, lists rebuilt from the same positions."""
         n_active = int(state.get("n_active", self.arrays.n))  # absent: written before outflow
+        if self.emission is not None:
+            self.emission.set_state(state)
+            if self._mass_seed is not None:
+                self._mass_seed[self.arrays.n_seeded :] = state["emit_mass"]
         if n_active != self.n_active:
             self._set_active(n_active)
         self.ids[...] = state["ids"]
@@ -498,9 +540,7 @@ class DDRSolver(PlanSolver):
         """The relaxation's and viscosity's bound on dt at fastest speed ``v_max``
         (:func:`mfsim.solvers.timestep.ddr_stable_dt`)."""
         a = self.arrays
-        share = 0.5
-        if self.mass is not None:  # the lighter particle of a pair takes the larger share
-            share = float(a.mass.max() / (a.mass.min() + a.mass.max()))
+        share = self._share
         return ddr_stable_dt(
             a.h,
             a.stiffness,
