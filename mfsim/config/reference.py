@@ -69,6 +69,7 @@ min = [0.0, 0.0, 0.0]
 max = [20.0, 30.0, 4.0]
 open = []                      # open sides (outflow): any of "x_min", "x_max", "y_min", "y_max",
                                # and "z_min", "z_max" in 3D; default [] = closed box
+walls = "projection"           # closed sides: "projection" (clamp only) or "density" (M22)
 
 [[fluids]]                     # required, one or more (at most 255); label = position in this list
 name = "water"                 # required; letters, digits, _ . + -

@@ -242,6 +242,13 @@ class Domain(_Strict):
         "Default: none (a closed box).",
         json_schema_extra={"items": {"type": "string", "enum": list(SIDES)}, "uniqueItems": True},
     )
+    walls: Literal["projection", "density"] = Field(
+        "projection",
+        description='How the closed sides act on the fluid: "projection" (positions are only '
+        'clamped into the box) or "density" (each closed side also adds the density and '
+        "pressure of a half-space of fluid at rest to the particles within h of it, "
+        "docs/method.md (M22), so that the fluid next to a wall has the bulk's density).",
+    )
 
 
 class Obstacle(_Strict):

@@ -64,6 +64,8 @@ class SceneArrays:
     #: side at domain_min[a] / domain_max[a] lets particles out; all False: a closed box
     open_lo: np.ndarray | None = None
     open_hi: np.ndarray | None = None
+    #: ``[domain] walls``: "projection" (clamp only) or "density" (docs/method.md (M22))
+    walls: str = "projection"
     sph: SPHArrays | None = None  #: MSKG05 parameters ([sph]); set when simulation.solver = "sph"
     #: the DDR mass model, ``[ddr] particle_mass``: "unit" (the paper) or "density"
     particle_mass: str = "unit"
@@ -225,6 +227,7 @@ def build_arrays(scene: Scene, progress: bool = False) -> SceneArrays:
         colors=colors,
         open_lo=open_lo,
         open_hi=open_hi,
+        walls=scene.domain.walls,
         sph=_sph_arrays(scene) if sim.solver == "sph" else None,
         particle_mass=ddr.particle_mass,
         mass_density=dens,

@@ -64,10 +64,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from mfsim.errors import InputError
 from mfsim.scene.build import SceneArrays
+from mfsim.scene.calibrate import spacing_at_rest
 from mfsim.solvers import ddr_kernels as K
 from mfsim.solvers import ddr_kernels_3d as K3
 from mfsim.solvers import outflow as O
+from mfsim.solvers import walls as W
 from mfsim.solvers.neighbours import (
     NeighbourList,
     SortedNeighbourList,
@@ -333,7 +336,9 @@ class DDRSolver(PlanSolver):
         # 4. double density relaxation
         plan.append(refresh)
         k, kn = a.stiffness, a.near_stiffness
-        if mass is not None:
+        if a.walls == "density":
+            plan.append(self._density_walls(x, lab, mass))
+        elif mass is not None:
             plan.append(
                 self._pairs(
                     "relax",
@@ -402,6 +407,43 @@ class DDRSolver(PlanSolver):
         if a.has_open_sides:
             plan.append(Pass("outflow", f"particles beyond {sides} leave", self._outflow))
         return plan
+
+    def _density_walls(self, x, lab, mass) -> Pass:
+        """The relaxation pass with density walls, docs/method.md (M22) (one kernel for one
+        fluid or several: eq. (3) with one fluid is Clavet's P = k (rho - rho0))."""
+        if mass is not None:
+            raise InputError(
+                'domain.walls: "density" needs equal particle masses (particle_mass = "unit", '
+                "or one spacing and density for every fluid)"
+            )
+        a = self.arrays
+        d, h = a.d, a.h
+        n0h = np.array(
+            [
+                (h / spacing_at_rest(float(r), h, d, a.stiffness, a.near_stiffness)) ** d
+                for r in a.rest_density
+            ]
+        )
+        wlo, whi = W.closed_flags(a.open_lo, a.open_hi, d)
+        args = (x, lab, a.rest_density, a.tension, n0h, a.stiffness, a.near_stiffness, h)
+        tail = (a.domain_min, a.domain_max, wlo, whi, W.ddr_table(d))
+        nb = self.neighbours
+        if self.order == "parallel":
+
+            def run():
+                W.relax_walls_slabs(
+                    *args, self.dt, nb.offsets, nb.indices, nb.slabs, nb.tasks, *tail
+                )
+        else:
+
+            def run():
+                W.relax_walls(*args, self.dt, nb.offsets, nb.indices, 0, self.n_active, *tail)
+
+        return Pass(
+            "relax",
+            f"multi-fluid DDR, eqs. (1)-(4), {a.n_fluids} fluid(s), density walls (M22)",
+            run,
+        )
 
     def _outflow(self) -> None:
         """Move the active particles beyond an open side to the tail; re-make the plan."""

@@ -32,6 +32,7 @@ from mfsim.errors import InputError
 from mfsim.scene.build import SceneArrays
 from mfsim.solvers import outflow as O
 from mfsim.solvers import sph_kernels as K
+from mfsim.solvers import walls as W
 from mfsim.solvers.ddr_kernels import apply_gravity_uniform, state_check
 from mfsim.solvers.neighbours import NeighbourList, seeding_order
 from mfsim.solvers.plan import Pass, PlanSolver
@@ -122,6 +123,19 @@ class SPHSolver(PlanSolver):
                 )
             )
 
+        if a.walls == "density":  # docs/method.md (M22)
+            lo, hi = a.domain_min, a.domain_max
+            wlo, whi = W.closed_flags(a.open_lo, a.open_hi, d)
+            tab = W.sph_table(d)
+            plan.append(
+                Pass(
+                    "wall density",
+                    "half-space at rest behind each closed side (M22)",
+                    lambda: W.sph_wall_density(
+                        x, m, rest, k, h, c_poly, lo, hi, wlo, whi, tab, rho, p, vol
+                    ),
+                )
+            )
         plan.append(
             Pass(
                 "pressure",
@@ -129,6 +143,14 @@ class SPHSolver(PlanSolver):
                 lambda: K.pressure_forces(x, vol, p, h, c_spiky, nb.offsets, nb.indices, f),
             )
         )
+        if a.walls == "density":
+            plan.append(
+                Pass(
+                    "wall pressure",
+                    "eq. (5) over each closed side's half-space, pressure mirrored (M22)",
+                    lambda: W.sph_wall_pressure(x, p, h, c_spiky, lo, hi, wlo, whi, tab, f),
+                )
+            )
 
         if np.any(s.viscosity > 0.0):
             plan.append(
