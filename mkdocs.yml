@@ -29,6 +29,7 @@ nav:
       - Stability of the two orders: order_stability.md
       - Speed against error: speed_vs_error.md
       - Unstable stratification: stratification.md
+      - Walls: walls.md
       - SPlisHSPlasH next to mfsim: peer_splishsplash.md
       - "Extraction: speed, and against marching cubes": extract.md
   - API reference: api.md

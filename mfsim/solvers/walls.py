@@ -123,6 +123,7 @@ def relax_walls(
     wlo,
     whi,
     table,
+    single,
 ):
     """Multi-fluid double density relaxation (Sakamoto eqs. (1)-(4), Clavet Alg. 2, the order of
     :func:`mfsim.solvers.ddr_kernels.relax_multi`) with density walls, docs/method.md (M22).
@@ -133,6 +134,9 @@ def relax_walls(
     ``n0h[L(i)] I3(u)`` to rho_near_i, and moves i away from it by
     ``dt^2 n0h[L(i)] (P_i G1(u) + P_near_i G2(u))``: Clavet's displacement summed over the
     half-space, i's half and the wall's half with i's pressures mirrored (the wall stays put).
+    ``single``: one fluid, P_i = k_tension k (rho_i - rho0) as in
+    :func:`~mfsim.solvers.ddr_kernels.relax_single`, so that a particle farther than h from
+    every closed side moves exactly as there (bit for bit).
     """
     d = x.shape[1]
     dx = np.empty(d)
@@ -178,7 +182,7 @@ def relax_walls(
             _displace(
                 x,
                 i,
-                kt * k * (rho - mix / rho),
+                kt * k * (rho - rho0[li]) if single else kt * k * (rho - mix / rho),
                 kt * k_near * rho_near,
                 h,
                 dt,
@@ -192,7 +196,7 @@ def relax_walls(
         rho_near += rnw
         mix += rw * rho0[li]
         kt = ktension[li]
-        pres = kt * k * (rho - mix / rho)
+        pres = kt * k * (rho - rho0[li]) if single else kt * k * (rho - mix / rho)
         pres_near = kt * k_near * rho_near
         # the walls' displacement, from the positions before i's own pair displacements
         for a in range(d):
@@ -238,6 +242,7 @@ def relax_walls_slabs(
     wlo,
     whi,
     table,
+    single,
 ):
     """:func:`relax_walls` over the even slabs in parallel, then the odd ones (the walls move
     only the particle visited, so slabs of one parity stay independent)."""
@@ -266,6 +271,7 @@ def relax_walls_slabs(
                     wlo,
                     whi,
                     table,
+                    single,
                 )
 
 
