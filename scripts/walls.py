@@ -174,18 +174,20 @@ def profiles(x: np.ndarray, data: dict) -> dict:
     if d == 3:
         side = np.minimum(side, np.minimum(x[:, 2], hi[2] - x[:, 2]))
     out = {"depth": depth, "surface": surface, "n": n}
-    # floor: particles at least 2 h from the side walls
-    mid = side >= 2.0
-    ys = np.arange(2.0, depth - 2.0)
-    nd = [np.sum(mid & (y >= y0) & (y < y0 + 1.0)) / cross(2.0) for y0 in ys]
+    # floor: particles at least b from the side walls (b = 2 h in 2D; 1.5 h in the narrow 3D
+    # column, whose middle would otherwise be 1 h wide), fits over [b, depth - b]
+    b = 2.0 if d == 2 else 1.5
+    mid = side >= b
+    ys = np.arange(b, depth - b)
+    nd = [np.sum(mid & (y >= y0) & (y < y0 + 1.0)) / cross(b) for y0 in ys]
     n_fit = np.polyfit(ys + 0.5, nd, 1)
-    bulk = mid & (y >= 2.0) & (y <= depth - 2.0)
+    bulk = mid & (y >= b) & (y <= depth - b)
     rho_fit = np.polyfit(y[bulk], rho[bulk], 1)
     sp = np.polyval(n_fit, 0.0) ** (-1.0 / d)
     floor = []
     for k in range(3):
         sel = mid & (y >= k * sp) & (y < (k + 1) * sp)
-        want = np.polyval(n_fit, (k + 0.5) * sp) * sp * cross(2.0)
+        want = np.polyval(n_fit, (k + 0.5) * sp) * sp * cross(b)
         rho_k = np.mean(rho[sel]) / np.polyval(rho_fit, (k + 0.5) * sp) if sel.any() else np.nan
         floor.append((float(np.sum(sel) / want), float(rho_k)))
     out["floor"] = floor
@@ -352,12 +354,80 @@ def render(res: dict) -> str:
         lines.append(
             f"| {r['solver']} | {r['walls']} | {r['n']} | {r['cling']} | {r['surface']:.2f} |"
         )
-    lines += ["", NOTES, "", f"Made with `{COMMAND}` on {res['cpu']}.", ""]
+    lines += ["", notes(res), "", f"Made with `{COMMAND}` on {res['cpu']}.", ""]
     return "\n".join(lines)
 
 
-#: the reading of the tables, written for the measured numbers
-NOTES = ""
+def notes(res: dict) -> str:
+    """The reading of the tables, with the measured numbers."""
+
+    def col(d, solver, walls):
+        return next(
+            r
+            for r in res["columns"]
+            if r["d"] == d and r["solver"] == solver and r["walls"] == walls
+        )
+
+    def dam(solver, walls):
+        return next(r for r in res["dam"] if r["solver"] == solver and r["walls"] == walls)
+
+    def drop(r):  # the surface's shortfall, a fraction of the depth
+        return 100.0 * (r["depth"] - r["surface"]) / r["depth"]
+
+    cost = ", ".join(
+        f"{d}D {sv.upper()} {col(d, sv, 'density')['step_ms'] / col(d, sv, 'projection')['step_ms']:.2f}x"
+        for d in (2, 3)
+        for sv in ("ddr", "sph")
+    )
+    pinned = ", ".join(
+        f"{col(d, sv, 'projection')['pinned']:.2f}" for d in (2, 3) for sv in ("ddr", "sph")
+    )
+    return "\n".join(
+        [
+            "## Reading",
+            "",
+            f"* **Pinned layer.** With projection walls {pinned} (2D DDR, 2D SPH, 3D DDR, 3D SPH)",
+            "  of the particles within h of a wall sit on it: the first layer from the wall holds",
+            "  up to twice the bulk's count (the pinned layer and the next one, with the gap",
+            "  between them), and the solver's density there is below the bulk's (the kernel is",
+            "  cut off). With density walls no particle is pinned in any case, the first layer",
+            "  holds the bulk's count to within about 10 % (the layers of a settled lattice do",
+            "  not line up exactly with bins of the mean spacing; the 3D column is 5 h wide, so",
+            "  its floor layers are counted on a 2 h wide middle and are noisier), and the",
+            "  solver's density in it is the bulk's within "
+            f"{100 * max(abs(1 - c[1]) for r in res['columns'] if r['walls'] == 'density' for c in r['floor'][:1] + r['side'][:1]):.1f} %.",
+            "* **Hydrostatic heights.** The free surface lies below the depth the particles'",
+            "  volume gives by the fluid's compression under its own weight (DDR at k = 1 is",
+            "  soft: about 16 % at the floor of a 12 h column, [validation](validation.md)) and,",
+            "  with projection walls, by the volume lost to the pinned layer and its gap: "
+            f"{drop(col(2, 'ddr', 'projection')):.1f} % against {drop(col(2, 'ddr', 'density')):.1f} %"
+            f" of the depth for 2D DDR, {drop(col(2, 'sph', 'projection')):.1f} % against "
+            f"{drop(col(2, 'sph', 'density')):.1f} % for 2D SPH, "
+            f"{drop(col(3, 'ddr', 'projection')):.1f} % against {drop(col(3, 'ddr', 'density')):.1f} %"
+            f" for 3D DDR and {drop(col(3, 'sph', 'projection')):.1f} % against "
+            f"{drop(col(3, 'sph', 'density')):.1f} % for 3D SPH (the narrow 3D column has",
+            "  the most wall per volume).",
+            "* **Clinging.** After the dam break settles, "
+            f"{dam('ddr', 'projection')['cling']} (DDR) and {dam('sph', 'projection')['cling']} "
+            "(SPH) particles stay on the side walls more than h above the free surface with "
+            f"projection walls, {dam('ddr', 'density')['cling']} and "
+            f"{dam('sph', 'density')['cling']} with density walls. This small, shallow case",
+            "  does not show clinging under projection walls. Under",
+            "  density walls an under-dense particle at the free surface has P < 0, and the",
+            "  wall's mirrored pressure then pulls it towards the wall as its neighbours would",
+            "  (adhesion, the counterpart of DDR's cohesion): the likely hold of the DDR ones,",
+            "  not examined further. A wall that only pushes would remove it, at the price of",
+            "  the balance of the layer at rest next to it (where P < 0 and P_near > 0 cancel).",
+            f"* **Cost.** The step with density walls against projection walls: {cost}. These",
+            "  timings come from a CPU shared with other jobs and vary by more than the",
+            "  differences between the passes (an SPH step with more passes measured faster);",
+            "  read them as an upper bound only. DDR runs one relaxation kernel with the walls",
+            "  for every particle (six distance tests each, table look-ups within h of a side;",
+            "  3D then runs the dimension-generic relaxation instead of the 3D form of",
+            "  `ddr_kernels_3d`); SPH adds two O(n) passes.",
+            "  passes. With projection walls (the default) the plan is what it was.",
+        ]
+    )
 
 
 if __name__ == "__main__":
