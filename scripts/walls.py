@@ -391,10 +391,11 @@ def notes(res: dict) -> str:
             "  up to twice the bulk's count (the pinned layer and the next one, with the gap",
             "  between them), and the solver's density there is below the bulk's (the kernel is",
             "  cut off). With density walls no particle is pinned in any case, the first layer",
-            "  holds the bulk's count to within about 10 % (the layers of a settled lattice do",
-            "  not line up exactly with bins of the mean spacing; the 3D column is 5 h wide, so",
-            "  its floor layers are counted on a 2 h wide middle and are noisier), and the",
-            "  solver's density in it is the bulk's within "
+            "  holds the bulk's count to within 10 % in 2D (the layers of a settled lattice do",
+            "  not line up exactly with bins of the mean spacing; in the 5 h wide 3D column the",
+            "  floor's layers are counted on a 2 h wide middle, a few dozen particles each, and",
+            "  swing by 20-30 % under either model), and the solver's density in the first",
+            "  layer is the bulk's within "
             f"{100 * max(abs(1 - c[1]) for r in res['columns'] if r['walls'] == 'density' for c in r['floor'][:1] + r['side'][:1]):.1f} %.",
             "* **Hydrostatic heights.** The free surface lies below the depth the particles'",
             "  volume gives by the fluid's compression under its own weight (DDR at k = 1 is",
