@@ -32,6 +32,7 @@ nav:
       - Speed against error: speed_vs_error.md
       - Unstable stratification: stratification.md
       - "Layering at small density differences": layering.md
+      - Walls: walls.md
       - SPlisHSPlasH next to mfsim: peer_splishsplash.md
       - "Extraction: speed, and against marching cubes": extract.md
   - API reference: api.md
