@@ -384,6 +384,22 @@ def notes(res: dict) -> str:
     )
     return "\n".join(
         [
+            "## Obstacles",
+            "",
+            'Under `walls = "density"` the `[[obstacles]]` (spheres, boxes, planes and meshes) '
+            "count the",
+            "same way: each one within h of a particle adds the half-space behind the tangent "
+            "plane of its",
+            "nearest surface point ((M22) of [the method](method.md)). "
+            "`tests/test_wall_obstacles.py` checks",
+            "it: a plane obstacle gives exactly the terms of the box's floor, a mesh box those "
+            "of the",
+            "analytic box, and in a 2D tank settling around a sphere (R = 1.5 h, 120 steps) 27 "
+            "of the 85",
+            "particles within h of the sphere sit on its surface with projection walls, none "
+            "with density",
+            "walls (the nearest 0.14 h off).",
+            "",
             "## Reading",
             "",
             f"* **Pinned layer.** With projection walls {pinned} (2D DDR, 2D SPH, 3D DDR, 3D SPH)",
@@ -426,7 +442,7 @@ def notes(res: dict) -> str:
             "  for every particle (six distance tests each, table look-ups within h of a side;",
             "  3D then runs the dimension-generic relaxation instead of the 3D form of",
             "  `ddr_kernels_3d`); SPH adds two O(n) passes.",
-            "  passes. With projection walls (the default) the plan is what it was.",
+            "  With projection walls (the default) the plan is what it was.",
         ]
     )
 

@@ -262,9 +262,10 @@ class Domain(_Strict):
     walls: Literal["projection", "density"] = Field(
         "projection",
         description='How the closed sides act on the fluid: "projection" (positions are only '
-        'clamped into the box) or "density" (each closed side also adds the density and '
-        "pressure of a half-space of fluid at rest to the particles within h of it, "
-        "docs/method.md (M22), so that the fluid next to a wall has the bulk's density).",
+        'clamped into the box) or "density" (each closed side, and each [[obstacles]] '
+        "surface, also adds the density and pressure of a half-space of fluid at rest to the "
+        "particles within h of it, docs/method.md (M22), so that the fluid next to a wall "
+        "has the bulk's density).",
     )
 
 

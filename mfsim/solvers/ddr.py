@@ -458,6 +458,7 @@ class DDRSolver(PlanSolver):
         wlo, whi = W.closed_flags(a.open_lo, a.open_hi, d)
         args = (x, lab, a.rest_density, a.tension, n0h, a.stiffness, a.near_stiffness, h)
         tail = (a.domain_min, a.domain_max, wlo, whi, W.ddr_table(d), a.n_fluids == 1)
+        tail += W.obstacle_arrays(a)
         nb = self.neighbours
         if self.order == "parallel":
 

@@ -161,6 +161,75 @@ def contact(x, i, o, kind, oa, ob, radius, sdf, sdf_start, sdf_dims):
     return True, depth * nrm0, depth * nrm1, depth * nrm2, nrm0, nrm1, nrm2
 
 
+@kernel(inline="always")
+def surface_distance(x, i, o, kind, oa, ob, radius, sdf, sdf_start, sdf_dims):
+    """(phi, n0, n1, n2): particle i's signed distance to obstacle o's surface (positive
+    outside the solid, negative inside) and the outward unit normal of the nearest surface
+    point (components beyond d are 0). A normal of (0, 0, 0) means "not known": a mesh's
+    particle outside its distance grid (so farther than the grid's margin from the mesh), or
+    where the field is flat. For the density walls' obstacle terms (docs/method.md (M22))."""
+    d = x.shape[1]
+    k = kind[o]
+    if k == 0:
+        r2 = 0.0
+        for a in range(d):
+            t = x[i, a] - oa[o, a]
+            r2 += t * t
+        r = math.sqrt(r2)
+        if r == 0.0:
+            return -radius[o], 0.0, 1.0, 0.0
+        n0 = (x[i, 0] - oa[o, 0]) / r
+        n1 = (x[i, 1] - oa[o, 1]) / r
+        n2 = (x[i, 2] - oa[o, 2]) / r if d == 3 else 0.0
+        return r - radius[o], n0, n1, n2
+    if k == 1:
+        # q_a > 0: outside the slab of axis a, by q_a
+        out2 = 0.0
+        qmax = -1e300
+        amax = 0
+        smax = 1.0
+        q0 = 0.0
+        q1 = 0.0
+        q2 = 0.0
+        for a in range(d):
+            below = oa[o, a] - x[i, a]
+            above = x[i, a] - ob[o, a]
+            q, sg = (below, -1.0) if below > above else (above, 1.0)
+            if q > qmax:
+                qmax, amax, smax = q, a, sg
+            if q > 0.0:
+                out2 += q * q
+                if a == 0:
+                    q0 = sg * q
+                elif a == 1:
+                    q1 = sg * q
+                else:
+                    q2 = sg * q
+        if out2 > 0.0:
+            r = math.sqrt(out2)
+            return r, q0 / r, q1 / r, q2 / r
+        # inside: the nearest face
+        n0 = smax if amax == 0 else 0.0
+        n1 = smax if amax == 1 else 0.0
+        n2 = smax if amax == 2 else 0.0
+        return qmax, n0, n1, n2
+    if k == 2:
+        s = 0.0
+        for a in range(d):
+            s += (x[i, a] - oa[o, a]) * ob[o, a]
+        n2 = ob[o, 2] if d == 3 else 0.0
+        return s, ob[o, 0], ob[o, 1], n2
+    st = sdf_start[o]
+    nx, ny, nz = sdf_dims[o, 0], sdf_dims[o, 1], sdf_dims[o, 2]
+    phi, g0, g1, g2 = sdf_sample(
+        sdf, st, nx, ny, nz, oa[o, 0], oa[o, 1], oa[o, 2], radius[o], x[i, 0], x[i, 1], x[i, 2]
+    )
+    g = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+    if not g > 0.0:
+        return phi, 0.0, 0.0, 0.0
+    return phi, g0 / g, g1 / g, g2 / g
+
+
 @kernel(parallel=True)
 def obstacle_collisions(
     x, x_prev, dt, kind, oa, ob, radius, friction, restitution, sdf, sdf_start, sdf_dims

@@ -145,12 +145,13 @@ class SPHSolver(PlanSolver):
             lo, hi = a.domain_min, a.domain_max
             wlo, whi = W.closed_flags(a.open_lo, a.open_hi, d)
             tab = W.sph_table(d)
+            obs = W.obstacle_arrays(a)
             plan.append(
                 Pass(
                     "wall density",
                     "half-space at rest behind each closed side (M22)",
                     lambda: W.sph_wall_density(
-                        x, m, rest, k, h, c_poly, lo, hi, wlo, whi, tab, rho, p, vol
+                        x, m, rest, k, h, c_poly, lo, hi, wlo, whi, tab, rho, p, vol, *obs
                     ),
                 )
             )
@@ -166,7 +167,7 @@ class SPHSolver(PlanSolver):
                 Pass(
                     "wall pressure",
                     "eq. (5) over each closed side's half-space, pressure mirrored (M22)",
-                    lambda: W.sph_wall_pressure(x, p, h, c_spiky, lo, hi, wlo, whi, tab, f),
+                    lambda: W.sph_wall_pressure(x, p, h, c_spiky, lo, hi, wlo, whi, tab, f, *obs),
                 )
             )
 

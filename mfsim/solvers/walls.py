@@ -33,6 +33,7 @@ import numpy as np
 
 from mfsim.jit import kernel
 from mfsim.solvers.ddr_kernels import _densities, _displace
+from mfsim.solvers.obstacles import surface_distance
 
 #: intervals of the tables over u = distance / h in [0, 1]
 TABLE_INTERVALS = 1024
@@ -124,6 +125,13 @@ def relax_walls(
     whi,
     table,
     single,
+    okind,
+    oa,
+    ob,
+    orad,
+    osdf,
+    ostart,
+    odims,
 ):
     """Multi-fluid double density relaxation (Sakamoto eqs. (1)-(4), Clavet Alg. 2, the order of
     :func:`mfsim.solvers.ddr_kernels.relax_multi`) with density walls, docs/method.md (M22).
@@ -137,6 +145,12 @@ def relax_walls(
     ``single``: one fluid, P_i = k_tension k (rho_i - rho0) as in
     :func:`~mfsim.solvers.ddr_kernels.relax_single`, so that a particle farther than h from
     every closed side moves exactly as there (bit for bit).
+
+    okind, oa, ob, orad, osdf, ostart, odims: the ``[[obstacles]]`` (m of them, m may be 0;
+    :mod:`mfsim.solvers.obstacles`): each one whose surface is within h of i counts as a
+    half-space behind the tangent plane at the nearest surface point, at distance phi (its
+    signed distance, :func:`~mfsim.solvers.obstacles.surface_distance`), and moves i along the
+    outward normal there, as a side of the box does.
     """
     d = x.shape[1]
     dx = np.empty(d)
@@ -175,6 +189,14 @@ def relax_walls(
                 rw += nh * _lookup(table, u, 0)
                 rnw += nh * _lookup(table, u, 1)
                 near = True
+        for o in range(okind.shape[0]):
+            phi, n0, n1, n2 = surface_distance(x, i, o, okind, oa, ob, orad, osdf, ostart, odims)
+            if phi >= h or (n0 == 0.0 and n1 == 0.0 and n2 == 0.0):
+                continue
+            u = phi * inv_h if phi > 0.0 else 0.0
+            rw += nh * _lookup(table, u, 0)
+            rnw += nh * _lookup(table, u, 1)
+            near = True
         if not near:
             if rho == 0.0:
                 continue
@@ -217,6 +239,16 @@ def relax_walls(
                 u = dist * inv_h if dist > 0.0 else 0.0
                 s += sgn * (pres * _lookup(table, u, 2) + pres_near * _lookup(table, u, 3))
             wall[a] = dt2 * nh * s
+        for o in range(okind.shape[0]):
+            phi, n0, n1, n2 = surface_distance(x, i, o, okind, oa, ob, orad, osdf, ostart, odims)
+            if phi >= h or (n0 == 0.0 and n1 == 0.0 and n2 == 0.0):
+                continue
+            u = phi * inv_h if phi > 0.0 else 0.0
+            s = dt2 * nh * (pres * _lookup(table, u, 2) + pres_near * _lookup(table, u, 3))
+            wall[0] += s * n0
+            wall[1] += s * n1
+            if d == 3:
+                wall[2] += s * n2
         _displace(x, i, pres, pres_near, h, dt, offsets, indices, rbuf, dx)
         for a in range(d):
             x[i, a] += wall[a]
@@ -243,6 +275,13 @@ def relax_walls_slabs(
     whi,
     table,
     single,
+    okind,
+    oa,
+    ob,
+    orad,
+    osdf,
+    ostart,
+    odims,
 ):
     """:func:`relax_walls` over the even slabs in parallel, then the odd ones (the walls move
     only the particle visited, so slabs of one parity stay independent)."""
@@ -272,16 +311,46 @@ def relax_walls_slabs(
                     whi,
                     table,
                     single,
+                    okind,
+                    oa,
+                    ob,
+                    orad,
+                    osdf,
+                    ostart,
+                    odims,
                 )
 
 
 # ----------------------------------------------------------------- SPH
 @kernel
-def sph_wall_density(x, m, rest, k, h, c_poly, lo, hi, wlo, whi, table, rho, p, vol):
+def sph_wall_density(
+    x,
+    m,
+    rest,
+    k,
+    h,
+    c_poly,
+    lo,
+    hi,
+    wlo,
+    whi,
+    table,
+    rho,
+    p,
+    vol,
+    okind,
+    oa,
+    ob,
+    orad,
+    osdf,
+    ostart,
+    odims,
+):
     """Adds the walls to the density pass (MSKG05 eq. (2)), docs/method.md (M22): each closed
     side within h adds ``rest_i c_poly h^(6+d) S_p(u)`` to rho_i (the half-space filled with
     i's fluid at its rest density), then p_i = k (rho_i - rest_i) and vol_i = m_i / rho_i again.
-    m, rest, rho, p, vol (n,)."""
+    m, rest, rho, p, vol (n,). Each obstacle within h adds the same, a half-space behind the
+    tangent plane of its nearest surface point (okind ... odims as in :func:`relax_walls`)."""
     n, d = x.shape
     inv_h = 1.0 / h
     scale = c_poly * h**6 * h**d
@@ -301,6 +370,11 @@ def sph_wall_density(x, m, rest, k, h, c_poly, lo, hi, wlo, whi, table, rho, p, 
                     continue
                 u = dist * inv_h if dist > 0.0 else 0.0
                 add += _lookup(table, u, 0)
+        for o in range(okind.shape[0]):
+            phi, n0, n1, n2 = surface_distance(x, i, o, okind, oa, ob, orad, osdf, ostart, odims)
+            if phi >= h or (n0 == 0.0 and n1 == 0.0 and n2 == 0.0):
+                continue
+            add += _lookup(table, phi * inv_h if phi > 0.0 else 0.0, 0)
         if add == 0.0:
             continue
         s = rho[i] + rest[i] * scale * add
@@ -310,10 +384,13 @@ def sph_wall_density(x, m, rest, k, h, c_poly, lo, hi, wlo, whi, table, rho, p, 
 
 
 @kernel
-def sph_wall_pressure(x, p, h, c_spiky_grad, lo, hi, wlo, whi, table, f):
+def sph_wall_pressure(
+    x, p, h, c_spiky_grad, lo, hi, wlo, whi, table, f, okind, oa, ob, orad, osdf, ostart, odims
+):
     """Adds the walls' pressure force (MSKG05 eq. (5) over the half-space, the wall's pressure
     mirrored from i's), docs/method.md (M22): ``p_i c_spiky_grad h^(2+d) S_g(u)`` along each
-    closed side's inward normal, for the sides within h. f (n, d) force densities."""
+    closed side's inward normal, for the sides within h, and along each obstacle's outward
+    normal for the obstacles within h. f (n, d) force densities."""
     n, d = x.shape
     inv_h = 1.0 / h
     scale = c_spiky_grad * h * h * h**d
@@ -334,6 +411,23 @@ def sph_wall_pressure(x, p, h, c_spiky_grad, lo, hi, wlo, whi, table, f):
                     continue
                 u = dist * inv_h if dist > 0.0 else 0.0
                 f[i, a] += sgn * p[i] * scale * _lookup(table, u, 1)
+        for o in range(okind.shape[0]):
+            phi, n0, n1, n2 = surface_distance(x, i, o, okind, oa, ob, orad, osdf, ostart, odims)
+            if phi >= h or (n0 == 0.0 and n1 == 0.0 and n2 == 0.0):
+                continue
+            g = p[i] * scale * _lookup(table, phi * inv_h if phi > 0.0 else 0.0, 1)
+            f[i, 0] += g * n0
+            f[i, 1] += g * n1
+            if d == 3:
+                f[i, 2] += g * n2
+
+
+def obstacle_arrays(arrays) -> tuple:
+    """The obstacle arrays the density-wall kernels take (okind, oa, ob, orad, osdf, ostart,
+    odims), from a :class:`~mfsim.scene.build.SceneArrays`: every ``[[obstacles]]`` entry,
+    analytic or mesh (none: arrays of length 0)."""
+    kind, oa, ob, rad, _, _, sdf, start, dims = arrays.obstacle_args()
+    return kind, oa, ob, rad, sdf, start, dims
 
 
 def closed_flags(open_lo, open_hi, d: int) -> tuple[np.ndarray, np.ndarray]:
