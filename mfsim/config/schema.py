@@ -664,9 +664,10 @@ class Scene(_Strict):
 
 def _check_emitters(scene: Scene, names: list[str], vec) -> None:
     """The rules of ``[[emitters]]``: a known fluid, a non-zero direction, the opening's keys,
-    the opening inside the domain, start before end (each raises naming the key; speed and
-    spacing > 0 are the fields' own rules). An emitter that starts after the run ends is
-    valid and emits nothing."""
+    the opening inside the domain and not all inside one analytic obstacle's solid, start
+    before end (each raises naming the key; speed and spacing > 0 are the fields' own rules).
+    An emitter that starts after the run ends is valid and emits nothing."""
+    from mfsim.config.checks import _inside_obstacle
     from mfsim.scene.emitters import emitter_spacing, opening_points
 
     d = scene.simulation.dimensions
@@ -704,4 +705,10 @@ def _check_emitters(scene: Scene, names: list[str], vec) -> None:
                     f"{p}.center: the opening extends outside the domain along axis {a} "
                     f"([{float(pts[:, a].min()):g}, {float(pts[:, a].max()):g}] not inside "
                     f"[{lo[a]}, {hi[a]}])"
+                )
+        for j, obs in enumerate(scene.obstacles):
+            if all(_inside_obstacle(obs, x, x) for x in pts.tolist()):
+                raise ValueError(
+                    f"{p}.center: the opening lies inside obstacles[{j}] (a {obs.shape}); "
+                    "every particle it emitted would start inside the solid"
                 )
