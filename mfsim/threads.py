@@ -19,8 +19,11 @@ with one busy process step several times slower than one thread does beside it.
   the kernel's count of runnable threads, /proc/loadavg, leaves no core free, only every
   ``up_every_max``), so that the threads come back when the load leaves;
 - a probe runs a few steps at the other count and compares their median wall time with the
-  median of the steps just before it at the current count; the probe's count is kept only if
-  it is faster by a margin. A probe whose first step is far slower stops after that step.
+  median of the steps just before it at the current count. More threads are kept only if
+  they are faster by a margin; fewer threads, asked for by a low CPU share, are kept if they
+  are not slower (at the same speed they leave a core to the processes that took it, and
+  their steps wait at no barrier for a descheduled thread). A probe whose first step is far
+  slower stops after that step.
 
 Results do not depend on the thread count (the slabs of one parity share no particle, and each
 slab runs in index order), so switching mid-run changes no frame; only the wall time changes.
@@ -52,7 +55,8 @@ class ThreadGovernor:
     ``gov.after_step(wall, cpu)`` after it with the step's wall and process CPU seconds.
     ``log(msg)`` receives one line per switch. The other arguments are the policy: ``window``
     steps of CPU over wall, a probe of ``probe_steps`` steps against the median of the last
-    ``window`` at the current count, kept if faster than ``keep`` times it; a probe stops
+    ``window`` at the current count, kept if faster than ``keep`` times it (a probe of fewer
+    threads: not slower than ``keep_fewer`` times it); a probe stops
     after its first step if that is slower than ``abort`` times the median; a share of CPU
     under ``starved`` of the threads' asks for a probe of fewer. ``clock`` (seconds),
     ``runnable`` (the machine's runnable threads, or None: :func:`runnable_threads`) and
@@ -66,6 +70,7 @@ class ThreadGovernor:
         window: int = 4,
         probe_steps: int = 3,
         keep: float = 0.9,
+        keep_fewer: float = 1.0,
         abort: float = 1.5,
         starved: float = 0.75,
         up_every: float = 2.0,
@@ -78,7 +83,8 @@ class ThreadGovernor:
         self.runnable = runnable_threads if runnable is None else runnable
         self.cores = usable_cores() if cores is None else int(cores)
         self.window, self.probe_steps = int(window), int(probe_steps)
-        self.keep, self.abort, self.starved = keep, abort, starved
+        self.keep, self.keep_fewer = keep, keep_fewer
+        self.abort, self.starved = abort, starved
         self.up_every0, self.up_every_max = up_every, up_every_max
         self.clock = clock
         self.current: int | None = None  # threads of the steps between probes
@@ -135,7 +141,11 @@ class ThreadGovernor:
             ref = statistics.median(self._walls)
             first_bad = len(self._probe_walls) == 1 and wall > self.abort * ref
             if first_bad or len(self._probe_walls) >= self.probe_steps:
-                self._end_probe(statistics.median(self._probe_walls) < self.keep * ref)
+                med = statistics.median(self._probe_walls)
+                if self.probe < self.current:
+                    self._end_probe(med <= self.keep_fewer * ref)
+                else:
+                    self._end_probe(med < self.keep * ref)
             return
         self._walls.append(wall)
         self._cpus.append(cpu)
