@@ -20,10 +20,12 @@ with one busy process step several times slower than one thread does beside it.
   ``up_every_max``), so that the threads come back when the load leaves;
 - a probe runs a few steps at the other count and compares their median wall time with the
   median of the steps just before it at the current count. More threads are kept only if
-  they are faster by a margin; fewer threads, asked for by a low CPU share, are kept if they
-  are not slower (at the same speed they leave a core to the processes that took it, and
-  their steps wait at no barrier for a descheduled thread). A probe whose first step is far
-  slower stops after that step.
+  they are faster by a margin, and so are fewer threads, unless the kernel's count of
+  runnable threads showed other processes running over the window: then fewer threads are
+  kept if they are not slower (at the same speed they leave a core to the processes that took
+  it, and their steps wait at no barrier for a descheduled thread; without such processes a
+  low CPU share comes from the step's serial parts, and the margin keeps noise from dropping
+  threads that are faster). A probe whose first step is far slower stops after that step.
 
 Results do not depend on the thread count (the slabs of one parity share no particle, and each
 slab runs in index order), so switching mid-run changes no frame; only the wall time changes.
@@ -56,7 +58,8 @@ class ThreadGovernor:
     ``log(msg)`` receives one line per switch. The other arguments are the policy: ``window``
     steps of CPU over wall, a probe of ``probe_steps`` steps against the median of the last
     ``window`` at the current count, kept if faster than ``keep`` times it (a probe of fewer
-    threads: not slower than ``keep_fewer`` times it); a probe stops
+    threads while other processes were runnable: not slower than ``keep_fewer`` times it); a
+    probe stops
     after its first step if that is slower than ``abort`` times the median; a share of CPU
     under ``starved`` of the threads' asks for a probe of fewer. ``clock`` (seconds),
     ``runnable`` (the machine's runnable threads, or None: :func:`runnable_threads`) and
@@ -90,6 +93,7 @@ class ThreadGovernor:
         self.current: int | None = None  # threads of the steps between probes
         self.ceiling = 1
         self.probe: int | None = None  # the count being probed, if any
+        self._others_seen = False  # other processes ran over the window before the probe
         self._probe_walls: list[float] = []
         self._walls: list[float] = []  # the last window steps' wall seconds at `current`
         self._cpus: list[float] = []
@@ -142,7 +146,7 @@ class ThreadGovernor:
             first_bad = len(self._probe_walls) == 1 and wall > self.abort * ref
             if first_bad or len(self._probe_walls) >= self.probe_steps:
                 med = statistics.median(self._probe_walls)
-                if self.probe < self.current:
+                if self.probe < self.current and self._others_seen:
                     self._end_probe(med <= self.keep_fewer * ref)
                 else:
                     self._end_probe(med < self.keep * ref)
@@ -164,6 +168,10 @@ class ThreadGovernor:
 
     # -- probes -----------------------------------------------------------------------------
     def _start_probe(self, threads: int) -> None:
+        # other processes runnable after at least half the window's steps (/proc/loadavg)
+        self._others_seen = bool(self._others) and (
+            sum(1 for o in self._others if o >= 1) * 2 >= len(self._others)
+        )
         self.probes += 1
         self.probe = threads
         self._probe_walls = []

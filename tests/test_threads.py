@@ -104,13 +104,19 @@ def test_a_low_cpu_share_that_one_thread_does_not_beat_keeps_two(two_threads):
     assert 2 <= used.count(1) <= 6
 
 
-@pytest.mark.parametrize("one, kept", [(0.099, 1), (0.1, 1), (0.105, 2)])
-def test_a_starved_pair_of_threads_gives_way_to_one_that_is_not_slower(two_threads, one, kept):
-    """Two threads get 1 core of their 2 (a busy process beside) and step no faster than one
-    thread would: the probe of one thread wins at the same speed (it frees a core), and loses
-    when it is 5 % slower."""
+@pytest.mark.parametrize(
+    "others, one, kept",
+    [(1, 0.099, 1), (1, 0.1, 1), (1, 0.105, 2), (0, 0.1, 2), (0, 0.095, 2), (0, 0.085, 1)],
+)
+def test_a_starved_pair_of_threads_gives_way_to_one_that_is_not_slower(
+    two_threads, others, one, kept
+):
+    """Two threads get 1 core of their 2. With another process runnable (the kernel's count),
+    the probe of one thread wins at the same speed (it frees a core for it) and loses when 5 %
+    slower; with none (the low share is the step's serial part), one thread must be 10 %
+    faster to win."""
     clock = Clock()
-    gov = ThreadGovernor(clock=clock, runnable=lambda: None, cores=2)
+    gov = ThreadGovernor(clock=clock, runnable=lambda: 1 + others, cores=2)
     feed(gov, clock, lambda t: (0.1, 0.1) if t == 2 else (one, one), 8)
     assert gov.current == kept and gov.switches == (1 if kept == 1 else 0)
 
