@@ -72,9 +72,10 @@ def closest_point_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 
 
 @kernel(inline="always")
-def _dist2_to(verts, tris, t, px, py, pz):
+def _closest_on(verts, tris, t, px, py, pz):
+    """:func:`closest_point_on_triangle` of triangle t of the mesh (verts, tris)."""
     a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-    qx, qy, qz, _ = closest_point_on_triangle(
+    return closest_point_on_triangle(
         px,
         py,
         pz,
@@ -88,6 +89,11 @@ def _dist2_to(verts, tris, t, px, py, pz):
         verts[c, 1],
         verts[c, 2],
     )
+
+
+@kernel(inline="always")
+def _dist2_to(verts, tris, t, px, py, pz):
+    qx, qy, qz, _ = _closest_on(verts, tris, t, px, py, pz)
     return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
 
 
@@ -170,21 +176,7 @@ def sdf_sign(verts, tris, face_n, edge_n, vert_n, origin, spacing, nx, ny, nz, b
                 t = near[p]
                 if t < 0 or d2[p] > b2:
                     continue
-                a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-                qx, qy, qz, region = closest_point_on_triangle(
-                    px,
-                    py,
-                    pz,
-                    verts[a, 0],
-                    verts[a, 1],
-                    verts[a, 2],
-                    verts[b, 0],
-                    verts[b, 1],
-                    verts[b, 2],
-                    verts[c, 0],
-                    verts[c, 1],
-                    verts[c, 2],
-                )
+                qx, qy, qz, region = _closest_on(verts, tris, t, px, py, pz)
                 if region == 0:
                     nx_, ny_, nz_ = face_n[t, 0], face_n[t, 1], face_n[t, 2]
                 elif region <= 3:
