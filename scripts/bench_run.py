@@ -97,15 +97,11 @@ def scaled_scene(target: int, gravity: str = "scaled") -> dict:
 def worker(target: int, steps: int, order: str, threads: int | str, skin: float | None) -> dict:
     import tempfile
 
-    import numba
-
     from mfsim import Simulation
     from mfsim.config import scene_from_dict
     from mfsim.driver.output import FrameOutput
     from mfsim.driver.run import step_and_store
 
-    if threads != "auto":
-        numba.set_num_threads(threads)
     data = scaled_scene(target, GRAVITY)
     data["simulation"]["order"] = order
     if skin is not None:
@@ -285,9 +281,9 @@ def main() -> None:
         "--no-spin-baseline",
         dest="spin_baseline",
         action="store_false",
-        help="with --load: leave out the runs on the most threads with libgomp's default "
-        "waiting (threads spin before they sleep, GOMP_SPINCOUNT=300000), the waiting "
-        "mfsim replaces with OMP_WAIT_POLICY=PASSIVE",
+        help="with --load: leave out the runs on the most threads (fixed) with libgomp's "
+        "default waiting (threads spin before they sleep, GOMP_SPINCOUNT=300000), where a "
+        "fixed count otherwise waits with OMP_WAIT_POLICY=PASSIVE (mfsim.jit.start_threads)",
     )
     ap.add_argument(
         "--doc",
@@ -532,13 +528,14 @@ def load_cases(args) -> list[tuple[str, int]]:
 
 
 #: libgomp's own default spin before a waiting thread sleeps (its documentation's figure):
-#: set, it keeps mfsim from starting its threads with OMP_WAIT_POLICY=PASSIVE (mfsim.jit)
+#: set, it keeps a fixed count from starting its threads with OMP_WAIT_POLICY=PASSIVE
+#: (mfsim.jit.start_threads); "auto" runs wait this way anyway
 SPIN_DEFAULT = "300000"
 
 
 def run_worker(size: int, steps: int, threads, skin, spin: bool = False) -> dict:
     """One timed run in its own process; ``spin``: with libgomp's default waiting (threads
-    spin before they sleep) instead of mfsim's passive one."""
+    spin before they sleep) also at a fixed count, which mfsim starts with passive waits."""
     cmd = [sys.executable, __file__, "--worker", str(size), "--steps", str(steps)]
     cmd += ["--order", "parallel", "--threads", str(threads)]
     if skin is not None:
@@ -558,8 +555,10 @@ def run_worker(size: int, steps: int, threads, skin, spin: bool = False) -> dict
 
 
 def measure_load(args) -> list[dict]:
-    """Every size, round, load case and thread count: a worker run (its own process) with
-    the case's competitors running throughout."""
+    """Every size, round, load case and thread count: worker runs (each its own process) with
+    the case's competitors running throughout. Within a case the runs go in one order and
+    then in the reverse one (ABC CBA), and each thread count's row merges its two runs: a
+    drift of the machine's speed over the case then shifts every row alike."""
     rows: list[dict] = []
     for size in args.sizes:
         steps = args.steps or max(10, min(200, 20_000_000 // size))
@@ -568,12 +567,13 @@ def measure_load(args) -> list[dict]:
                 runs = [(t, False) for t in args.threads]
                 if args.spin_baseline:
                     runs.append((max(t for t in args.threads if t != "auto"), True))
-                for threads, spin in runs:
+                done: dict = {}
+                for threads, spin in runs + runs[::-1]:
                     with Competitors(kind, k) as comp:
                         row = run_worker(size, steps, threads, args.skins[0], spin)
                         comp.check()
                     row.update(load=kind, load_k=k, round=rnd, restarts=comp.restarts, spin=spin)
-                    rows.append(row)
+                    done.setdefault((threads, spin), []).append(row)
                     print(
                         f"  {size} particles, load {case_name(kind, k)}, {threads} threads"
                         f"{' (spinning waits)' if spin else ''}: "
@@ -582,7 +582,21 @@ def measure_load(args) -> list[dict]:
                         file=sys.stderr,
                         flush=True,
                     )
+                rows += [merge_runs(done[r]) for r in runs]
     return rows
+
+
+def merge_runs(pair: list[dict]) -> dict:
+    """One row of the runs of one case and thread count: throughput over their summed wall
+    time, CPU over wall likewise, the thread changes of each, each run's throughput kept."""
+    row = dict(pair[0])
+    wall = sum(r["seconds"] for r in pair)
+    row["seconds"] = wall
+    row["particle_steps_per_second"] = sum(r["particles"] * r["steps"] for r in pair) / wall
+    row["cpu_over_wall"] = sum(r["cpu_over_wall"] * r["seconds"] for r in pair) / wall
+    row["runs_particle_steps_per_second"] = [r["particle_steps_per_second"] for r in pair]
+    row["runs_thread_switches"] = [r.get("thread_switches") or [] for r in pair]
+    return row
 
 
 def case_name(kind: str, k: int) -> str:
@@ -604,22 +618,24 @@ def load_table(rows: list[dict]) -> list[str]:
         return float("nan")
 
     out = [
-        "| particles | round | load | threads | cpu/wall | particle-steps/s "
+        "| particles | round | load | threads | cpu/wall | particle-steps/s (its two runs) "
         "| / 1 thread, same load | / 2 threads, quiet | thread changes (step: threads) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         one = pss(r["load"], r["load_k"], 1, r["round"], r["particles"])
         quiet2 = pss("none", 0, 2, r["round"], r["particles"])
-        sw = r.get("thread_switches") or []
-        changes = ", ".join(f"{s}: {t}" for s, t in sw) if sw else "-"
+        runs_sw = r.get("runs_thread_switches") or [r.get("thread_switches") or []]
+        changes = " / ".join(", ".join(f"{s}: {t}" for s, t in sw) or "-" for sw in runs_sw)
         if r["threads"] != "auto":
             changes = "fixed"
         threads = f"{r['threads']}" + (" (spinning waits)" if r.get("spin") else "")
+        each = r.get("runs_particle_steps_per_second") or []
+        runs = f" ({', '.join(f'{x:.3g}' for x in each)})" if len(each) > 1 else ""
         out.append(
             f"| {r['particles']} | {r['round'] + 1} | {case_name(r['load'], r['load_k'])} | "
             f"{threads} | {r['cpu_over_wall']:.2f} | "
-            f"{r['particle_steps_per_second']:.3g} | "
+            f"{r['particle_steps_per_second']:.3g}{runs} | "
             f"{r['particle_steps_per_second'] / one:.2f} | "
             f"{r['particle_steps_per_second'] / quiet2:.2f} | {changes} |"
         )

@@ -4,6 +4,8 @@ import math
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
 import bench_run  # noqa: E402
@@ -96,6 +98,22 @@ def test_load_table_divides_by_one_thread_under_the_same_load_and_two_quiet():
         ["0.90", "0.36"],
     ]
     assert cells[4][8] == "5: 1" and cells[3][8] == "fixed"
+
+
+def test_the_two_runs_of_a_case_merge_over_their_summed_wall_time():
+    """ABC CBA order: a row's throughput is its steps over the wall time of both runs (not the
+    mean of their rates), its CPU share is weighted by wall time, each run is kept."""
+
+    def run(seconds, cpu_over_wall, switches):
+        r = load_row("busy", 1, "auto", 88740 * 100 / seconds, switches=switches)
+        return {**r, "steps": 100, "seconds": seconds, "cpu_over_wall": cpu_over_wall}
+
+    row = bench_run.merge_runs([run(4.0, 1.0, [(5, 1)]), run(12.0, 2.0, [])])
+    assert row["particle_steps_per_second"] == pytest.approx(88740 * 200 / 16.0)
+    assert row["cpu_over_wall"] == pytest.approx((4.0 + 24.0) / 16.0)
+    assert row["runs_particle_steps_per_second"] == pytest.approx([88740 * 25, 88740 * 100 / 12])
+    cells = [c.strip() for c in bench_run.load_table([row])[2].strip("|").split("|")]
+    assert cells[5] == "1.11e+06 (2.22e+06, 7.4e+05)" and cells[8] == "5: 1 / -"
 
 
 def test_doc_block_is_replaced_between_its_markers(tmp_path):
