@@ -59,29 +59,45 @@ FLAGS: dict = {"cache": True, "error_model": "numpy"}
 #: libgomp's environment variables of how its threads wait: a user's choice wins
 WAIT_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
 
+#: how numba's threads wait for work, by what the process does first (:func:`start_threads`)
+WAITS = ("spin", "passive")
 
-def start_threads() -> str:
-    """Start numba's thread pool now, with OpenMP threads that sleep while they wait.
 
-    numba's OpenMP layer (GNU libgomp) by default spins a thread that waits for work (some
-    300,000 iterations) before it sleeps. A step runs dozens of parallel regions; beside other
-    busy processes a spinning thread holds a core that the thread with work needs, and two
-    threads then step several times slower than one. So unless ``OMP_WAIT_POLICY`` or
-    ``GOMP_SPINCOUNT`` is set, the pool starts with ``OMP_WAIT_POLICY=PASSIVE`` (libgomp reads
-    it as it loads), which is then taken out of the environment again, so that processes
-    mfsim starts do not inherit it. Returns the threading layer's name ("" if numba's pool
-    could not be started here; the kernels then start it as usual)."""
+def start_threads(wait: str = "passive") -> str:
+    """Start numba's thread pool now, its threads waiting for work as ``wait`` says.
+
+    numba's OpenMP layer (GNU libgomp) lets a thread that waits for work spin some 300,000
+    iterations (a few milliseconds) before it sleeps, and fixes how its threads wait when the
+    pool starts. A step runs dozens of parallel regions, a few milliseconds apart:
+
+    - ``"spin"``: libgomp's own waiting. On free cores a region then starts within
+      microseconds instead of the tens a sleeping thread takes to wake. Beside other busy
+      processes a spinning thread holds a core that the thread with work needs, and two
+      threads step several times slower than one: for runs whose thread count the governor
+      (:mod:`mfsim.threads`) chooses, which drops threads while the cores are taken.
+    - ``"passive"``: ``OMP_WAIT_POLICY=PASSIVE`` while the pool starts (then taken out of the
+      environment again, so processes mfsim starts do not inherit it): threads sleep as soon
+      as they wait. For a fixed thread count and for extraction, which no governor watches.
+
+    The first call in a process decides (the pool starts once); a set ``OMP_WAIT_POLICY`` or
+    ``GOMP_SPINCOUNT`` wins over either. Returns the threading layer's name ("" if numba's
+    pool could not be started here; the kernels then start it as usual)."""
     from numba.np.ufunc import parallel
 
-    if getattr(parallel, "_is_initialized", False) or any(v in os.environ for v in WAIT_VARIABLES):
+    if wait not in WAITS:
+        raise ValueError(f"wait must be one of {WAITS}, not {wait!r}")
+    if getattr(parallel, "_is_initialized", False):
         return _layer()
-    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    passive = wait == "passive" and not any(v in os.environ for v in WAIT_VARIABLES)
+    if passive:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
     try:
         parallel._launch_threads()
     except Exception:  # a layer that cannot load here: numba says so at the first kernel
         return ""
     finally:
-        os.environ.pop("OMP_WAIT_POLICY", None)
+        if passive:
+            os.environ.pop("OMP_WAIT_POLICY", None)
     return _layer()
 
 
@@ -166,8 +182,6 @@ def kernel(fn=None, *, path_key: bool = True, **extra):
     themselves (the probe), which must not ask for the path.
     """
     flags = {**FLAGS, **extra}
-    if flags.get("parallel"):
-        start_threads()
 
     def build(f):
         disp = numba.njit(**flags)(f)

@@ -82,6 +82,7 @@ import numpy as np
 from mfsim.config import scene_from_dict
 from mfsim.config.schema import Scene
 from mfsim.errors import BlowUpError
+from mfsim.jit import start_threads
 from mfsim.scene.build import SceneArrays, build_arrays
 from mfsim.solvers import make_solver
 from mfsim.solvers.guards import Guard
@@ -136,6 +137,11 @@ class Simulation:
             self.scene.simulation.threads if threads is None else threads
         )
         self.governor: ThreadGovernor | None = None
+        sim = self.scene.simulation
+        governed = self.threads is None and sim.solver == "ddr" and sim.order == "parallel"
+        # before anything asks numba for its threads: governed steps spin while they wait
+        # (the governor drops threads while the cores are taken), fixed counts sleep
+        start_threads("spin" if governed else "passive")
         self.arrays = a = build_arrays(self.scene) if arrays is None else arrays
         self.solver: Solver = make_solver(a, self.scene.simulation.solver)
         if self.threads is None and getattr(self.solver, "order", None) == "parallel":

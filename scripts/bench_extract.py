@@ -167,7 +167,9 @@ def run_mfsim(pos, lab, h, out: Path, threads: int) -> dict:
         peak_memory,
         reset_peak_memory,
     )
+    from mfsim.jit import start_threads
 
+    start_threads("passive")  # as `mfsim extract` starts numba's threads
     numba.set_num_threads(threads)
     names = ["heavy", "mid", "light"]
     grid = make_grid(np.zeros(3), np.ones(3), h, spacing=h / 4)
@@ -211,7 +213,9 @@ def mfsim_mesh(dens, labels, grid, thr, threads: int) -> dict:
     import numba
 
     from mfsim.extract.mesh import extract_interfaces
+    from mfsim.jit import start_threads
 
+    start_threads("passive")  # as `mfsim extract` starts numba's threads
     numba.set_num_threads(threads)
     c0, t0, th0 = time.process_time(), time.perf_counter(), thread_cpu()
     m = extract_interfaces(dens, labels, grid, thr)

@@ -273,16 +273,49 @@ def test_mfsim_run_says_a_change_of_threads_in_its_log(tmp_path, base2d, monkeyp
     assert lines.count("threads: stepping on 1") == 1
 
 
-_START = (
-    "import os; import mfsim.solvers.ddr_kernels; from numba.np.ufunc import parallel; "
-    "print(parallel._is_initialized, os.environ.get('OMP_WAIT_POLICY'))"
-)
+_START = """
+import json, os, sys
+import numpy as np
+from numba.np.ufunc import parallel
+
+seen = []
+launch = parallel._launch_threads
+
+
+def record():  # the wait variables libgomp reads as the pool starts
+    if not parallel._is_initialized:
+        seen.append([os.environ.get(v) for v in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")])
+    launch()
+
+
+parallel._launch_threads = record
+import mfsim.extract.mesh, mfsim.solvers.ddr_kernels  # noqa: E401 (kernels defined)
+
+started_at_import = parallel._is_initialized
+what = sys.argv[1]
+if what == "extract":
+    from mfsim.extract import extract_frame, make_grid
+
+    pos = np.random.default_rng(0).uniform(0.2, 0.8, (200, 3))
+    extract_frame(pos, np.arange(200) % 2, 2, 0.2, make_grid(np.zeros(3), np.ones(3), 0.2))
+else:
+    from mfsim import Simulation
+
+    scene = json.loads(sys.argv[2])
+    Simulation(scene, threads=what, warm_up=False).step()
+print(json.dumps([started_at_import, seen, os.environ.get("OMP_WAIT_POLICY")]))
+"""
 
 
 @pytest.mark.parametrize("user", [None, "ACTIVE"])
-def test_threads_start_with_passive_waits_that_children_do_not_inherit(user):
-    """The pool starts when the first parallel kernel is defined; OMP_WAIT_POLICY=PASSIVE is
-    only in the environment while it starts, and a user's own setting is left alone."""
+@pytest.mark.parametrize(
+    "what, wait", [("auto", None), ("2", "PASSIVE"), ("1", "PASSIVE"), ("extract", "PASSIVE")]
+)
+def test_threads_start_spinning_only_where_the_governor_watches(what, wait, user, base2d):
+    """Importing the kernels starts no threads; governed steps start numba's pool with
+    libgomp's own (spinning) waits, fixed counts and extraction with OMP_WAIT_POLICY=PASSIVE,
+    which is in the environment only while the pool starts; a user's own setting wins."""
+    import json
     import os
     import subprocess
     import sys
@@ -290,9 +323,16 @@ def test_threads_start_with_passive_waits_that_children_do_not_inherit(user):
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     if user:
         env["OMP_WAIT_POLICY"] = user
+    base2d["simulation"]["steps"] = 1
     out = subprocess.run(
-        [sys.executable, "-c", _START], env=env, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", _START, what, json.dumps(base2d)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert out.returncode == 0, out.stderr[-2000:]
-    started, policy = out.stdout.split()
-    assert started == ("True" if user is None else "False") and policy == str(user)
+    started_at_import, seen, after = json.loads(out.stdout.strip().splitlines()[-1])
+    assert not started_at_import
+    assert seen == [[user or wait, None]]  # started once, with the expected waiting
+    assert after == user

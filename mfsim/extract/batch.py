@@ -312,8 +312,10 @@ def extract_run(
         run_threshold,
     )
     from mfsim.io.hdf5 import open_run
+    from mfsim.jit import start_threads
     from mfsim.memory import available_memory, keep_freed_memory
 
+    start_threads("passive")  # no governor watches extraction (mfsim.jit.start_threads)
     say = log or (lambda msg: None)
     warn = warn or (lambda msg: None)
     fmts = _parse_formats(formats)

@@ -18,7 +18,7 @@ from mfsim.extract import tetra
 from mfsim.extract.density import Grid, sample_density
 from mfsim.extract.labels import auto_threshold, label_vertices
 from mfsim.extract.mesh import Interfaces, extract_interfaces, smooth
-from mfsim.jit import kernel
+from mfsim.jit import kernel, start_threads
 
 
 @dataclass
@@ -72,6 +72,7 @@ def extract_frame(
     of tangential relaxation (the triangle-quality fix, shape kept); smooth_iterations: Taubin
     smoothing iterations. Both keep junction curves on their curve and four-label points fixed.
     """
+    start_threads("passive")  # no governor watches extraction (mfsim.jit.start_threads)
     memory = {}
 
     def mark(stage):
