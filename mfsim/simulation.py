@@ -138,14 +138,14 @@ class Simulation:
         )
         self.governor: ThreadGovernor | None = None
         sim = self.scene.simulation
+        # only DDR's parallel order runs its passes on several threads: nothing to govern else
         governed = self.threads is None and sim.solver == "ddr" and sim.order == "parallel"
         # before anything asks numba for its threads: governed steps spin while they wait
         # (the governor drops threads while the cores are taken), fixed counts sleep
         start_threads("spin" if governed else "passive")
         self.arrays = a = build_arrays(self.scene) if arrays is None else arrays
-        self.solver: Solver = make_solver(a, self.scene.simulation.solver)
-        if self.threads is None and getattr(self.solver, "order", None) == "parallel":
-            # only the parallel order's passes run on several threads: nothing to govern else
+        self.solver: Solver = make_solver(a, sim.solver)
+        if governed:
             self.governor = ThreadGovernor(log)
         # the energy bound of the seeded state: a resumed run checks exactly what a whole one does
         self.guard = (

@@ -59,9 +59,8 @@ class ThreadGovernor:
     steps of CPU over wall, a probe of ``probe_steps`` steps against the median of the last
     ``window`` at the current count, kept if faster than ``keep`` times it (a probe of fewer
     threads while other processes were runnable: not slower than ``keep_fewer`` times it); a
-    probe stops
-    after its first step if that is slower than ``abort`` times the median; a share of CPU
-    under ``starved`` of the threads' asks for a probe of fewer. ``clock`` (seconds),
+    probe stops after its first step if that is slower than ``abort`` times the median; a
+    share of CPU under ``starved`` of the threads' asks for a probe of fewer. ``clock`` (seconds),
     ``runnable`` (the machine's runnable threads, or None: :func:`runnable_threads`) and
     ``cores`` (:func:`usable_cores`) are for tests.
     """
